@@ -1,0 +1,165 @@
+//! The session builder: mode, endpoints, an optional Zenoh config file, flags and env vars.
+//!
+//! Precedence: a config file is the base; flags (or their env vars) override it. Multicast
+//! scouting is off unless asked for: it is slow, flaky on VPNs, and makes parallel tests find
+//! each other (DESIGN.md §7).
+//!
+//! With no endpoint given anywhere, a node joins the one-host topology by itself: it tries to
+//! listen on [`DEFAULT_ENDPOINT`] as a peer, and if another taco node already holds that port it
+//! connects to it as a client instead (the listening peer routes for its clients).
+
+use std::path::PathBuf;
+
+use taco_proto::Keys;
+
+use crate::{BusError, Result};
+
+/// The endpoint of the one-host topology.
+pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
+
+/// Zenoh session mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Mode {
+    #[default]
+    Peer,
+    Client,
+    Router,
+}
+
+impl Mode {
+    fn as_str(self) -> &'static str {
+        match self {
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+            Mode::Router => "router",
+        }
+    }
+}
+
+/// How a service joins the bus. Shared by every subcommand of the `taco` CLI.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BusArgs {
+    /// Zenoh mode.
+    #[arg(long = "zenoh-mode", env = "TACO_ZENOH_MODE", value_enum, default_value_t = Mode::Peer)]
+    pub mode: Mode,
+    /// Endpoints to listen on, e.g. tcp/127.0.0.1:7447 (comma-separated or repeated).
+    #[arg(long = "zenoh-listen", env = "TACO_ZENOH_LISTEN", value_delimiter = ',')]
+    pub listen: Vec<String>,
+    /// Endpoints to connect to, e.g. tcp/192.168.1.10:7447 (comma-separated or repeated).
+    #[arg(long = "zenoh-connect", env = "TACO_ZENOH_CONNECT", value_delimiter = ',')]
+    pub connect: Vec<String>,
+    /// A Zenoh JSON5 config file (TLS, credentials, access control…); flags override it.
+    #[arg(long = "zenoh-config", env = "TACO_ZENOH_CONFIG")]
+    pub config_file: Option<PathBuf>,
+    /// Turn multicast scouting on (off by default).
+    #[arg(long = "zenoh-multicast", env = "TACO_ZENOH_MULTICAST")]
+    pub multicast: bool,
+    /// Key namespace (first key level).
+    #[arg(long, env = "TACO_NAMESPACE", default_value = "taco")]
+    pub namespace: String,
+    /// Robot id (second key level of robot topics).
+    #[arg(long, env = "TACO_ROBOT", default_value = "r1")]
+    pub robot: String,
+}
+
+impl Default for BusArgs {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Peer,
+            listen: Vec::new(),
+            connect: Vec::new(),
+            config_file: None,
+            multicast: false,
+            namespace: "taco".into(),
+            robot: "r1".into(),
+        }
+    }
+}
+
+impl BusArgs {
+    /// A peer on loopback that listens on `port` and connects to `connect_ports`: what tests use.
+    pub fn loopback(listen_port: Option<u16>, connect_ports: &[u16]) -> Self {
+        Self {
+            listen: listen_port.map(|p| format!("tcp/127.0.0.1:{p}")).into_iter().collect(),
+            connect: connect_ports.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect(),
+            ..Self::default()
+        }
+    }
+
+    pub fn keys(&self) -> Result<Keys> {
+        Ok(Keys::new(&self.namespace, &self.robot)?)
+    }
+
+    /// True when neither flags nor a config file say where to listen or connect.
+    fn is_auto(&self) -> bool {
+        self.listen.is_empty() && self.connect.is_empty() && self.config_file.is_none()
+    }
+
+    /// The Zenoh config these arguments describe.
+    pub fn zenoh_config(&self) -> Result<zenoh::Config> {
+        let mut config = match &self.config_file {
+            Some(path) => zenoh::Config::from_file(path).map_err(|e| {
+                BusError::Config(format!("reading {}: {e}", path.display()))
+            })?,
+            None => zenoh::Config::default(),
+        };
+        let mut set = |key: &str, value: String| {
+            config
+                .insert_json5(key, &value)
+                .map_err(|e| BusError::Config(format!("{key} = {value}: {e}")))
+        };
+        set("mode", json_string(self.mode.as_str()))?;
+        set("scouting/multicast/enabled", self.multicast.to_string())?;
+        if !self.listen.is_empty() {
+            set("listen/endpoints", json_list(&self.listen))?;
+        }
+        if !self.connect.is_empty() {
+            set("connect/endpoints", json_list(&self.connect))?;
+        }
+        drop(set);
+        Ok(config)
+    }
+}
+
+fn json_string(s: &str) -> String {
+    format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
+}
+
+fn json_list(items: &[String]) -> String {
+    let quoted: Vec<String> = items.iter().map(|s| json_string(s)).collect();
+    format!("[{}]", quoted.join(","))
+}
+
+async fn open(config: zenoh::Config) -> Result<zenoh::Session> {
+    zenoh::open(config).await.map_err(|e| BusError::Open(e.to_string()))
+}
+
+pub(crate) async fn open_session(args: &BusArgs) -> Result<zenoh::Session> {
+    if !args.is_auto() {
+        return open(args.zenoh_config()?).await;
+    }
+    let listener = BusArgs { listen: vec![DEFAULT_ENDPOINT.into()], ..args.clone() };
+    match open(listener.zenoh_config()?).await {
+        Ok(session) => {
+            tracing::info!(endpoint = DEFAULT_ENDPOINT, "bus: listening (first node on this host)");
+            Ok(session)
+        }
+        Err(listen_err) => {
+            let client = BusArgs {
+                mode: Mode::Client,
+                connect: vec![DEFAULT_ENDPOINT.into()],
+                ..args.clone()
+            };
+            match open(client.zenoh_config()?).await {
+                Ok(session) => {
+                    tracing::info!(endpoint = DEFAULT_ENDPOINT, "bus: connected as a client");
+                    Ok(session)
+                }
+                Err(connect_err) => Err(BusError::Open(format!(
+                    "could neither listen on {DEFAULT_ENDPOINT} ({listen_err}) nor connect to it \
+                     ({connect_err}); pass --zenoh-listen or --zenoh-connect"
+                ))),
+            }
+        }
+    }
+}

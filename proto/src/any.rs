@@ -1,0 +1,69 @@
+//! Decoding without knowing the type in advance: the collector, the dashboard and tools see
+//! `(encoding, bytes)` and need a typed message or a typed error.
+
+use crate::camera::{CameraCalibration, CompressedImage, RawImage};
+use crate::collector::{CollectorStatus, DatasetCatalog, EpisodeEvent};
+use crate::error::DecodeError;
+use crate::policy::{
+    ActReply, ActRequest, CheckpointAnnouncement, ErrorReply, PolicyControl, PolicyInfo,
+};
+use crate::robot::{EeCommand, RobotState};
+use crate::scene::SceneState;
+use crate::teleop::{TeleopEvent, TeleopStatus, VrControllerState};
+use crate::wire::{Schema, WireMessage};
+
+macro_rules! any_message {
+    ($($variant:ident),* $(,)?) => {
+        /// Any message of the protocol.
+        #[derive(Debug, Clone, PartialEq)]
+        #[non_exhaustive]
+        pub enum AnyMessage {
+            $($variant($variant),)*
+        }
+
+        impl AnyMessage {
+            /// Schema name of the message, e.g. `taco.RobotState`.
+            pub fn name(&self) -> &'static str {
+                match self {
+                    $(AnyMessage::$variant(_) => <$variant as WireMessage>::NAME,)*
+                }
+            }
+        }
+
+        /// Decodes a payload by its encoding string.
+        pub fn decode_any(encoding: &str, bytes: &[u8]) -> Result<AnyMessage, DecodeError> {
+            $(
+                if encoding == <$variant as WireMessage>::ENCODING {
+                    return <$variant as WireMessage>::decode(bytes).map(AnyMessage::$variant);
+                }
+            )*
+            Err(DecodeError::UnknownEncoding(encoding.to_owned()))
+        }
+
+        /// The schema of every message, for MCAP files and schema exports.
+        pub fn all_schemas() -> Vec<(&'static str, Schema)> {
+            vec![$((<$variant as WireMessage>::ENCODING, <$variant as WireMessage>::schema()),)*]
+        }
+    };
+}
+
+any_message!(
+    VrControllerState,
+    TeleopStatus,
+    TeleopEvent,
+    EeCommand,
+    RobotState,
+    RawImage,
+    CompressedImage,
+    CameraCalibration,
+    SceneState,
+    CollectorStatus,
+    EpisodeEvent,
+    DatasetCatalog,
+    PolicyControl,
+    PolicyInfo,
+    ActRequest,
+    ActReply,
+    ErrorReply,
+    CheckpointAnnouncement,
+);

@@ -1,0 +1,119 @@
+//! Collector side of the wire: its status, episode lifecycle events, and the catalog answered
+//! by the dataset service (`taco/datasets/<dataset>/catalog`).
+
+use std::collections::BTreeMap;
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::error::Invalid;
+use crate::validate::{Validate, in_range, short_text};
+use crate::wire::serde_message;
+
+/// `taco/<robot>/collector/status`: 1 Hz.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CollectorStatus {
+    pub stamp_ns: u64,
+    pub seq: u64,
+    pub recording: bool,
+    pub dataset: String,
+    pub episode_id: Option<String>,
+    /// Messages waiting to be written, per channel topic.
+    pub queue_depths: BTreeMap<String, u64>,
+    /// Messages dropped because a queue was full, per channel topic, this episode.
+    pub dropped: BTreeMap<String, u64>,
+    /// Free space on the dataset volume, bytes.
+    pub disk_free_bytes: Option<u64>,
+    /// The last error that stopped or refused a recording.
+    pub last_error: Option<String>,
+}
+
+impl Validate for CollectorStatus {
+    fn validate(&self) -> Result<(), Invalid> {
+        short_text("dataset", &self.dataset, 256)?;
+        if let Some(e) = &self.last_error {
+            short_text("last_error", e, 4096)?;
+        }
+        Ok(())
+    }
+}
+serde_message!(CollectorStatus, "taco.CollectorStatus", Json, Status, 256 * 1024);
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum EpisodeEventKind {
+    Started,
+    Finalized,
+    /// Recovered after a crash; the episode is marked incomplete.
+    Salvaged,
+    /// Moved to `trash/` (recoverable).
+    Discarded,
+}
+
+/// Headline figures of an episode, sent with its events.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct EpisodeSummary {
+    pub duration_s: f64,
+    pub message_count: u64,
+    pub bytes: u64,
+    pub incomplete: bool,
+    /// Cadence or quality flags raised (e.g. `low_rate`, `gap`).
+    pub flags: Vec<String>,
+}
+
+/// `taco/<robot>/collector/episode`: on event.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct EpisodeEvent {
+    pub stamp_ns: u64,
+    pub seq: u64,
+    pub kind: EpisodeEventKind,
+    pub dataset: String,
+    pub episode_id: String,
+    pub summary: Option<EpisodeSummary>,
+}
+
+impl Validate for EpisodeEvent {
+    fn validate(&self) -> Result<(), Invalid> {
+        short_text("dataset", &self.dataset, 256)?;
+        short_text("episode_id", &self.episode_id, 256)?;
+        if let Some(s) = &self.summary {
+            in_range("summary.duration_s", s.duration_s, 0.0, f64::MAX)?;
+        }
+        Ok(())
+    }
+}
+serde_message!(EpisodeEvent, "taco.EpisodeEvent", Json, Reliable, 64 * 1024);
+
+/// One episode in a dataset catalog.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CatalogEntry {
+    pub episode_id: String,
+    /// Size of the raw MCAP file, bytes.
+    pub raw_bytes: u64,
+    pub duration_s: Option<f64>,
+    pub incomplete: bool,
+    pub excluded: bool,
+    /// Rates (Hz) for which a derived file exists.
+    pub derived_rates_hz: Vec<u32>,
+}
+
+/// Reply of `taco/datasets/<dataset>/catalog`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct DatasetCatalog {
+    pub dataset: String,
+    pub episodes: Vec<CatalogEntry>,
+}
+
+impl Validate for DatasetCatalog {
+    fn validate(&self) -> Result<(), Invalid> {
+        short_text("dataset", &self.dataset, 256)?;
+        for (i, e) in self.episodes.iter().enumerate() {
+            short_text(&format!("episodes[{i}].episode_id"), &e.episode_id, 256)?;
+            if let Some(d) = e.duration_s {
+                in_range(&format!("episodes[{i}].duration_s"), d, 0.0, f64::MAX)?;
+            }
+        }
+        Ok(())
+    }
+}
+serde_message!(DatasetCatalog, "taco.DatasetCatalog", Json, Reliable, 32 << 20);

@@ -1,0 +1,66 @@
+#!/usr/bin/env bash
+# One-command setup for a fresh machine (`make setup`): the minimal CPU libtorch of
+# ARCHITECTURE.md "Building with libtorch" and the Python packages of the interop tests,
+# all inside .venv/ in the repo, then .cargo/config.toml so that plain cargo finds libtorch.
+# Idempotent: when the stamp matches, it only checks that the files are still there.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$PWD
+
+python=${PYTHON:-python3}
+venv=$root/.venv
+# Everything pip installs, pinned. Changing this list changes the stamp and re-runs pip.
+torch_pkgs=(torch==2.13.0 nvidia-cuda-runtime==13.0.96 nvidia-cuda-cupti==13.0.85)
+py_pkgs=(eclipse-zenoh==1.10.2 mcap==1.6.0 mcap-protobuf-support==0.6.0 numpy==2.4.6 protobuf==7.37.0)
+stamp_text="torch: ${torch_pkgs[*]} | py: ${py_pkgs[*]}"
+stamp=$venv/.taco-setup-stamp
+
+have_cmd() { command -v "$1" >/dev/null 2>&1; }
+for c in cargo "$python"; do
+  have_cmd "$c" || { echo "setup: '$c' is not on PATH; install it first" >&2; exit 1; }
+done
+
+if [ ! -x "$venv/bin/python" ]; then
+  echo "setup: creating $venv"
+  "$python" -m venv "$venv"
+fi
+
+site=$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+libtorch=$site/torch
+
+if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$stamp_text" ] && [ -f "$libtorch/lib/libtorch_cpu.so" ]; then
+  echo "setup: .venv is up to date"
+else
+  echo "setup: installing the minimal CPU libtorch (torch wheel without its CUDA dependencies, ~530 MB download)"
+  # --no-deps: the wheel's CUDA dependency set is 4.7 GB; libtorch_cpu.so needs only cudart and cupti.
+  "$venv/bin/pip" install --disable-pip-version-check --no-deps "${torch_pkgs[@]}"
+  echo "setup: installing the Python interop packages"
+  "$venv/bin/pip" install --disable-pip-version-check "${py_pkgs[@]}"
+  printf '%s' "$stamp_text" > "$stamp"
+fi
+
+# `import torch` fails in this minimal install by design: check the libraries instead.
+for f in libtorch_cpu.so libc10.so; do
+  [ -f "$libtorch/lib/$f" ] || { echo "setup: $libtorch/lib/$f is missing; delete .venv and re-run" >&2; exit 1; }
+done
+"$venv/bin/python" -c 'import zenoh, mcap, mcap_protobuf, numpy' \
+  || { echo "setup: the Python interop packages do not import; delete .venv and re-run" >&2; exit 1; }
+
+# Cargo: LIBTORCH for torch-sys, and an rpath so that binaries and tests run without
+# LD_LIBRARY_PATH. Written only when it changes, so cargo does not rebuild torch-sys.
+mkdir -p .cargo
+config=$(cat <<CFG
+# Written by scripts/setup.sh for this checkout; not committed (absolute paths).
+[env]
+LIBTORCH = "$libtorch"
+TACO_PYTHON = "$venv/bin/python"
+
+[target.x86_64-unknown-linux-gnu]
+rustflags = ["-C", "link-arg=-Wl,-rpath,$libtorch/lib"]
+CFG
+)
+if [ ! -f .cargo/config.toml ] || [ "$(cat .cargo/config.toml)" != "$config" ]; then
+  printf '%s\n' "$config" > .cargo/config.toml
+  echo "setup: wrote .cargo/config.toml (LIBTORCH=$libtorch)"
+fi
+echo "setup: done"

@@ -1,0 +1,51 @@
+//! Where tensors live. CPU builds use the minimal libtorch of `make setup`; GPU machines use
+//! the full wheel and the rpath/`--no-as-needed` build script described in the README, without
+//! which `libtorch_cuda.so` is never loaded and CUDA looks absent.
+
+use tch::Device;
+
+/// What the user asked for on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DevicePreference {
+    /// CUDA device 0 when libtorch sees one, else the CPU.
+    #[default]
+    Auto,
+    Cpu,
+    Cuda(usize),
+}
+
+impl std::str::FromStr for DevicePreference {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            "cpu" => Ok(Self::Cpu),
+            "cuda" => Ok(Self::Cuda(0)),
+            _ => s
+                .strip_prefix("cuda:")
+                .and_then(|i| i.parse().ok())
+                .map(Self::Cuda)
+                .ok_or_else(|| format!("unknown device {s:?}: use auto, cpu, cuda or cuda:N")),
+        }
+    }
+}
+
+/// Resolves a preference to a device, failing when CUDA is asked for and not there.
+pub fn select_device(pref: DevicePreference) -> Result<Device, String> {
+    match pref {
+        DevicePreference::Auto => Ok(Device::cuda_if_available()),
+        DevicePreference::Cpu => Ok(Device::Cpu),
+        DevicePreference::Cuda(i) => {
+            let count = usize::try_from(tch::Cuda::device_count()).unwrap_or(0);
+            if i < count {
+                Ok(Device::Cuda(i))
+            } else {
+                Err(format!(
+                    "cuda:{i} requested but libtorch sees {count} CUDA device(s); on a GPU \
+                     machine, build with the full torch wheel and the GPU build script (README)"
+                ))
+            }
+        }
+    }
+}
