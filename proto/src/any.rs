@@ -3,7 +3,7 @@
 
 use crate::camera::{CameraCalibration, CompressedImage, RawImage};
 use crate::collector::{CollectorStatus, DatasetCatalog, EpisodeEvent};
-use crate::error::DecodeError;
+use crate::error::{DecodeError, EncodeError};
 use crate::policy::{
     ActReply, ActRequest, CheckpointAnnouncement, ErrorReply, PolicyControl, PolicyInfo,
 };
@@ -26,6 +26,20 @@ macro_rules! any_message {
             pub fn name(&self) -> &'static str {
                 match self {
                     $(AnyMessage::$variant(_) => <$variant as WireMessage>::NAME,)*
+                }
+            }
+
+            /// Zenoh encoding string of the message.
+            pub fn encoding(&self) -> &'static str {
+                match self {
+                    $(AnyMessage::$variant(_) => <$variant as WireMessage>::ENCODING,)*
+                }
+            }
+
+            /// Encodes the message through its type's [`WireMessage::encode`].
+            pub fn encode(&self) -> Result<Vec<u8>, EncodeError> {
+                match self {
+                    $(AnyMessage::$variant(m) => m.encode(),)*
                 }
             }
         }

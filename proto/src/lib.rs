@@ -8,12 +8,14 @@
 //! - [`keys`]: key-expression builders and id validation;
 //! - message modules, by who produces them: [`teleop`], [`robot`], [`camera`], [`scene`],
 //!   [`collector`], [`policy`];
-//! - [`any`]: decoding by encoding string when the type is not known in advance.
+//! - [`any`]: decoding by encoding string when the type is not known in advance;
+//! - [`examples`]: a valid instance of every message, for tests, benchmarks and docs.
 
 pub mod any;
 pub mod camera;
 pub mod collector;
 mod error;
+pub mod examples;
 pub mod keys;
 pub mod policy;
 pub mod robot;

@@ -1,0 +1,307 @@
+//! A valid instance of every message, for tests, benchmarks and the schema docs. Values are
+//! plausible for the play table (TCP above the table, gripper half open) but carry no meaning.
+
+use std::collections::BTreeMap;
+
+use crate::any::AnyMessage;
+use crate::camera::{CameraCalibration, CompressedImage, RawImage, Timestamp};
+use crate::collector::{
+    CatalogEntry, CollectorStatus, DatasetCatalog, EpisodeEvent, EpisodeEventKind, EpisodeSummary,
+};
+use crate::policy::{
+    ActReply, ActRequest, ActionSpec, Blob, CameraSpec, CheckpointAnnouncement, ErrorCode,
+    ErrorReply, Goal, ImageFrame, Observation, PolicyCommand, PolicyControl, PolicyInfo,
+    ServerTiming,
+};
+use crate::robot::{CommandSource, EeCommand, Pose, RobotState};
+use crate::scene::{JointState, LightState, ObjectState, SceneState};
+use crate::teleop::{
+    SafetyCounters, TeleopEvent, TeleopEventKind, TeleopState, TeleopStatus, VrControllerState,
+};
+
+const STAMP_NS: u64 = 1_797_206_399_000_000_000;
+
+pub fn tcp_pose() -> Pose {
+    // Pointing down: 180° about x.
+    Pose { pos_m: [0.45, 0.0, 0.25], quat_xyzw: [1.0, 0.0, 0.0, 0.0] }
+}
+
+pub fn vr_controller() -> VrControllerState {
+    VrControllerState {
+        stamp_ns: STAMP_NS,
+        seq: 42,
+        tracking_from_controller: Pose { pos_m: [0.1, 1.2, -0.3], quat_xyzw: [0.0, 0.0, 0.0, 1.0] },
+        tracking_valid: true,
+        grip: true,
+        menu: false,
+        trigger: 0.25,
+        trackpad: [0.0, -0.5],
+        trackpad_pressed: false,
+    }
+}
+
+pub fn robot_state() -> RobotState {
+    RobotState {
+        stamp_ns: STAMP_NS,
+        seq: 7,
+        base_from_tcp: tcp_pose(),
+        gripper_width_m: 0.04,
+        joint_positions_rad: [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8],
+        gripper_action: -1,
+    }
+}
+
+pub fn ee_command() -> EeCommand {
+    EeCommand {
+        stamp_ns: STAMP_NS,
+        seq: 8,
+        base_from_tcp: tcp_pose(),
+        gripper_action: 1,
+        source: CommandSource::Teleop,
+    }
+}
+
+/// A `width`×`height` rgb8 image with a gradient.
+pub fn raw_rgb(width: u32, height: u32) -> RawImage {
+    let data: Vec<u8> = (0..width * height * 3).map(|i| (i % 251) as u8).collect();
+    RawImage {
+        timestamp: Some(Timestamp::new(1_797_206_399, 5)),
+        frame_id: "static_camera".into(),
+        width,
+        height,
+        encoding: "rgb8".into(),
+        step: width * 3,
+        data: data.into(),
+    }
+}
+
+/// A `width`×`height` 16UC1 depth image in millimetres.
+pub fn raw_depth(width: u32, height: u32) -> RawImage {
+    let data: Vec<u8> = (0..width * height).flat_map(|i| (500 + (i % 700) as u16).to_le_bytes()).collect();
+    RawImage {
+        timestamp: Some(Timestamp::new(1_797_206_399, 5)),
+        frame_id: "static_camera".into(),
+        width,
+        height,
+        encoding: "16UC1".into(),
+        step: width * 2,
+        data: data.into(),
+    }
+}
+
+pub fn compressed_image() -> CompressedImage {
+    CompressedImage {
+        timestamp: Some(Timestamp::new(1_797_206_399, 5)),
+        frame_id: "gripper_camera".into(),
+        // A JPEG's start and end markers: enough for the wire, which does not decode images.
+        data: vec![0xFF, 0xD8, 0xFF, 0xE0, 0xFF, 0xD9].into(),
+        format: "jpeg".into(),
+    }
+}
+
+pub fn camera_calibration() -> CameraCalibration {
+    CameraCalibration {
+        timestamp: Some(Timestamp::new(1_797_206_399, 0)),
+        frame_id: "static_camera".into(),
+        width: 200,
+        height: 150,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: vec![180.0, 0.0, 100.0, 0.0, 180.0, 75.0, 0.0, 0.0, 1.0],
+        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: vec![180.0, 0.0, 100.0, 0.0, 0.0, 180.0, 75.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+    }
+}
+
+pub fn teleop_status() -> TeleopStatus {
+    TeleopStatus {
+        stamp_ns: STAMP_NS,
+        seq: 3,
+        state: TeleopState::Engaged,
+        calibration_id: Some("cal-20261213T235900Z".into()),
+        recording: true,
+        counters: SafetyCounters { step_clamps: 2, ..SafetyCounters::default() },
+        input_age_ms: Some(4.5),
+        message: None,
+    }
+}
+
+pub fn teleop_event() -> TeleopEvent {
+    TeleopEvent {
+        stamp_ns: STAMP_NS,
+        seq: 4,
+        kind: TeleopEventKind::RecordStart,
+        origin: "teleop".into(),
+        detail: BTreeMap::from([("calibration_id".into(), "cal-20261213T235900Z".into())]),
+    }
+}
+
+pub fn scene_state() -> SceneState {
+    SceneState {
+        stamp_ns: STAMP_NS,
+        seq: 9,
+        sim_time_ns: 1_000_000_000,
+        base_from_tcp: tcp_pose(),
+        gripper_width_m: 0.08,
+        arm_joints_rad: vec![0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8],
+        objects: vec![ObjectState {
+            name: "block_red".into(),
+            base_from_object: Pose { pos_m: [0.5, 0.1, 0.02], quat_xyzw: [0.0, 0.0, 0.0, 1.0] },
+        }],
+        joints: vec![JointState { name: "drawer".into(), position: 0.1 }],
+        lights: vec![LightState { name: "led_red".into(), on: true }],
+        grasped: None,
+    }
+}
+
+pub fn collector_status() -> CollectorStatus {
+    CollectorStatus {
+        stamp_ns: STAMP_NS,
+        seq: 10,
+        recording: true,
+        dataset: "play".into(),
+        episode_id: Some("20261213T235959Z-r1-0007".into()),
+        queue_depths: BTreeMap::from([("taco/r1/camera/static/rgb".into(), 2)]),
+        dropped: BTreeMap::new(),
+        disk_free_bytes: Some(50 << 30),
+        last_error: None,
+    }
+}
+
+pub fn episode_event() -> EpisodeEvent {
+    EpisodeEvent {
+        stamp_ns: STAMP_NS,
+        seq: 11,
+        kind: EpisodeEventKind::Finalized,
+        dataset: "play".into(),
+        episode_id: "20261213T235959Z-r1-0007".into(),
+        summary: Some(EpisodeSummary {
+            duration_s: 93.4,
+            message_count: 25_000,
+            bytes: 400 << 20,
+            incomplete: false,
+            flags: vec![],
+        }),
+    }
+}
+
+pub fn dataset_catalog() -> DatasetCatalog {
+    DatasetCatalog {
+        dataset: "play".into(),
+        episodes: vec![CatalogEntry {
+            episode_id: "20261213T235959Z-r1-0007".into(),
+            raw_bytes: 400 << 20,
+            duration_s: Some(93.4),
+            incomplete: false,
+            excluded: false,
+            derived_rates_hz: vec![15],
+        }],
+    }
+}
+
+pub fn policy_control() -> PolicyControl {
+    PolicyControl {
+        stamp_ns: STAMP_NS,
+        seq: 12,
+        command: PolicyCommand::Start {
+            policy: "tacorl".into(),
+            goal: Goal::EpisodeFrame {
+                dataset: "play".into(),
+                episode_id: "20261213T235959Z-r1-0007".into(),
+                frame_index: 120,
+            },
+            timeout_s: Some(60.0),
+        },
+    }
+}
+
+pub fn policy_info() -> PolicyInfo {
+    PolicyInfo {
+        name: "tacorl".into(),
+        model: "tacorl".into(),
+        checkpoint_id: "tacorl-000100".into(),
+        cameras: vec![
+            CameraSpec { camera: "static".into(), encoding: "rgb8".into(), width: 200, height: 150 },
+            CameraSpec { camera: "gripper".into(), encoding: "rgb8".into(), width: 200, height: 200 },
+        ],
+        robot_obs_dim: 15,
+        action: ActionSpec { dim: 7, frame: "world".into(), pos_scale_m: 0.04, rot_scale_rad: 0.1 },
+        rate_hz: 15.0,
+        plan_duration_steps: 16,
+    }
+}
+
+fn observation() -> Observation {
+    Observation {
+        robot_obs: vec![0.1; 15],
+        images: vec![ImageFrame {
+            camera: "static".into(),
+            encoding: "rgb8".into(),
+            width: 4,
+            height: 3,
+            data: Blob(vec![128; 4 * 3 * 3]),
+        }],
+    }
+}
+
+pub fn act_request() -> ActRequest {
+    ActRequest {
+        session_id: "robot-r1-eval-3".into(),
+        stamp_ns: STAMP_NS,
+        seq: 13,
+        observation: observation(),
+        goal: Some(observation()),
+    }
+}
+
+pub fn act_reply() -> ActReply {
+    ActReply {
+        session_id: "robot-r1-eval-3".into(),
+        request_stamp_ns: STAMP_NS,
+        request_seq: 13,
+        action: [0.1, -0.2, 0.0, 0.0, 0.0, 0.05, 1.0],
+        plan_id: 2,
+        checkpoint_id: "tacorl-000100".into(),
+        timing: ServerTiming { queue_ns: 20_000, preprocess_ns: 300_000, inference_ns: 4_000_000 },
+    }
+}
+
+pub fn error_reply() -> ErrorReply {
+    ErrorReply { code: ErrorCode::WrongShape, message: "static image is 100×100, expected 200×150".into() }
+}
+
+pub fn checkpoint_announcement() -> CheckpointAnnouncement {
+    CheckpointAnnouncement {
+        stamp_ns: STAMP_NS,
+        seq: 14,
+        name: "tacorl".into(),
+        model: "tacorl".into(),
+        checkpoint_id: "tacorl-000100".into(),
+        size_bytes: 12 << 20,
+        sha256: "ab".repeat(32),
+    }
+}
+
+/// One example of every message type, in the order of [`AnyMessage`].
+pub fn all() -> Vec<AnyMessage> {
+    vec![
+        AnyMessage::VrControllerState(vr_controller()),
+        AnyMessage::TeleopStatus(teleop_status()),
+        AnyMessage::TeleopEvent(teleop_event()),
+        AnyMessage::EeCommand(ee_command()),
+        AnyMessage::RobotState(robot_state()),
+        AnyMessage::RawImage(raw_rgb(8, 6)),
+        AnyMessage::CompressedImage(compressed_image()),
+        AnyMessage::CameraCalibration(camera_calibration()),
+        AnyMessage::SceneState(scene_state()),
+        AnyMessage::CollectorStatus(collector_status()),
+        AnyMessage::EpisodeEvent(episode_event()),
+        AnyMessage::DatasetCatalog(dataset_catalog()),
+        AnyMessage::PolicyControl(policy_control()),
+        AnyMessage::PolicyInfo(policy_info()),
+        AnyMessage::ActRequest(act_request()),
+        AnyMessage::ActReply(act_reply()),
+        AnyMessage::ErrorReply(error_reply()),
+        AnyMessage::CheckpointAnnouncement(checkpoint_announcement()),
+    ]
+}
