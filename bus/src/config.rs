@@ -5,7 +5,7 @@
 //! each other (DESIGN.md §7).
 //!
 //! With no endpoint given anywhere, a node joins the one-host topology by itself: it tries to
-//! listen on [`DEFAULT_ENDPOINT`] as a peer, and if another taco node already holds that port it
+//! listen on [`DEFAULT_ENDPOINT`] (or `--zenoh-auto-endpoint`) as a peer, and if another taco node already holds that port it
 //! connects to it as a client instead (the listening peer routes for its clients).
 
 use std::path::PathBuf;
@@ -60,6 +60,9 @@ pub struct BusArgs {
     /// Robot id (second key level of robot topics).
     #[arg(long, env = "TACO_ROBOT", default_value = "r1")]
     pub robot: String,
+    /// Where a node with no endpoints listens, or connects when that is taken.
+    #[arg(long = "zenoh-auto-endpoint", env = "TACO_ZENOH_AUTO_ENDPOINT", default_value = DEFAULT_ENDPOINT)]
+    pub auto_endpoint: String,
 }
 
 impl Default for BusArgs {
@@ -72,6 +75,7 @@ impl Default for BusArgs {
             multicast: false,
             namespace: "taco".into(),
             robot: "r1".into(),
+            auto_endpoint: DEFAULT_ENDPOINT.into(),
         }
     }
 }
@@ -138,25 +142,26 @@ pub(crate) async fn open_session(args: &BusArgs) -> Result<zenoh::Session> {
     if !args.is_auto() {
         return open(args.zenoh_config()?).await;
     }
-    let listener = BusArgs { listen: vec![DEFAULT_ENDPOINT.into()], ..args.clone() };
+    let endpoint = &args.auto_endpoint;
+    let listener = BusArgs { listen: vec![endpoint.clone()], ..args.clone() };
     match open(listener.zenoh_config()?).await {
         Ok(session) => {
-            tracing::info!(endpoint = DEFAULT_ENDPOINT, "bus: listening (first node on this host)");
+            tracing::info!(%endpoint, "bus: listening (first node on this host)");
             Ok(session)
         }
         Err(listen_err) => {
             let client = BusArgs {
                 mode: Mode::Client,
-                connect: vec![DEFAULT_ENDPOINT.into()],
+                connect: vec![endpoint.clone()],
                 ..args.clone()
             };
             match open(client.zenoh_config()?).await {
                 Ok(session) => {
-                    tracing::info!(endpoint = DEFAULT_ENDPOINT, "bus: connected as a client");
+                    tracing::info!(%endpoint, "bus: connected as a client");
                     Ok(session)
                 }
                 Err(connect_err) => Err(BusError::Open(format!(
-                    "could neither listen on {DEFAULT_ENDPOINT} ({listen_err}) nor connect to it \
+                    "could neither listen on {endpoint} ({listen_err}) nor connect to it \
                      ({connect_err}); pass --zenoh-listen or --zenoh-connect"
                 ))),
             }

@@ -53,6 +53,33 @@ impl<M: WireMessage> Publisher<M> {
         self.inner.put(bytes).await.map_err(|e| zenoh_err("put", &self.key, e))
     }
 
+    /// Waits until at least one subscriber matches this publisher, or `timeout` passes.
+    /// Returns whether one matched. Lets a producer avoid publishing into the void at start-up.
+    pub async fn wait_for_subscribers(&self, timeout: std::time::Duration) -> Result<bool> {
+        let listener = self
+            .inner
+            .matching_listener()
+            .await
+            .map_err(|e| zenoh_err("matching listener", &self.key, e))?;
+        let status = self
+            .inner
+            .matching_status()
+            .await
+            .map_err(|e| zenoh_err("matching status", &self.key, e))?;
+        if status.matching() {
+            return Ok(true);
+        }
+        let wait = async {
+            while let Ok(s) = listener.recv_async().await {
+                if s.matching() {
+                    return true;
+                }
+            }
+            false
+        };
+        Ok(tokio::time::timeout(timeout, wait).await.unwrap_or(false))
+    }
+
     /// Puts bytes that are already an encoded `M` (e.g. replayed from a file), unchecked.
     pub async fn put_encoded(&self, bytes: Vec<u8>) -> Result<()> {
         self.inner.put(bytes).await.map_err(|e| zenoh_err("put", &self.key, e))

@@ -1,0 +1,270 @@
+//! Real Zenoh sessions on 127.0.0.1 with explicit ports, multicast off, the multi-thread
+//! runtime and a bound on every wait.
+
+use std::time::Duration;
+
+use taco_bus::{Bus, BusArgs, Delivery, QueryError, WireMessage};
+use taco_proto::{ActReply, ActRequest, ErrorCode, RobotState, ServerTiming, examples};
+use tokio::time::timeout;
+
+const LIMIT: Duration = Duration::from_secs(20);
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+async fn pair() -> (Bus, Bus) {
+    let port = free_port();
+    let a = Bus::open(&BusArgs::loopback(Some(port), &[])).await.unwrap();
+    let b = Bus::open(&BusArgs::loopback(None, &[port])).await.unwrap();
+    (a, b)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn typed_pub_sub_skips_malformed_samples() {
+    timeout(LIMIT, async {
+        let (a, b) = pair().await;
+        let key = a.keys().robot_state();
+        let mut sub = b.subscriber::<RobotState>(&key, Delivery::Queue(64)).await.unwrap();
+        let publ = a.publisher::<RobotState>(&key).await.unwrap();
+        assert!(publ.wait_for_subscribers(LIMIT).await.unwrap(), "subscriber never matched");
+
+        // Garbage under the right encoding, a NaN the encoder would have refused, a valid
+        // message under a wrong encoding: all three are counted and skipped. They go at the
+        // publisher's priority so that they arrive before the valid messages.
+        let enc = zenoh::bytes::Encoding::from(RobotState::ENCODING);
+        let nan = String::from_utf8(examples::robot_state().encode().unwrap())
+            .unwrap()
+            .replacen("0.45", "NaN", 1)
+            .into_bytes();
+        let bad = [
+            (vec![0xde, 0xad], enc.clone()),
+            (nan, enc),
+            (examples::robot_state().encode().unwrap(), zenoh::bytes::Encoding::TEXT_PLAIN),
+        ];
+        for (payload, encoding) in bad {
+            a.session()
+                .put(&key, payload)
+                .encoding(encoding)
+                .priority(zenoh::qos::Priority::InteractiveHigh)
+                .express(true)
+                .await
+                .unwrap();
+        }
+
+        for seq in 0..20 {
+            let mut msg = examples::robot_state();
+            msg.seq = seq;
+            publ.put(&msg).await.unwrap();
+        }
+        for seq in 0..20 {
+            let got = sub.recv().await.unwrap();
+            assert_eq!(got.msg.seq, seq);
+            assert_eq!(got.raw.key, key);
+            assert_eq!(got.raw.encoding, RobotState::ENCODING);
+            assert!(got.raw.received_ns > 0);
+        }
+        let stats = sub.stats();
+        assert_eq!(stats.malformed, 3);
+        assert_eq!(stats.received, 23);
+        assert_eq!(stats.overflowed, 0);
+
+        // The publisher refuses what would not decode.
+        let mut bad = examples::robot_state();
+        bad.gripper_width_m = f64::NAN;
+        assert!(publ.put(&bad).await.is_err());
+        a.close().await.unwrap();
+        b.close().await.unwrap();
+    })
+    .await
+    .expect("test timed out");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn latest_delivery_keeps_only_the_newest() {
+    timeout(LIMIT, async {
+        let (a, b) = pair().await;
+        let key = a.keys().robot_state();
+        let mut sub = b.subscriber::<RobotState>(&key, Delivery::Latest).await.unwrap();
+        let publ = a.publisher::<RobotState>(&key).await.unwrap();
+        assert!(publ.wait_for_subscribers(LIMIT).await.unwrap());
+        // Send a marker and wait for it, so that everything after it is in flight together.
+        let mut msg = examples::robot_state();
+        msg.seq = 1000;
+        publ.put(&msg).await.unwrap();
+        assert_eq!(sub.recv().await.unwrap().msg.seq, 1000);
+        for seq in 0..50 {
+            msg.seq = seq;
+            publ.put(&msg).await.unwrap();
+        }
+        // Drain until the last one arrives; far fewer than 50 reads are needed.
+        let mut reads = 0;
+        loop {
+            reads += 1;
+            if sub.recv().await.unwrap().msg.seq == 49 {
+                break;
+            }
+        }
+        assert!(reads <= 50);
+        assert!(sub.try_recv().is_none());
+    })
+    .await
+    .expect("test timed out");
+}
+
+/// Retries a query until the queryable's declaration has reached the asking session.
+async fn ask(b: &Bus, key: &str, req: &ActRequest) -> Result<ActReply, QueryError> {
+    loop {
+        match b.get_one::<ActRequest, ActReply>(key, Some(req), Duration::from_millis(500)).await {
+            Ok(reply) => return reply,
+            Err(taco_bus::BusError::NoReply { .. }) => continue,
+            Err(e) => panic!("get failed: {e}"),
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn query_round_trip_with_typed_errors() {
+    timeout(LIMIT, async {
+        let (a, b) = pair().await;
+        let key = a.keys().policy_act("echo").unwrap();
+        let queryable = a.queryable::<ActRequest>(&key).await.unwrap();
+        let server = tokio::spawn(async move {
+            while let Ok(req) = queryable.recv().await {
+                let Some(r) = req.payload.clone() else {
+                    req.reply_err(ErrorCode::BadRequest, "an ActRequest payload is required").await.unwrap();
+                    continue;
+                };
+                if r.observation.robot_obs.len() != 15 {
+                    req.reply_err(ErrorCode::WrongShape, "robot_obs must have 15 values").await.unwrap();
+                    continue;
+                }
+                let reply = ActReply {
+                    session_id: r.session_id,
+                    request_stamp_ns: r.stamp_ns,
+                    request_seq: r.seq,
+                    action: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0],
+                    plan_id: 1,
+                    checkpoint_id: "none".into(),
+                    timing: ServerTiming::default(),
+                };
+                req.reply(&reply).await.unwrap();
+            }
+            queryable.malformed()
+        });
+
+        let req = examples::act_request();
+        let reply = ask(&b, &key, &req).await.unwrap();
+        assert_eq!(reply.request_stamp_ns, req.stamp_ns);
+        assert_eq!(reply.session_id, req.session_id);
+
+        let mut short = req.clone();
+        short.observation.robot_obs.truncate(3);
+        match ask(&b, &key, &short).await {
+            Err(QueryError::Remote(e)) => assert_eq!(e.code, ErrorCode::WrongShape),
+            other => panic!("expected WrongShape, got {other:?}"),
+        }
+
+        // Garbage payload: the bus answers BadRequest without bothering the service.
+        let replies = b
+            .session()
+            .get(&key)
+            .payload(vec![1u8, 2, 3])
+            .encoding(zenoh::bytes::Encoding::from(ActRequest::ENCODING))
+            .timeout(Duration::from_secs(5))
+            .await
+            .unwrap();
+        let reply = replies.recv_async().await.unwrap();
+        let err = reply.result().expect_err("garbage got an Ok reply");
+        let e: taco_proto::ErrorReply =
+            taco_proto::decode(&err.encoding().to_string(), &err.payload().to_bytes()).unwrap();
+        assert_eq!(e.code, ErrorCode::BadRequest);
+
+        // Nothing answers on another key: a bounded NoReply.
+        let other = a.keys().policy_act("nobody").unwrap();
+        assert!(matches!(
+            b.get_one::<ActRequest, ActReply>(&other, Some(&req), Duration::from_millis(300)).await,
+            Err(taco_bus::BusError::NoReply { .. })
+        ));
+
+        a.close().await.unwrap();
+        assert_eq!(server.await.unwrap(), 1);
+        b.close().await.unwrap();
+    })
+    .await
+    .expect("test timed out");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn liveliness_tokens_are_listed_and_withdrawn() {
+    timeout(LIMIT, async {
+        let (a, b) = pair().await;
+        let token = a.alive("collector", "r1").await.unwrap();
+        let expected = "taco/alive/collector/r1".to_owned();
+        loop {
+            if b.alive_tokens(Duration::from_millis(500)).await.unwrap().contains(&expected) {
+                break;
+            }
+        }
+        token.undeclare().await.unwrap();
+        loop {
+            if !b.alive_tokens(Duration::from_millis(500)).await.unwrap().contains(&expected) {
+                break;
+            }
+        }
+        assert!(a.alive("bad/service", "x").await.is_err());
+    })
+    .await
+    .expect("test timed out");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn auto_mode_makes_a_one_host_topology() {
+    timeout(LIMIT, async {
+        let args = BusArgs {
+            auto_endpoint: format!("tcp/127.0.0.1:{}", free_port()),
+            ..BusArgs::default()
+        };
+        // The first node listens; the next two find the port taken and connect as clients.
+        let first = Bus::open(&args).await.unwrap();
+        let second = Bus::open(&args).await.unwrap();
+        let third = Bus::open(&args).await.unwrap();
+        let key = first.keys().robot_state();
+        let mut sub = third.subscriber::<RobotState>(&key, Delivery::Queue(8)).await.unwrap();
+        let publ = second.publisher::<RobotState>(&key).await.unwrap();
+        assert!(publ.wait_for_subscribers(LIMIT).await.unwrap());
+        publ.put(&examples::robot_state()).await.unwrap();
+        assert_eq!(sub.recv().await.unwrap().msg, examples::robot_state());
+        for bus in [third, second, first] {
+            bus.close().await.unwrap();
+        }
+    })
+    .await
+    .expect("test timed out");
+}
+
+#[test]
+fn config_flags_reach_zenoh() {
+    let args = BusArgs {
+        listen: vec!["tcp/127.0.0.1:17999".into()],
+        connect: vec!["tcp/127.0.0.1:17998".into()],
+        ..BusArgs::default()
+    };
+    let config = args.zenoh_config().unwrap();
+    let text = format!("{config}");
+    assert!(text.contains("17999") && text.contains("17998"), "{text}");
+    let bad = BusArgs { listen: vec!["not an endpoint".into()], ..BusArgs::default() };
+    assert!(bad.zenoh_config().is_err());
+    let dir = std::env::temp_dir().join(format!("taco-bus-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("z.json5");
+    std::fs::write(&file, r#"{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:17997"] } }"#).unwrap();
+    let from_file = BusArgs { config_file: Some(file.clone()), ..BusArgs::default() };
+    // Flags override the file: mode is peer (the flag default) while the endpoint survives.
+    let text = format!("{}", from_file.zenoh_config().unwrap());
+    assert!(text.contains("17997"), "{text}");
+    std::fs::write(&file, "{ this is not json5").unwrap();
+    assert!(from_file.zenoh_config().is_err());
+    std::fs::remove_dir_all(dir).unwrap();
+    assert!(BusArgs { robot: "r/1".into(), ..BusArgs::default() }.keys().is_err());
+}
