@@ -43,10 +43,18 @@ pub struct BusArgs {
     #[arg(long = "zenoh-mode", env = "TACO_ZENOH_MODE", value_enum, default_value_t = Mode::Peer)]
     pub mode: Mode,
     /// Endpoints to listen on, e.g. tcp/127.0.0.1:7447 (comma-separated or repeated).
-    #[arg(long = "zenoh-listen", env = "TACO_ZENOH_LISTEN", value_delimiter = ',')]
+    #[arg(
+        long = "zenoh-listen",
+        env = "TACO_ZENOH_LISTEN",
+        value_delimiter = ','
+    )]
     pub listen: Vec<String>,
     /// Endpoints to connect to, e.g. tcp/192.168.1.10:7447 (comma-separated or repeated).
-    #[arg(long = "zenoh-connect", env = "TACO_ZENOH_CONNECT", value_delimiter = ',')]
+    #[arg(
+        long = "zenoh-connect",
+        env = "TACO_ZENOH_CONNECT",
+        value_delimiter = ','
+    )]
     pub connect: Vec<String>,
     /// A Zenoh JSON5 config file (TLS, credentials, access control…); flags override it.
     #[arg(long = "zenoh-config", env = "TACO_ZENOH_CONFIG")]
@@ -84,8 +92,14 @@ impl BusArgs {
     /// A peer on loopback that listens on `port` and connects to `connect_ports`: what tests use.
     pub fn loopback(listen_port: Option<u16>, connect_ports: &[u16]) -> Self {
         Self {
-            listen: listen_port.map(|p| format!("tcp/127.0.0.1:{p}")).into_iter().collect(),
-            connect: connect_ports.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect(),
+            listen: listen_port
+                .map(|p| format!("tcp/127.0.0.1:{p}"))
+                .into_iter()
+                .collect(),
+            connect: connect_ports
+                .iter()
+                .map(|p| format!("tcp/127.0.0.1:{p}"))
+                .collect(),
             ..Self::default()
         }
     }
@@ -102,27 +116,30 @@ impl BusArgs {
     /// The Zenoh config these arguments describe.
     pub fn zenoh_config(&self) -> Result<zenoh::Config> {
         let mut config = match &self.config_file {
-            Some(path) => zenoh::Config::from_file(path).map_err(|e| {
-                BusError::Config(format!("reading {}: {e}", path.display()))
-            })?,
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|e| BusError::Config(format!("reading {}: {e}", path.display())))?,
             None => zenoh::Config::default(),
         };
-        let mut set = |key: &str, value: String| {
-            config
-                .insert_json5(key, &value)
-                .map_err(|e| BusError::Config(format!("{key} = {value}: {e}")))
-        };
-        set("mode", json_string(self.mode.as_str()))?;
-        set("scouting/multicast/enabled", self.multicast.to_string())?;
+        set(&mut config, "mode", &json_string(self.mode.as_str()))?;
+        set(
+            &mut config,
+            "scouting/multicast/enabled",
+            &self.multicast.to_string(),
+        )?;
         if !self.listen.is_empty() {
-            set("listen/endpoints", json_list(&self.listen))?;
+            set(&mut config, "listen/endpoints", &json_list(&self.listen))?;
         }
         if !self.connect.is_empty() {
-            set("connect/endpoints", json_list(&self.connect))?;
+            set(&mut config, "connect/endpoints", &json_list(&self.connect))?;
         }
-        drop(set);
         Ok(config)
     }
+}
+
+fn set(config: &mut zenoh::Config, key: &str, value: &str) -> Result<()> {
+    config
+        .insert_json5(key, value)
+        .map_err(|e| BusError::Config(format!("{key} = {value}: {e}")))
 }
 
 fn json_string(s: &str) -> String {
@@ -135,7 +152,9 @@ fn json_list(items: &[String]) -> String {
 }
 
 async fn open(config: zenoh::Config) -> Result<zenoh::Session> {
-    zenoh::open(config).await.map_err(|e| BusError::Open(e.to_string()))
+    zenoh::open(config)
+        .await
+        .map_err(|e| BusError::Open(e.to_string()))
 }
 
 pub(crate) async fn open_session(args: &BusArgs) -> Result<zenoh::Session> {
@@ -143,7 +162,10 @@ pub(crate) async fn open_session(args: &BusArgs) -> Result<zenoh::Session> {
         return open(args.zenoh_config()?).await;
     }
     let endpoint = &args.auto_endpoint;
-    let listener = BusArgs { listen: vec![endpoint.clone()], ..args.clone() };
+    let listener = BusArgs {
+        listen: vec![endpoint.clone()],
+        ..args.clone()
+    };
     match open(listener.zenoh_config()?).await {
         Ok(session) => {
             tracing::info!(%endpoint, "bus: listening (first node on this host)");

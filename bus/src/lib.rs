@@ -13,7 +13,9 @@ mod query;
 use std::time::Duration;
 
 pub use config::{BusArgs, DEFAULT_ENDPOINT, Mode};
-pub use pubsub::{Delivery, Publisher, Received, RawSample, RawSubscriber, Subscriber, SubscriberStats};
+pub use pubsub::{
+    Delivery, Publisher, RawSample, RawSubscriber, Received, Subscriber, SubscriberStats,
+};
 pub use query::{QueryError, Queryable, Request};
 pub use taco_proto::{Keys, WireMessage};
 pub use zenoh;
@@ -31,7 +33,11 @@ pub enum BusError {
     #[error(transparent)]
     Key(#[from] KeyError),
     #[error("Zenoh {op} on `{key}` failed: {reason}")]
-    Zenoh { op: &'static str, key: String, reason: String },
+    Zenoh {
+        op: &'static str,
+        key: String,
+        reason: String,
+    },
     #[error(transparent)]
     Encode(#[from] EncodeError),
     #[error(transparent)]
@@ -45,7 +51,11 @@ pub enum BusError {
 pub type Result<T, E = BusError> = std::result::Result<T, E>;
 
 fn zenoh_err(op: &'static str, key: &str, e: impl std::fmt::Display) -> BusError {
-    BusError::Zenoh { op, key: key.to_owned(), reason: e.to_string() }
+    BusError::Zenoh {
+        op,
+        key: key.to_owned(),
+        reason: e.to_string(),
+    }
 }
 
 /// An open Zenoh session plus the key builders of its namespace and robot.
@@ -59,7 +69,10 @@ pub struct Bus {
 
 impl std::fmt::Debug for Bus {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Bus").field("zid", &self.session.zid()).field("keys", &self.keys).finish()
+        f.debug_struct("Bus")
+            .field("zid", &self.session.zid())
+            .field("keys", &self.keys)
+            .finish()
     }
 }
 
@@ -86,12 +99,19 @@ impl Bus {
 
     /// The same session, with the keys of another robot.
     pub fn for_robot(&self, robot: &str) -> Result<Self> {
-        Ok(Self { session: self.session.clone(), keys: self.keys.for_robot(robot)? })
+        Ok(Self {
+            session: self.session.clone(),
+            keys: self.keys.for_robot(robot)?,
+        })
     }
 
     /// Declares a liveliness token `taco/alive/<service>/<id>`; it lives as long as the
     /// returned value.
-    pub async fn alive(&self, service: &str, id: &str) -> Result<zenoh::liveliness::LivelinessToken> {
+    pub async fn alive(
+        &self,
+        service: &str,
+        id: &str,
+    ) -> Result<zenoh::liveliness::LivelinessToken> {
         let key = self.keys.alive(service, id)?;
         self.session
             .liveliness()
@@ -122,6 +142,9 @@ impl Bus {
 
     /// Closes the session cleanly (entities undeclared, links closed).
     pub async fn close(self) -> Result<()> {
-        self.session.close().await.map_err(|e| zenoh_err("close", "", e))
+        self.session
+            .close()
+            .await
+            .map_err(|e| zenoh_err("close", "", e))
     }
 }

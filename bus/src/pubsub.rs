@@ -9,11 +9,11 @@ use std::marker::PhantomData;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use taco_proto::{Qos, WireMessage, now_ns};
 use tokio::sync::{mpsc, watch};
 use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
-use taco_proto::{Qos, WireMessage, now_ns};
 
 use crate::{Bus, BusError, Result, zenoh_err};
 
@@ -50,7 +50,10 @@ impl<M: WireMessage> Publisher<M> {
     /// reaches the wire.
     pub async fn put(&self, msg: &M) -> Result<()> {
         let bytes = msg.encode()?;
-        self.inner.put(bytes).await.map_err(|e| zenoh_err("put", &self.key, e))
+        self.inner
+            .put(bytes)
+            .await
+            .map_err(|e| zenoh_err("put", &self.key, e))
     }
 
     /// Waits until at least one subscriber matches this publisher, or `timeout` passes.
@@ -66,23 +69,32 @@ impl<M: WireMessage> Publisher<M> {
             .matching_status()
             .await
             .map_err(|e| zenoh_err("matching status", &self.key, e))?;
-        if status.matching() {
-            return Ok(true);
-        }
-        let wait = async {
-            while let Ok(s) = listener.recv_async().await {
-                if s.matching() {
-                    return true;
+        let matched = status.matching() || {
+            let wait = async {
+                while let Ok(s) = listener.recv_async().await {
+                    if s.matching() {
+                        return true;
+                    }
                 }
-            }
-            false
+                false
+            };
+            tokio::time::timeout(timeout, wait).await.unwrap_or(false)
         };
-        Ok(tokio::time::timeout(timeout, wait).await.unwrap_or(false))
+        // Undeclare explicitly: a dropped listener still gets the next status change and
+        // Zenoh logs an error about its closed channel.
+        listener
+            .undeclare()
+            .await
+            .map_err(|e| zenoh_err("matching listener", &self.key, e))?;
+        Ok(matched)
     }
 
     /// Puts bytes that are already an encoded `M` (e.g. replayed from a file), unchecked.
     pub async fn put_encoded(&self, bytes: Vec<u8>) -> Result<()> {
-        self.inner.put(bytes).await.map_err(|e| zenoh_err("put", &self.key, e))
+        self.inner
+            .put(bytes)
+            .await
+            .map_err(|e| zenoh_err("put", &self.key, e))
     }
 }
 
@@ -159,7 +171,9 @@ pub struct RawSubscriber {
 
 impl std::fmt::Debug for RawSubscriber {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("RawSubscriber").field("key", &self.key).finish()
+        f.debug_struct("RawSubscriber")
+            .field("key", &self.key)
+            .finish()
     }
 }
 
@@ -171,9 +185,14 @@ impl RawSubscriber {
     /// The next sample; `Err(Closed)` once the session is gone.
     pub async fn recv(&mut self) -> Result<RawSample> {
         match &mut self.inbox {
-            Inbox::Queue(rx) => rx.recv().await.ok_or_else(|| BusError::Closed(self.key.clone())),
+            Inbox::Queue(rx) => rx
+                .recv()
+                .await
+                .ok_or_else(|| BusError::Closed(self.key.clone())),
             Inbox::Latest(rx) => loop {
-                rx.changed().await.map_err(|_| BusError::Closed(self.key.clone()))?;
+                rx.changed()
+                    .await
+                    .map_err(|_| BusError::Closed(self.key.clone()))?;
                 if let Some(s) = rx.borrow_and_update().clone() {
                     return Ok(s);
                 }
@@ -212,7 +231,9 @@ pub struct Subscriber<M> {
 
 impl<M> std::fmt::Debug for Subscriber<M> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Subscriber").field("key", &self.raw.key).finish()
+        f.debug_struct("Subscriber")
+            .field("key", &self.raw.key)
+            .finish()
     }
 }
 
@@ -248,7 +269,7 @@ impl<M: WireMessage> Subscriber<M> {
             Err(error) => {
                 let n = self.raw.counters.malformed.fetch_add(1, Ordering::Relaxed) + 1;
                 // The first few, then one in a thousand: a flood of garbage must not flood logs.
-                if n <= 10 || n % 1000 == 0 {
+                if n <= 10 || n.is_multiple_of(1000) {
                     tracing::warn!(key = %raw.key, malformed_total = n, %error, "bus: skipped a malformed sample");
                 }
                 None
@@ -274,7 +295,11 @@ impl Bus {
             .express(express)
             .await
             .map_err(|e| zenoh_err("declare publisher", key, e))?;
-        Ok(Publisher { inner, key: key.to_owned(), _m: PhantomData })
+        Ok(Publisher {
+            inner,
+            key: key.to_owned(),
+            _m: PhantomData,
+        })
     }
 
     /// Puts one message without declaring a publisher (events, rare messages).
@@ -320,7 +345,12 @@ impl Bus {
             .callback(callback)
             .await
             .map_err(|e| zenoh_err("declare subscriber", key, e))?;
-        Ok(RawSubscriber { _sub: sub, inbox, counters, key: key.to_owned() })
+        Ok(RawSubscriber {
+            _sub: sub,
+            inbox,
+            counters,
+            key: key.to_owned(),
+        })
     }
 
     /// Subscribes to messages of type `M` on `key`.
@@ -329,6 +359,9 @@ impl Bus {
         key: &str,
         delivery: Delivery,
     ) -> Result<Subscriber<M>> {
-        Ok(Subscriber { raw: self.raw_subscriber(key, delivery).await?, _m: PhantomData })
+        Ok(Subscriber {
+            raw: self.raw_subscriber(key, delivery).await?,
+            _m: PhantomData,
+        })
     }
 }

@@ -36,7 +36,11 @@ pub struct Request<Req> {
 impl<Req> Request<Req> {
     /// The selector's parameters (`key?a=1;b=2` → `a`, `b`).
     pub fn parameter(&self, name: &str) -> Option<String> {
-        self.query.selector().parameters().get(name).map(str::to_owned)
+        self.query
+            .selector()
+            .parameters()
+            .get(name)
+            .map(str::to_owned)
     }
 
     pub fn key(&self) -> String {
@@ -108,8 +112,11 @@ impl<Req: WireMessage> Queryable<Req> {
     /// The next well-formed request. Malformed ones are answered with `BadRequest` here.
     pub async fn recv(&self) -> Result<Request<Req>> {
         loop {
-            let query =
-                self.inner.recv_async().await.map_err(|_| BusError::Closed(self.key.clone()))?;
+            let query = self
+                .inner
+                .recv_async()
+                .await
+                .map_err(|_| BusError::Closed(self.key.clone()))?;
             let decoded = match (query.payload(), query.encoding()) {
                 (None, _) => Ok(None),
                 (Some(p), enc) => {
@@ -122,7 +129,9 @@ impl<Req: WireMessage> Queryable<Req> {
                 Err(e) => {
                     let n = self.malformed.fetch_add(1, Ordering::Relaxed) + 1;
                     tracing::warn!(key = %self.key, malformed_total = n, error = %e, "bus: refused a malformed request");
-                    if let Err(reply_err) = reply_error(&query, ErrorCode::BadRequest, &e.to_string()).await {
+                    if let Err(reply_err) =
+                        reply_error(&query, ErrorCode::BadRequest, &e.to_string()).await
+                    {
                         tracing::warn!(key = %self.key, error = %reply_err, "bus: could not send the error reply");
                     }
                 }
@@ -144,7 +153,12 @@ impl Bus {
             .declare_queryable(key.to_owned())
             .await
             .map_err(|e| zenoh_err("declare queryable", key, e))?;
-        Ok(Queryable { inner, key: key.to_owned(), malformed: Arc::default(), _m: PhantomData })
+        Ok(Queryable {
+            inner,
+            key: key.to_owned(),
+            malformed: Arc::default(),
+            _m: PhantomData,
+        })
     }
 
     /// Sends a query (with `req` as payload, if any) and collects every reply until `timeout`.
@@ -161,7 +175,9 @@ impl Bus {
             .consolidation(ConsolidationMode::None)
             .timeout(timeout);
         if let Some(req) = req {
-            get = get.payload(req.encode()?).encoding(Encoding::from(Req::ENCODING));
+            get = get
+                .payload(req.encode()?)
+                .encoding(Encoding::from(Req::ENCODING));
         }
         let replies = get.await.map_err(|e| zenoh_err("get", key, e))?;
         let mut out = Vec::new();
@@ -195,6 +211,9 @@ impl Bus {
             .await?
             .into_iter()
             .next()
-            .ok_or_else(|| BusError::NoReply { key: key.to_owned(), timeout })
+            .ok_or_else(|| BusError::NoReply {
+                key: key.to_owned(),
+                timeout,
+            })
     }
 }

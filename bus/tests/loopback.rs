@@ -1,6 +1,8 @@
 //! Real Zenoh sessions on 127.0.0.1 with explicit ports, multicast off, the multi-thread
 //! runtime and a bound on every wait.
 
+#![allow(clippy::unwrap_used)] // a test fails loudly by design
+
 use std::time::Duration;
 
 use taco_bus::{Bus, BusArgs, Delivery, QueryError, WireMessage};
@@ -10,12 +12,18 @@ use tokio::time::timeout;
 const LIMIT: Duration = Duration::from_secs(20);
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 async fn pair() -> (Bus, Bus) {
     let port = free_port();
-    let a = Bus::open(&BusArgs::loopback(Some(port), &[])).await.unwrap();
+    let a = Bus::open(&BusArgs::loopback(Some(port), &[]))
+        .await
+        .unwrap();
     let b = Bus::open(&BusArgs::loopback(None, &[port])).await.unwrap();
     (a, b)
 }
@@ -25,9 +33,15 @@ async fn typed_pub_sub_skips_malformed_samples() {
     timeout(LIMIT, async {
         let (a, b) = pair().await;
         let key = a.keys().robot_state();
-        let mut sub = b.subscriber::<RobotState>(&key, Delivery::Queue(64)).await.unwrap();
+        let mut sub = b
+            .subscriber::<RobotState>(&key, Delivery::Queue(64))
+            .await
+            .unwrap();
         let publ = a.publisher::<RobotState>(&key).await.unwrap();
-        assert!(publ.wait_for_subscribers(LIMIT).await.unwrap(), "subscriber never matched");
+        assert!(
+            publ.wait_for_subscribers(LIMIT).await.unwrap(),
+            "subscriber never matched"
+        );
 
         // Garbage under the right encoding, a NaN the encoder would have refused, a valid
         // message under a wrong encoding: all three are counted and skipped. They go at the
@@ -40,7 +54,10 @@ async fn typed_pub_sub_skips_malformed_samples() {
         let bad = [
             (vec![0xde, 0xad], enc.clone()),
             (nan, enc),
-            (examples::robot_state().encode().unwrap(), zenoh::bytes::Encoding::TEXT_PLAIN),
+            (
+                examples::robot_state().encode().unwrap(),
+                zenoh::bytes::Encoding::TEXT_PLAIN,
+            ),
         ];
         for (payload, encoding) in bad {
             a.session()
@@ -85,7 +102,10 @@ async fn latest_delivery_keeps_only_the_newest() {
     timeout(LIMIT, async {
         let (a, b) = pair().await;
         let key = a.keys().robot_state();
-        let mut sub = b.subscriber::<RobotState>(&key, Delivery::Latest).await.unwrap();
+        let mut sub = b
+            .subscriber::<RobotState>(&key, Delivery::Latest)
+            .await
+            .unwrap();
         let publ = a.publisher::<RobotState>(&key).await.unwrap();
         assert!(publ.wait_for_subscribers(LIMIT).await.unwrap());
         // Send a marker and wait for it, so that everything after it is in flight together.
@@ -115,7 +135,10 @@ async fn latest_delivery_keeps_only_the_newest() {
 /// Retries a query until the queryable's declaration has reached the asking session.
 async fn ask(b: &Bus, key: &str, req: &ActRequest) -> Result<ActReply, QueryError> {
     loop {
-        match b.get_one::<ActRequest, ActReply>(key, Some(req), Duration::from_millis(500)).await {
+        match b
+            .get_one::<ActRequest, ActReply>(key, Some(req), Duration::from_millis(500))
+            .await
+        {
             Ok(reply) => return reply,
             Err(taco_bus::BusError::NoReply { .. }) => continue,
             Err(e) => panic!("get failed: {e}"),
@@ -132,11 +155,15 @@ async fn query_round_trip_with_typed_errors() {
         let server = tokio::spawn(async move {
             while let Ok(req) = queryable.recv().await {
                 let Some(r) = req.payload.clone() else {
-                    req.reply_err(ErrorCode::BadRequest, "an ActRequest payload is required").await.unwrap();
+                    req.reply_err(ErrorCode::BadRequest, "an ActRequest payload is required")
+                        .await
+                        .unwrap();
                     continue;
                 };
                 if r.observation.robot_obs.len() != 15 {
-                    req.reply_err(ErrorCode::WrongShape, "robot_obs must have 15 values").await.unwrap();
+                    req.reply_err(ErrorCode::WrongShape, "robot_obs must have 15 values")
+                        .await
+                        .unwrap();
                     continue;
                 }
                 let reply = ActReply {
@@ -183,7 +210,8 @@ async fn query_round_trip_with_typed_errors() {
         // Nothing answers on another key: a bounded NoReply.
         let other = a.keys().policy_act("nobody").unwrap();
         assert!(matches!(
-            b.get_one::<ActRequest, ActReply>(&other, Some(&req), Duration::from_millis(300)).await,
+            b.get_one::<ActRequest, ActReply>(&other, Some(&req), Duration::from_millis(300))
+                .await,
             Err(taco_bus::BusError::NoReply { .. })
         ));
 
@@ -202,13 +230,22 @@ async fn liveliness_tokens_are_listed_and_withdrawn() {
         let token = a.alive("collector", "r1").await.unwrap();
         let expected = "taco/alive/collector/r1".to_owned();
         loop {
-            if b.alive_tokens(Duration::from_millis(500)).await.unwrap().contains(&expected) {
+            if b.alive_tokens(Duration::from_millis(500))
+                .await
+                .unwrap()
+                .contains(&expected)
+            {
                 break;
             }
         }
         token.undeclare().await.unwrap();
         loop {
-            if !b.alive_tokens(Duration::from_millis(500)).await.unwrap().contains(&expected) {
+            if !b
+                .alive_tokens(Duration::from_millis(500))
+                .await
+                .unwrap()
+                .contains(&expected)
+            {
                 break;
             }
         }
@@ -230,7 +267,10 @@ async fn auto_mode_makes_a_one_host_topology() {
         let second = Bus::open(&args).await.unwrap();
         let third = Bus::open(&args).await.unwrap();
         let key = first.keys().robot_state();
-        let mut sub = third.subscriber::<RobotState>(&key, Delivery::Queue(8)).await.unwrap();
+        let mut sub = third
+            .subscriber::<RobotState>(&key, Delivery::Queue(8))
+            .await
+            .unwrap();
         let publ = second.publisher::<RobotState>(&key).await.unwrap();
         assert!(publ.wait_for_subscribers(LIMIT).await.unwrap());
         publ.put(&examples::robot_state()).await.unwrap();
@@ -253,18 +293,35 @@ fn config_flags_reach_zenoh() {
     let config = args.zenoh_config().unwrap();
     let text = format!("{config}");
     assert!(text.contains("17999") && text.contains("17998"), "{text}");
-    let bad = BusArgs { listen: vec!["not an endpoint".into()], ..BusArgs::default() };
+    let bad = BusArgs {
+        listen: vec!["not an endpoint".into()],
+        ..BusArgs::default()
+    };
     assert!(bad.zenoh_config().is_err());
     let dir = std::env::temp_dir().join(format!("taco-bus-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("z.json5");
-    std::fs::write(&file, r#"{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:17997"] } }"#).unwrap();
-    let from_file = BusArgs { config_file: Some(file.clone()), ..BusArgs::default() };
+    std::fs::write(
+        &file,
+        r#"{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:17997"] } }"#,
+    )
+    .unwrap();
+    let from_file = BusArgs {
+        config_file: Some(file.clone()),
+        ..BusArgs::default()
+    };
     // Flags override the file: mode is peer (the flag default) while the endpoint survives.
     let text = format!("{}", from_file.zenoh_config().unwrap());
     assert!(text.contains("17997"), "{text}");
     std::fs::write(&file, "{ this is not json5").unwrap();
     assert!(from_file.zenoh_config().is_err());
     std::fs::remove_dir_all(dir).unwrap();
-    assert!(BusArgs { robot: "r/1".into(), ..BusArgs::default() }.keys().is_err());
+    assert!(
+        BusArgs {
+            robot: "r/1".into(),
+            ..BusArgs::default()
+        }
+        .keys()
+        .is_err()
+    );
 }

@@ -1,1 +1,142 @@
-fn main() {}
+//! `taco`: the one command line. `main` parses flags and hands each subcommand to its crate;
+//! the logic lives in the libraries.
+
+// The command line prints to its terminal by design; the libraries log through tracing.
+#![allow(clippy::print_stdout, clippy::print_stderr)]
+
+mod bench;
+mod demo;
+mod machine;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Exit code of a subcommand whose crate is not built yet.
+const EXIT_NOT_BUILT: u8 = 3;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "taco",
+    version,
+    about = "Record, review, learn from and deploy robot play data (TACO-RL)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// Arguments of a subcommand that is not built yet: accepted so that it can say so.
+#[derive(Debug, clap::Args)]
+struct Pending {
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
+    args: Vec<String>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Tabletop simulator node (robot, cameras, scene), optionally with the scripted operator.
+    Sim(Pending),
+    /// VR controller to end-effector targets: calibration, clutch, safety filter.
+    Teleop(Pending),
+    /// Record episodes to crash-safe MCAP files.
+    Collect(Pending),
+    /// Derive fixed-rate datasets with relative actions from raw episodes.
+    Derive(Pending),
+    /// Train LMP, TACO-RL or CQL+HER.
+    Train(Pending),
+    /// Serve a checkpoint to robots over Zenoh.
+    Serve(Pending),
+    /// Evaluate a served policy in the simulator.
+    Eval(Pending),
+    /// Browser dashboard.
+    Web(Pending),
+    /// Run the whole pipeline on this machine, with progress, and report what it measured.
+    Demo(demo::DemoArgs),
+    /// Run a benchmark against its baseline in the same run.
+    Bench(bench::BenchArgs),
+    /// Write the schema of every wire message (JSON Schema or protobuf descriptor) to a folder.
+    Schemas {
+        /// Output folder.
+        #[arg(long, default_value = "schemas")]
+        out: PathBuf,
+    },
+}
+
+fn not_built(name: &str, what: &str, issue: u32) -> ExitCode {
+    eprintln!(
+        "taco {name}: not available yet — {what} is not built (issue {issue}). \
+         Nothing was run."
+    );
+    ExitCode::from(EXIT_NOT_BUILT)
+}
+
+fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    use std::io::IsTerminal as _;
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .init();
+}
+
+fn run_async<F: Future<Output = anyhow::Result<()>>>(f: impl FnOnce() -> F) -> anyhow::Result<()> {
+    // Zenoh needs the multi-thread runtime.
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(f())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_logging();
+    let result = match cli.command {
+        Command::Sim(_) => return not_built("sim", "the simulator (sim/)", 3),
+        Command::Teleop(_) => return not_built("teleop", "the teleop service (teleop/)", 4),
+        Command::Collect(_) => return not_built("collect", "the collector (collector/)", 5),
+        Command::Derive(_) => return not_built("derive", "dataset derivation (collector/)", 5),
+        Command::Train(_) => return not_built("train", "training (trainer/)", 6),
+        Command::Serve(_) => return not_built("serve", "the policy server (policy-server/)", 7),
+        Command::Eval(_) => return not_built("eval", "evaluation (sim/)", 7),
+        Command::Web(_) => return not_built("web", "the dashboard (web/)", 8),
+        Command::Demo(args) => run_async(|| demo::run(args)),
+        Command::Bench(args) => run_async(|| bench::run(args)),
+        Command::Schemas { out } => write_schemas(&out),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("taco: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Writes every schema as `<out>/<name>.json` (JSON Schema) or `<out>/<name>.fds`
+/// (a protobuf FileDescriptorSet) and returns how many were written.
+pub(crate) fn write_schemas_to(out: &std::path::Path) -> anyhow::Result<usize> {
+    use anyhow::Context as _;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let schemas = taco_proto::all_schemas();
+    for (_, schema) in &schemas {
+        let ext = if schema.encoding == "protobuf" {
+            "fds"
+        } else {
+            "json"
+        };
+        let path = out.join(format!("{}.{ext}", schema.name));
+        std::fs::write(&path, &schema.data)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(schemas.len())
+}
+
+fn write_schemas(out: &std::path::Path) -> anyhow::Result<()> {
+    let n = write_schemas_to(out)?;
+    tracing::info!(count = n, out = %out.display(), "wrote schemas");
+    Ok(())
+}

@@ -49,7 +49,11 @@ impl EpisodeId {
             (sod / 60) % 60,
             sod % 60
         );
-        Ok(Self { start_utc, robot: robot.to_owned(), counter })
+        Ok(Self {
+            start_utc,
+            robot: robot.to_owned(),
+            counter,
+        })
     }
 
     pub fn robot(&self) -> &str {
@@ -69,11 +73,16 @@ impl EpisodeId {
 fn check_robot(robot: &str) -> Result<(), EpisodeIdError> {
     let ok = !robot.is_empty()
         && robot.len() <= 64
-        && robot.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_');
+        && robot
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_');
     if ok {
         Ok(())
     } else {
-        Err(EpisodeIdError { id: robot.to_owned(), reason: "robot must be 1-64 of [A-Za-z0-9_]" })
+        Err(EpisodeIdError {
+            id: robot.to_owned(),
+            reason: "robot must be 1-64 of [A-Za-z0-9_]",
+        })
     }
 }
 
@@ -87,7 +96,10 @@ impl FromStr for EpisodeId {
     type Err = EpisodeIdError;
 
     fn from_str(id: &str) -> Result<Self, EpisodeIdError> {
-        let err = |reason| EpisodeIdError { id: id.to_owned(), reason };
+        let err = |reason| EpisodeIdError {
+            id: id.to_owned(),
+            reason,
+        };
         let mut parts = id.splitn(3, '-');
         let (Some(start), Some(robot), Some(counter)) = (parts.next(), parts.next(), parts.next())
         else {
@@ -106,7 +118,11 @@ impl FromStr for EpisodeId {
             return Err(err("counter must be at least 4 digits"));
         }
         let counter: u32 = counter.parse().map_err(|_| err("counter out of range"))?;
-        let parsed = Self { start_utc: start.to_owned(), robot: robot.to_owned(), counter };
+        let parsed = Self {
+            start_utc: start.to_owned(),
+            robot: robot.to_owned(),
+            counter,
+        };
         // Reject non-canonical spellings (e.g. extra leading zeros) so an id has one form.
         if parsed.to_string() != id {
             return Err(err("not in canonical form"));
@@ -125,7 +141,10 @@ mod tests {
         let id = EpisodeId::new(1_797_206_399_000_000_000, "r1", 7).unwrap();
         assert_eq!(id.to_string(), "20261213T235959Z-r1-0007");
         assert_eq!(id.to_string().parse::<EpisodeId>().unwrap(), id);
-        assert_eq!(EpisodeId::new(0, "r1", 12345).unwrap().to_string(), "19700101T000000Z-r1-12345");
+        assert_eq!(
+            EpisodeId::new(0, "r1", 12345).unwrap().to_string(),
+            "19700101T000000Z-r1-12345"
+        );
     }
 
     #[test]

@@ -21,7 +21,9 @@ impl DatasetLayout {
                 reason: "must not start with '.'",
             });
         }
-        Ok(Self { dir: root.join(dataset) })
+        Ok(Self {
+            dir: root.join(dataset),
+        })
     }
 
     pub fn dir(&self) -> &Path {
@@ -69,10 +71,22 @@ mod tests {
     fn paths_follow_the_design() {
         let l = DatasetLayout::new(Path::new("/data"), "play").unwrap();
         let id: EpisodeId = "20261213T235959Z-r1-0007".parse().unwrap();
-        assert_eq!(l.raw(&id), Path::new("/data/play/raw/20261213T235959Z-r1-0007.mcap"));
-        assert_eq!(l.raw_partial(&id), Path::new("/data/play/raw/20261213T235959Z-r1-0007.mcap.partial"));
-        assert_eq!(l.sidecar(&id), Path::new("/data/play/meta/20261213T235959Z-r1-0007.json"));
-        assert_eq!(l.derived(15, &id), Path::new("/data/play/derived/15hz/20261213T235959Z-r1-0007.mcap"));
+        assert_eq!(
+            l.raw(&id),
+            Path::new("/data/play/raw/20261213T235959Z-r1-0007.mcap")
+        );
+        assert_eq!(
+            l.raw_partial(&id),
+            Path::new("/data/play/raw/20261213T235959Z-r1-0007.mcap.partial")
+        );
+        assert_eq!(
+            l.sidecar(&id),
+            Path::new("/data/play/meta/20261213T235959Z-r1-0007.json")
+        );
+        assert_eq!(
+            l.derived(15, &id),
+            Path::new("/data/play/derived/15hz/20261213T235959Z-r1-0007.mcap")
+        );
         assert!(DatasetLayout::new(Path::new("/data"), "..").is_err());
         assert!(DatasetLayout::new(Path::new("/data"), "a/b").is_err());
     }

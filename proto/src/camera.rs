@@ -26,16 +26,20 @@ pub fn bytes_per_pixel(encoding: &str) -> Option<u32> {
 
 fn timestamp(ts: Option<&Timestamp>) -> Result<(), Invalid> {
     match ts {
-        Some(t) if t.nsec() >= 1_000_000_000 => {
-            Err(Invalid::new("timestamp.nsec", format!("is {}; must be below 1e9", t.nsec())))
-        }
+        Some(t) if t.nsec() >= 1_000_000_000 => Err(Invalid::new(
+            "timestamp.nsec",
+            format!("is {}; must be below 1e9", t.nsec()),
+        )),
         _ => Ok(()),
     }
 }
 
 fn side(field: &str, v: u32) -> Result<(), Invalid> {
     if v == 0 || v > MAX_IMAGE_SIDE {
-        return Err(Invalid::new(field, format!("is {v}; must be in 1..={MAX_IMAGE_SIDE}")));
+        return Err(Invalid::new(
+            field,
+            format!("is {v}; must be in 1..={MAX_IMAGE_SIDE}"),
+        ));
     }
     Ok(())
 }
@@ -47,13 +51,19 @@ impl Validate for RawImage {
         side("width", self.width)?;
         side("height", self.height)?;
         let bpp = bytes_per_pixel(&self.encoding).ok_or_else(|| {
-            Invalid::new("encoding", format!("{:?} is not a supported raw encoding", self.encoding))
+            Invalid::new(
+                "encoding",
+                format!("{:?} is not a supported raw encoding", self.encoding),
+            )
         })?;
         let row = u64::from(self.width) * u64::from(bpp);
         if u64::from(self.step) < row {
             return Err(Invalid::new(
                 "step",
-                format!("is {}; a row of {} {} pixels needs {row}", self.step, self.width, self.encoding),
+                format!(
+                    "is {}; a row of {} {} pixels needs {row}",
+                    self.step, self.width, self.encoding
+                ),
             ));
         }
         let expected = u64::from(self.step) * u64::from(self.height);
@@ -72,7 +82,10 @@ impl Validate for CompressedImage {
         timestamp(self.timestamp.as_ref())?;
         short_text("frame_id", &self.frame_id, 256)?;
         if !matches!(self.format.as_str(), "jpeg" | "png" | "webp") {
-            return Err(Invalid::new("format", format!("{:?} is not jpeg, png or webp", self.format)));
+            return Err(Invalid::new(
+                "format",
+                format!("{:?} is not jpeg, png or webp", self.format),
+            ));
         }
         if self.data.is_empty() {
             return Err(Invalid::new("data", "is empty"));
@@ -87,24 +100,38 @@ impl Validate for CameraCalibration {
         short_text("frame_id", &self.frame_id, 256)?;
         side("width", self.width)?;
         side("height", self.height)?;
-        for (field, values, len) in
-            [("k", &self.k, 9usize), ("r", &self.r, 9), ("p", &self.p, 12)]
-        {
+        for (field, values, len) in [
+            ("k", &self.k, 9usize),
+            ("r", &self.r, 9),
+            ("p", &self.p, 12),
+        ] {
             if values.len() != len {
-                return Err(Invalid::new(field, format!("has {} values; expected {len}", values.len())));
+                return Err(Invalid::new(
+                    field,
+                    format!("has {} values; expected {len}", values.len()),
+                ));
             }
             finite(field, values)?;
         }
         if self.d.len() > 16 {
-            return Err(Invalid::new("d", format!("has {} values; at most 16", self.d.len())));
+            return Err(Invalid::new(
+                "d",
+                format!("has {} values; at most 16", self.d.len()),
+            ));
         }
         finite("d", &self.d)
     }
 }
 
 fn foxglove_schema<T: foxglove::Encode>(name: &'static str) -> Schema {
-    let data = T::get_schema().map(|s| s.data).unwrap_or(Cow::Borrowed(&[]));
-    Schema { name, encoding: "protobuf", data }
+    let data = T::get_schema()
+        .map(|s| s.data)
+        .unwrap_or(Cow::Borrowed(&[]));
+    Schema {
+        name,
+        encoding: "protobuf",
+        data,
+    }
 }
 
 macro_rules! foxglove_message {
@@ -133,5 +160,15 @@ macro_rules! foxglove_message {
 
 // 64 MiB holds an 8-bit 4K RGBA frame; anything larger is a bug or an attack.
 foxglove_message!(RawImage, "foxglove.RawImage", Stream, 64 << 20);
-foxglove_message!(CompressedImage, "foxglove.CompressedImage", Stream, 64 << 20);
-foxglove_message!(CameraCalibration, "foxglove.CameraCalibration", Status, 64 * 1024);
+foxglove_message!(
+    CompressedImage,
+    "foxglove.CompressedImage",
+    Stream,
+    64 << 20
+);
+foxglove_message!(
+    CameraCalibration,
+    "foxglove.CameraCalibration",
+    Status,
+    64 * 1024
+);

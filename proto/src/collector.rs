@@ -37,7 +37,13 @@ impl Validate for CollectorStatus {
         Ok(())
     }
 }
-serde_message!(CollectorStatus, "taco.CollectorStatus", Json, Status, 256 * 1024);
+serde_message!(
+    CollectorStatus,
+    "taco.CollectorStatus",
+    Json,
+    Status,
+    256 * 1024
+);
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
@@ -116,4 +122,10 @@ impl Validate for DatasetCatalog {
         Ok(())
     }
 }
-serde_message!(DatasetCatalog, "taco.DatasetCatalog", Json, Reliable, 32 << 20);
+serde_message!(
+    DatasetCatalog,
+    "taco.DatasetCatalog",
+    Json,
+    Reliable,
+    32 << 20
+);

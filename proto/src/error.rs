@@ -14,7 +14,10 @@ pub struct Invalid {
 
 impl Invalid {
     pub fn new(field: impl Into<String>, reason: impl Into<String>) -> Self {
-        Self { field: field.into(), reason: reason.into() }
+        Self {
+            field: field.into(),
+            reason: reason.into(),
+        }
     }
 
     /// The same error, one level deeper: `prefix.field`.
@@ -38,17 +41,31 @@ impl std::error::Error for Invalid {}
 #[non_exhaustive]
 pub enum DecodeError {
     #[error("expected encoding `{expected}`, got `{actual}`")]
-    WrongEncoding { expected: &'static str, actual: String },
+    WrongEncoding {
+        expected: &'static str,
+        actual: String,
+    },
     #[error("unknown encoding `{0}`: not a taco or foxglove message")]
     UnknownEncoding(String),
     #[error("empty {schema} payload")]
     Empty { schema: &'static str },
     #[error("{schema} payload of {len} bytes exceeds the limit of {max} bytes")]
-    Oversized { schema: &'static str, len: usize, max: usize },
+    Oversized {
+        schema: &'static str,
+        len: usize,
+        max: usize,
+    },
     #[error("truncated {schema} payload ({len} bytes): {reason}")]
-    Truncated { schema: &'static str, len: usize, reason: String },
+    Truncated {
+        schema: &'static str,
+        len: usize,
+        reason: String,
+    },
     #[error("malformed {schema} payload: {reason}")]
-    Malformed { schema: &'static str, reason: String },
+    Malformed {
+        schema: &'static str,
+        reason: String,
+    },
     #[error("invalid {schema}: {source}")]
     Invalid {
         schema: &'static str,
@@ -68,9 +85,16 @@ pub enum EncodeError {
         source: Invalid,
     },
     #[error("encoded {schema} is {len} bytes, over the limit of {max} bytes")]
-    Oversized { schema: &'static str, len: usize, max: usize },
+    Oversized {
+        schema: &'static str,
+        len: usize,
+        max: usize,
+    },
     #[error("could not serialize {schema}: {reason}")]
-    Serialize { schema: &'static str, reason: String },
+    Serialize {
+        schema: &'static str,
+        reason: String,
+    },
 }
 
 /// An id that cannot be used as a key-expression segment.

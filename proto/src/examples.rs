@@ -23,14 +23,20 @@ const STAMP_NS: u64 = 1_797_206_399_000_000_000;
 
 pub fn tcp_pose() -> Pose {
     // Pointing down: 180° about x.
-    Pose { pos_m: [0.45, 0.0, 0.25], quat_xyzw: [1.0, 0.0, 0.0, 0.0] }
+    Pose {
+        pos_m: [0.45, 0.0, 0.25],
+        quat_xyzw: [1.0, 0.0, 0.0, 0.0],
+    }
 }
 
 pub fn vr_controller() -> VrControllerState {
     VrControllerState {
         stamp_ns: STAMP_NS,
         seq: 42,
-        tracking_from_controller: Pose { pos_m: [0.1, 1.2, -0.3], quat_xyzw: [0.0, 0.0, 0.0, 1.0] },
+        tracking_from_controller: Pose {
+            pos_m: [0.1, 1.2, -0.3],
+            quat_xyzw: [0.0, 0.0, 0.0, 1.0],
+        },
         tracking_valid: true,
         grip: true,
         menu: false,
@@ -77,7 +83,9 @@ pub fn raw_rgb(width: u32, height: u32) -> RawImage {
 
 /// A `width`×`height` 16UC1 depth image in millimetres.
 pub fn raw_depth(width: u32, height: u32) -> RawImage {
-    let data: Vec<u8> = (0..width * height).flat_map(|i| (500 + (i % 700) as u16).to_le_bytes()).collect();
+    let data: Vec<u8> = (0..width * height)
+        .flat_map(|i| (500 + (i % 700) as u16).to_le_bytes())
+        .collect();
     RawImage {
         timestamp: Some(Timestamp::new(1_797_206_399, 5)),
         frame_id: "static_camera".into(),
@@ -109,7 +117,9 @@ pub fn camera_calibration() -> CameraCalibration {
         d: vec![0.0; 5],
         k: vec![180.0, 0.0, 100.0, 0.0, 180.0, 75.0, 0.0, 0.0, 1.0],
         r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: vec![180.0, 0.0, 100.0, 0.0, 0.0, 180.0, 75.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+        p: vec![
+            180.0, 0.0, 100.0, 0.0, 0.0, 180.0, 75.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
     }
 }
 
@@ -120,7 +130,10 @@ pub fn teleop_status() -> TeleopStatus {
         state: TeleopState::Engaged,
         calibration_id: Some("cal-20261213T235900Z".into()),
         recording: true,
-        counters: SafetyCounters { step_clamps: 2, ..SafetyCounters::default() },
+        counters: SafetyCounters {
+            step_clamps: 2,
+            ..SafetyCounters::default()
+        },
         input_age_ms: Some(4.5),
         message: None,
     }
@@ -146,10 +159,19 @@ pub fn scene_state() -> SceneState {
         arm_joints_rad: vec![0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8],
         objects: vec![ObjectState {
             name: "block_red".into(),
-            base_from_object: Pose { pos_m: [0.5, 0.1, 0.02], quat_xyzw: [0.0, 0.0, 0.0, 1.0] },
+            base_from_object: Pose {
+                pos_m: [0.5, 0.1, 0.02],
+                quat_xyzw: [0.0, 0.0, 0.0, 1.0],
+            },
         }],
-        joints: vec![JointState { name: "drawer".into(), position: 0.1 }],
-        lights: vec![LightState { name: "led_red".into(), on: true }],
+        joints: vec![JointState {
+            name: "drawer".into(),
+            position: 0.1,
+        }],
+        lights: vec![LightState {
+            name: "led_red".into(),
+            on: true,
+        }],
         grasped: None,
     }
 }
@@ -221,11 +243,26 @@ pub fn policy_info() -> PolicyInfo {
         model: "tacorl".into(),
         checkpoint_id: "tacorl-000100".into(),
         cameras: vec![
-            CameraSpec { camera: "static".into(), encoding: "rgb8".into(), width: 200, height: 150 },
-            CameraSpec { camera: "gripper".into(), encoding: "rgb8".into(), width: 200, height: 200 },
+            CameraSpec {
+                camera: "static".into(),
+                encoding: "rgb8".into(),
+                width: 200,
+                height: 150,
+            },
+            CameraSpec {
+                camera: "gripper".into(),
+                encoding: "rgb8".into(),
+                width: 200,
+                height: 200,
+            },
         ],
         robot_obs_dim: 15,
-        action: ActionSpec { dim: 7, frame: "world".into(), pos_scale_m: 0.04, rot_scale_rad: 0.1 },
+        action: ActionSpec {
+            dim: 7,
+            frame: "world".into(),
+            pos_scale_m: 0.04,
+            rot_scale_rad: 0.1,
+        },
         rate_hz: 15.0,
         plan_duration_steps: 16,
     }
@@ -262,12 +299,19 @@ pub fn act_reply() -> ActReply {
         action: [0.1, -0.2, 0.0, 0.0, 0.0, 0.05, 1.0],
         plan_id: 2,
         checkpoint_id: "tacorl-000100".into(),
-        timing: ServerTiming { queue_ns: 20_000, preprocess_ns: 300_000, inference_ns: 4_000_000 },
+        timing: ServerTiming {
+            queue_ns: 20_000,
+            preprocess_ns: 300_000,
+            inference_ns: 4_000_000,
+        },
     }
 }
 
 pub fn error_reply() -> ErrorReply {
-    ErrorReply { code: ErrorCode::WrongShape, message: "static image is 100×100, expected 200×150".into() }
+    ErrorReply {
+        code: ErrorCode::WrongShape,
+        message: "static image is 100×100, expected 200×150".into(),
+    }
 }
 
 pub fn checkpoint_announcement() -> CheckpointAnnouncement {

@@ -11,7 +11,13 @@ pub const MAX_ID_LEN: usize = 128;
 
 /// Checks that `id` is one safe key-expression segment.
 pub fn validate_id(kind: &'static str, id: &str) -> Result<(), KeyError> {
-    let err = |reason| Err(KeyError { kind, id: id.to_owned(), reason });
+    let err = |reason| {
+        Err(KeyError {
+            kind,
+            id: id.to_owned(),
+            reason,
+        })
+    };
     if id.is_empty() {
         return err("is empty");
     }
@@ -40,7 +46,10 @@ pub struct Keys {
 
 impl Default for Keys {
     fn default() -> Self {
-        Self { namespace: "taco".into(), robot: "r1".into() }
+        Self {
+            namespace: "taco".into(),
+            robot: "r1".into(),
+        }
     }
 }
 
@@ -48,7 +57,10 @@ impl Keys {
     pub fn new(namespace: &str, robot: &str) -> Result<Self, KeyError> {
         validate_id("namespace", namespace)?;
         validate_id("robot", robot)?;
-        Ok(Self { namespace: namespace.into(), robot: robot.into() })
+        Ok(Self {
+            namespace: namespace.into(),
+            robot: robot.into(),
+        })
     }
 
     pub fn namespace(&self) -> &str {

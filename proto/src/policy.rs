@@ -47,7 +47,11 @@ impl JsonSchema for Blob {
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Goal {
     /// A frame of a recorded episode; its camera images are the goal.
-    EpisodeFrame { dataset: String, episode_id: String, frame_index: u64 },
+    EpisodeFrame {
+        dataset: String,
+        episode_id: String,
+        frame_index: u64,
+    },
     /// A simulator state; the server renders it (simulation only).
     Scene { scene: Box<SceneState> },
 }
@@ -77,7 +81,11 @@ pub struct PolicyControl {
 impl Validate for PolicyControl {
     fn validate(&self) -> Result<(), Invalid> {
         match &self.command {
-            PolicyCommand::Start { policy, goal, timeout_s } => {
+            PolicyCommand::Start {
+                policy,
+                goal,
+                timeout_s,
+            } => {
                 short_text("policy", policy, 256)?;
                 if let Some(t) = timeout_s {
                     in_range("timeout_s", *t, 0.0, 1e7)?;
@@ -165,13 +173,21 @@ impl Validate for ImageFrame {
             "jpeg" | "png" => Ok(()),
             raw => {
                 let bpp = bytes_per_pixel(raw).ok_or_else(|| {
-                    Invalid::new("encoding", format!("{raw:?} is not rgb8, 16UC1, jpeg or png"))
+                    Invalid::new(
+                        "encoding",
+                        format!("{raw:?} is not rgb8, 16UC1, jpeg or png"),
+                    )
                 })?;
                 let expected = u64::from(self.width) * u64::from(self.height) * u64::from(bpp);
                 if self.data.0.len() as u64 != expected {
                     return Err(Invalid::new(
                         "data",
-                        format!("has {} bytes; {}×{} {raw} needs {expected}", self.data.0.len(), self.width, self.height),
+                        format!(
+                            "has {} bytes; {}×{} {raw} needs {expected}",
+                            self.data.0.len(),
+                            self.width,
+                            self.height
+                        ),
                     ));
                 }
                 Ok(())
@@ -192,7 +208,8 @@ impl Validate for Observation {
     fn validate(&self) -> Result<(), Invalid> {
         finite_f32("robot_obs", &self.robot_obs)?;
         for (i, img) in self.images.iter().enumerate() {
-            img.validate().map_err(|e| e.within(&format!("images[{i}]")))?;
+            img.validate()
+                .map_err(|e| e.within(&format!("images[{i}]")))?;
         }
         Ok(())
     }
@@ -214,7 +231,9 @@ pub struct ActRequest {
 impl Validate for ActRequest {
     fn validate(&self) -> Result<(), Invalid> {
         short_text("session_id", &self.session_id, 256)?;
-        self.observation.validate().map_err(|e| e.within("observation"))?;
+        self.observation
+            .validate()
+            .map_err(|e| e.within("observation"))?;
         if let Some(g) = &self.goal {
             g.validate().map_err(|e| e.within("goal"))?;
         }
@@ -304,4 +323,10 @@ impl Validate for CheckpointAnnouncement {
         Ok(())
     }
 }
-serde_message!(CheckpointAnnouncement, "taco.CheckpointAnnouncement", Json, Reliable, 64 * 1024);
+serde_message!(
+    CheckpointAnnouncement,
+    "taco.CheckpointAnnouncement",
+    Json,
+    Reliable,
+    64 * 1024
+);

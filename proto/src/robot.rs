@@ -19,7 +19,10 @@ pub struct Pose {
 }
 
 impl Pose {
-    pub const IDENTITY: Pose = Pose { pos_m: [0.0; 3], quat_xyzw: [0.0, 0.0, 0.0, 1.0] };
+    pub const IDENTITY: Pose = Pose {
+        pos_m: [0.0; 3],
+        quat_xyzw: [0.0, 0.0, 0.0, 1.0],
+    };
 
     /// Euclidean norm of the quaternion.
     pub fn quat_norm(&self) -> f64 {
@@ -63,7 +66,9 @@ pub struct EeCommand {
 
 impl Validate for EeCommand {
     fn validate(&self) -> Result<(), Invalid> {
-        self.base_from_tcp.validate().map_err(|e| e.within("base_from_tcp"))?;
+        self.base_from_tcp
+            .validate()
+            .map_err(|e| e.within("base_from_tcp"))?;
         gripper_action("gripper_action", self.gripper_action)
     }
 }
@@ -89,7 +94,9 @@ pub struct RobotState {
 
 impl Validate for RobotState {
     fn validate(&self) -> Result<(), Invalid> {
-        self.base_from_tcp.validate().map_err(|e| e.within("base_from_tcp"))?;
+        self.base_from_tcp
+            .validate()
+            .map_err(|e| e.within("base_from_tcp"))?;
         in_range("gripper_width_m", self.gripper_width_m, 0.0, 1.0)?;
         finite("joint_positions_rad", &self.joint_positions_rad)?;
         gripper_action("gripper_action", self.gripper_action)

@@ -51,12 +51,16 @@ pub struct SceneState {
 
 impl Validate for SceneState {
     fn validate(&self) -> Result<(), Invalid> {
-        self.base_from_tcp.validate().map_err(|e| e.within("base_from_tcp"))?;
+        self.base_from_tcp
+            .validate()
+            .map_err(|e| e.within("base_from_tcp"))?;
         in_range("gripper_width_m", self.gripper_width_m, 0.0, 1.0)?;
         finite("arm_joints_rad", &self.arm_joints_rad)?;
         for (i, o) in self.objects.iter().enumerate() {
             short_text("objects.name", &o.name, 128)?;
-            o.base_from_object.validate().map_err(|e| e.within(&format!("objects[{i}]")))?;
+            o.base_from_object
+                .validate()
+                .map_err(|e| e.within(&format!("objects[{i}]")))?;
         }
         for (i, j) in self.joints.iter().enumerate() {
             short_text("joints.name", &j.name, 128)?;

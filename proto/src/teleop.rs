@@ -50,7 +50,13 @@ impl Validate for VrControllerState {
         in_range("trackpad[1]", self.trackpad[1], -1.0, 1.0)
     }
 }
-serde_message!(VrControllerState, "taco.VrControllerState", Json, Control, 16 * 1024);
+serde_message!(
+    VrControllerState,
+    "taco.VrControllerState",
+    Json,
+    Control,
+    16 * 1024
+);
 
 /// The teleop state machine (seed paper, Appendix "Teleoperation Interface").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]

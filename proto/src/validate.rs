@@ -13,7 +13,10 @@ pub trait Validate {
 pub fn finite(field: &str, xs: &[f64]) -> Result<(), Invalid> {
     match xs.iter().position(|x| !x.is_finite()) {
         None => Ok(()),
-        Some(i) => Err(Invalid::new(format!("{field}[{i}]"), format!("is {} (not finite)", xs[i]))),
+        Some(i) => Err(Invalid::new(
+            format!("{field}[{i}]"),
+            format!("is {} (not finite)", xs[i]),
+        )),
     }
 }
 
@@ -21,7 +24,10 @@ pub fn finite(field: &str, xs: &[f64]) -> Result<(), Invalid> {
 pub fn finite_f32(field: &str, xs: &[f32]) -> Result<(), Invalid> {
     match xs.iter().position(|x| !x.is_finite()) {
         None => Ok(()),
-        Some(i) => Err(Invalid::new(format!("{field}[{i}]"), format!("is {} (not finite)", xs[i]))),
+        Some(i) => Err(Invalid::new(
+            format!("{field}[{i}]"),
+            format!("is {} (not finite)", xs[i]),
+        )),
     }
 }
 
@@ -39,7 +45,10 @@ pub fn gripper_action(field: &str, a: i8) -> Result<(), Invalid> {
     if a == 1 || a == -1 {
         Ok(())
     } else {
-        Err(Invalid::new(field, format!("is {a}; must be +1 (close) or -1 (open)")))
+        Err(Invalid::new(
+            field,
+            format!("is {a}; must be +1 (close) or -1 (open)"),
+        ))
     }
 }
 
@@ -48,6 +57,9 @@ pub fn short_text(field: &str, s: &str, max_len: usize) -> Result<(), Invalid> {
     if s.len() <= max_len {
         Ok(())
     } else {
-        Err(Invalid::new(field, format!("is {} bytes long; at most {max_len}", s.len())))
+        Err(Invalid::new(
+            field,
+            format!("is {} bytes long; at most {max_len}", s.len()),
+        ))
     }
 }

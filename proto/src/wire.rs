@@ -95,7 +95,10 @@ pub trait WireMessage: Sized + Send + Sync + fmt::Debug + 'static {
 /// Decodes `bytes` as `M`, first checking that `encoding` names `M`.
 pub fn decode<M: WireMessage>(encoding: &str, bytes: &[u8]) -> Result<M, DecodeError> {
     if encoding != M::ENCODING {
-        return Err(DecodeError::WrongEncoding { expected: M::ENCODING, actual: encoding.into() });
+        return Err(DecodeError::WrongEncoding {
+            expected: M::ENCODING,
+            actual: encoding.into(),
+        });
     }
     M::decode(bytes)
 }
@@ -112,12 +115,17 @@ pub(crate) fn check_size(schema: &'static str, len: usize, max: usize) -> Result
 }
 
 fn invalid_for_encode(schema: &'static str, v: &impl Validate) -> Result<(), EncodeError> {
-    v.validate().map_err(|source| EncodeError::Invalid { schema, source })
+    v.validate()
+        .map_err(|source| EncodeError::Invalid { schema, source })
 }
 
 fn check_encoded(schema: &'static str, bytes: Vec<u8>, max: usize) -> Result<Vec<u8>, EncodeError> {
     if bytes.len() > max {
-        return Err(EncodeError::Oversized { schema, len: bytes.len(), max });
+        return Err(EncodeError::Oversized {
+            schema,
+            len: bytes.len(),
+            max,
+        });
     }
     Ok(bytes)
 }
@@ -128,8 +136,10 @@ pub(crate) fn json_encode<T: Serialize + Validate>(
     msg: &T,
 ) -> Result<Vec<u8>, EncodeError> {
     invalid_for_encode(schema, msg)?;
-    let bytes = serde_json::to_vec(msg)
-        .map_err(|e| EncodeError::Serialize { schema, reason: e.to_string() })?;
+    let bytes = serde_json::to_vec(msg).map_err(|e| EncodeError::Serialize {
+        schema,
+        reason: e.to_string(),
+    })?;
     check_encoded(schema, bytes, max)
 }
 
@@ -141,12 +151,20 @@ pub(crate) fn json_decode<T: DeserializeOwned + Validate>(
     check_size(schema, bytes.len(), max)?;
     let msg: T = serde_json::from_slice(bytes).map_err(|e| {
         if e.is_eof() {
-            DecodeError::Truncated { schema, len: bytes.len(), reason: e.to_string() }
+            DecodeError::Truncated {
+                schema,
+                len: bytes.len(),
+                reason: e.to_string(),
+            }
         } else {
-            DecodeError::Malformed { schema, reason: e.to_string() }
+            DecodeError::Malformed {
+                schema,
+                reason: e.to_string(),
+            }
         }
     })?;
-    msg.validate().map_err(|source| DecodeError::Invalid { schema, source })?;
+    msg.validate()
+        .map_err(|source| DecodeError::Invalid { schema, source })?;
     Ok(msg)
 }
 
@@ -157,8 +175,10 @@ pub(crate) fn cbor_encode<T: Serialize + Validate>(
 ) -> Result<Vec<u8>, EncodeError> {
     invalid_for_encode(schema, msg)?;
     let mut bytes = Vec::new();
-    ciborium::into_writer(msg, &mut bytes)
-        .map_err(|e| EncodeError::Serialize { schema, reason: e.to_string() })?;
+    ciborium::into_writer(msg, &mut bytes).map_err(|e| EncodeError::Serialize {
+        schema,
+        reason: e.to_string(),
+    })?;
     check_encoded(schema, bytes, max)
 }
 
@@ -171,10 +191,15 @@ pub(crate) fn cbor_decode<T: DeserializeOwned + Validate>(
     check_size(schema, bytes.len(), max)?;
     let mut reader = bytes;
     let msg: T = ciborium::from_reader(&mut reader).map_err(|e| match e {
-        E::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
-            DecodeError::Truncated { schema, len: bytes.len(), reason: io.to_string() }
-        }
-        other => DecodeError::Malformed { schema, reason: other.to_string() },
+        E::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => DecodeError::Truncated {
+            schema,
+            len: bytes.len(),
+            reason: io.to_string(),
+        },
+        other => DecodeError::Malformed {
+            schema,
+            reason: other.to_string(),
+        },
     })?;
     if !reader.is_empty() {
         return Err(DecodeError::Malformed {
@@ -182,7 +207,8 @@ pub(crate) fn cbor_decode<T: DeserializeOwned + Validate>(
             reason: format!("{} trailing bytes after the message", reader.len()),
         });
     }
-    msg.validate().map_err(|source| DecodeError::Invalid { schema, source })?;
+    msg.validate()
+        .map_err(|source| DecodeError::Invalid { schema, source })?;
     Ok(msg)
 }
 
@@ -205,12 +231,17 @@ pub(crate) fn protobuf_decode<T: prost::Message + Default + Validate>(
         let reason = e.to_string();
         // prost reports a field cut short as a buffer underflow or an unexpected end.
         if reason.contains("underflow") || reason.contains("unexpected end") {
-            DecodeError::Truncated { schema, len: bytes.len(), reason }
+            DecodeError::Truncated {
+                schema,
+                len: bytes.len(),
+                reason,
+            }
         } else {
             DecodeError::Malformed { schema, reason }
         }
     })?;
-    msg.validate().map_err(|source| DecodeError::Invalid { schema, source })?;
+    msg.validate()
+        .map_err(|source| DecodeError::Invalid { schema, source })?;
     Ok(msg)
 }
 

@@ -1,18 +1,27 @@
 //! The decode path against everything a hostile or broken producer can send, and the
 //! round trip of every message.
 
+#![allow(clippy::unwrap_used)] // a test fails loudly by design
+
 use taco_proto::{
-    ActRequest, AnyMessage, CameraCalibration, DecodeError, EeCommand, EncodeError, RawImage,
-    RobotState, VrControllerState, WireMessage, all_schemas, decode, decode_any, examples,
+    ActRequest, CameraCalibration, DecodeError, EeCommand, EncodeError, RawImage, RobotState,
+    VrControllerState, WireMessage, all_schemas, decode, decode_any, examples,
 };
 
 #[test]
 fn every_message_round_trips_through_its_encoding() {
     let all = examples::all();
-    assert_eq!(all.len(), all_schemas().len(), "an example is missing for some message");
+    assert_eq!(
+        all.len(),
+        all_schemas().len(),
+        "an example is missing for some message"
+    );
     for msg in all {
-        let bytes = msg.encode().unwrap_or_else(|e| panic!("{}: {e}", msg.name()));
-        let back = decode_any(msg.encoding(), &bytes).unwrap_or_else(|e| panic!("{}: {e}", msg.name()));
+        let bytes = msg
+            .encode()
+            .unwrap_or_else(|e| panic!("{}: {e}", msg.name()));
+        let back =
+            decode_any(msg.encoding(), &bytes).unwrap_or_else(|e| panic!("{}: {e}", msg.name()));
         assert_eq!(back, msg);
     }
 }
@@ -53,14 +62,21 @@ fn json_schemas_describe_the_examples() {
         match schema.encoding {
             "jsonschema" => {
                 let s: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
-                assert_eq!(s["title"], schema.name.trim_start_matches("taco."), "{encoding}");
+                assert_eq!(
+                    s["title"],
+                    schema.name.trim_start_matches("taco."),
+                    "{encoding}"
+                );
                 // Every required property exists in the example's JSON form.
                 if encoding.starts_with("application/json") {
                     let example: serde_json::Value =
                         serde_json::from_slice(&msg.encode().unwrap()).unwrap();
                     for req in s["required"].as_array().into_iter().flatten() {
                         let field = req.as_str().unwrap();
-                        assert!(example.get(field).is_some(), "{encoding}: example lacks {field}");
+                        assert!(
+                            example.get(field).is_some(),
+                            "{encoding}: example lacks {field}"
+                        );
                     }
                 }
             }
@@ -68,14 +84,25 @@ fn json_schemas_describe_the_examples() {
                 assert!(schema.name.starts_with("foxglove."));
                 // A FileDescriptorSet mentions its message name.
                 let short = schema.name.trim_start_matches("foxglove.");
-                assert!(schema.data.windows(short.len()).any(|w| w == short.as_bytes()));
+                assert!(
+                    schema
+                        .data
+                        .windows(short.len())
+                        .any(|w| w == short.as_bytes())
+                );
             }
             other => panic!("{encoding}: unexpected schema encoding {other}"),
         }
     }
     let robot: serde_json::Value = serde_json::from_slice(&RobotState::schema().data).unwrap();
     let props = robot["properties"].as_object().unwrap();
-    for field in ["stamp_ns", "seq", "base_from_tcp", "gripper_width_m", "joint_positions_rad"] {
+    for field in [
+        "stamp_ns",
+        "seq",
+        "base_from_tcp",
+        "gripper_width_m",
+        "joint_positions_rad",
+    ] {
         assert!(props.contains_key(field), "RobotState schema lacks {field}");
     }
 }
@@ -84,7 +111,10 @@ fn json_schemas_describe_the_examples() {
 struct Lcg(u64);
 impl Lcg {
     fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         self.0 >> 33
     }
     fn bytes(&mut self, n: usize) -> Vec<u8> {
@@ -107,7 +137,10 @@ fn garbage_is_an_error_for_every_encoding() {
                 }
             }
         }
-        assert!(matches!(decode_any(encoding, b""), Err(DecodeError::Empty { .. })));
+        assert!(matches!(
+            decode_any(encoding, b""),
+            Err(DecodeError::Empty { .. })
+        ));
     }
 }
 
@@ -122,7 +155,11 @@ fn truncated_payloads_are_errors() {
                 // valid message, which validation may still accept. Anything else must fail.
                 continue;
             }
-            assert!(result.is_err(), "{}: prefix of {cut} bytes accepted", msg.name());
+            assert!(
+                result.is_err(),
+                "{}: prefix of {cut} bytes accepted",
+                msg.name()
+            );
         }
     }
     // JSON and CBOR report truncation as such.
@@ -156,7 +193,10 @@ fn non_finite_numbers_are_refused_both_ways() {
     let good = String::from_utf8(examples::ee_command().encode().unwrap()).unwrap();
     for bad in ["NaN", "Infinity", "-Infinity", "1e999", "null"] {
         let text = good.replacen("0.45", bad, 1);
-        assert!(decode::<EeCommand>(EeCommand::ENCODING, text.as_bytes()).is_err(), "{bad} accepted");
+        assert!(
+            decode::<EeCommand>(EeCommand::ENCODING, text.as_bytes()).is_err(),
+            "{bad} accepted"
+        );
     }
 
     // A zero quaternion and an out-of-range trigger.
@@ -176,13 +216,19 @@ fn non_finite_numbers_are_refused_both_ways() {
     ciborium::into_writer(&req, &mut bytes).unwrap();
     let err = ActRequest::decode(&bytes).unwrap_err();
     assert!(matches!(err, DecodeError::Invalid { .. }), "{err}");
-    assert!(err.to_string().contains("observation.robot_obs[3]"), "{err}");
+    assert!(
+        err.to_string().contains("observation.robot_obs[3]"),
+        "{err}"
+    );
 
     // Protobuf doubles too.
     let mut cal = examples::camera_calibration();
     cal.k[0] = f64::NAN;
     let bytes = prost::Message::encode_to_vec(&cal);
-    assert!(matches!(CameraCalibration::decode(&bytes), Err(DecodeError::Invalid { .. })));
+    assert!(matches!(
+        CameraCalibration::decode(&bytes),
+        Err(DecodeError::Invalid { .. })
+    ));
 }
 
 #[test]
@@ -192,25 +238,46 @@ fn wrong_encodings_and_schemas_are_refused() {
         decode::<RobotState>("application/json;taco.EeCommand", &state),
         Err(DecodeError::WrongEncoding { .. })
     ));
-    assert!(matches!(decode_any("text/plain", &state), Err(DecodeError::UnknownEncoding(_))));
-    assert!(matches!(decode_any("application/json", &state), Err(DecodeError::UnknownEncoding(_))));
+    assert!(matches!(
+        decode_any("text/plain", &state),
+        Err(DecodeError::UnknownEncoding(_))
+    ));
+    assert!(matches!(
+        decode_any("application/json", &state),
+        Err(DecodeError::UnknownEncoding(_))
+    ));
     // Right format, wrong schema: the bytes of one message sent under another's name.
     let cmd = examples::ee_command().encode().unwrap();
-    assert!(matches!(RobotState::decode(&cmd), Err(DecodeError::Malformed { .. })));
-    assert!(matches!(VrControllerState::decode(&state), Err(DecodeError::Malformed { .. })));
+    assert!(matches!(
+        RobotState::decode(&cmd),
+        Err(DecodeError::Malformed { .. })
+    ));
+    assert!(matches!(
+        VrControllerState::decode(&state),
+        Err(DecodeError::Malformed { .. })
+    ));
     // JSON where CBOR is expected, and CBOR trailing bytes.
     assert!(ActRequest::decode(&state).is_err());
     let mut cbor = examples::act_request().encode().unwrap();
     cbor.push(0);
-    assert!(matches!(ActRequest::decode(&cbor), Err(DecodeError::Malformed { .. })));
+    assert!(matches!(
+        ActRequest::decode(&cbor),
+        Err(DecodeError::Malformed { .. })
+    ));
 }
 
 #[test]
 fn oversized_payloads_are_refused_before_parsing() {
     let big = vec![b' '; RobotState::MAX_BYTES + 1];
-    assert!(matches!(RobotState::decode(&big), Err(DecodeError::Oversized { .. })));
+    assert!(matches!(
+        RobotState::decode(&big),
+        Err(DecodeError::Oversized { .. })
+    ));
     let big = vec![0u8; RawImage::MAX_BYTES + 1];
-    assert!(matches!(RawImage::decode(&big), Err(DecodeError::Oversized { .. })));
+    assert!(matches!(
+        RawImage::decode(&big),
+        Err(DecodeError::Oversized { .. })
+    ));
     let mut cat = examples::dataset_catalog();
     let entry = cat.episodes[0].clone();
     cat.episodes = vec![entry; 300_000];
@@ -235,6 +302,9 @@ fn raw_images_must_be_consistent() {
 #[test]
 fn any_message_names_match_their_encodings() {
     for msg in examples::all() {
-        assert_eq!(msg.encoding().split_once(';').map(|(_, name)| name), Some(msg.name()));
+        assert_eq!(
+            msg.encoding().split_once(';').map(|(_, name)| name),
+            Some(msg.name())
+        );
     }
 }

@@ -13,13 +13,25 @@ pub enum CheckpointError {
     #[error("checkpoint id {0:?} must be non-empty and use only [A-Za-z0-9._-]")]
     BadId(String),
     #[error("writing {path}: {source}")]
-    Write { path: PathBuf, source: std::io::Error },
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("reading {path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("checkpoint metadata {path} is malformed: {source}")]
-    Meta { path: PathBuf, source: serde_json::Error },
+    Meta {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
     #[error("libtorch failed on {path}: {source}")]
-    Torch { path: PathBuf, source: tch::TchError },
+    Torch {
+        path: PathBuf,
+        source: tch::TchError,
+    },
 }
 
 /// The JSON sidecar of a checkpoint.
@@ -49,9 +61,15 @@ pub struct Checkpoint {
 
 fn check_id(id: &str) -> Result<(), CheckpointError> {
     let ok = !id.is_empty()
-        && id.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
         && !id.starts_with('.');
-    if ok { Ok(()) } else { Err(CheckpointError::BadId(id.to_owned())) }
+    if ok {
+        Ok(())
+    } else {
+        Err(CheckpointError::BadId(id.to_owned()))
+    }
 }
 
 impl Checkpoint {
@@ -59,35 +77,61 @@ impl Checkpoint {
     /// checkpoint whose JSON exists is complete.
     pub fn save(dir: &Path, vs: &VarStore, meta: CheckpointMeta) -> Result<Self, CheckpointError> {
         check_id(&meta.id)?;
-        std::fs::create_dir_all(dir)
-            .map_err(|source| CheckpointError::Write { path: dir.to_owned(), source })?;
+        std::fs::create_dir_all(dir).map_err(|source| CheckpointError::Write {
+            path: dir.to_owned(),
+            source,
+        })?;
         let weights = dir.join(format!("{}.safetensors", meta.id));
-        vs.save(&weights).map_err(|source| CheckpointError::Torch { path: weights.clone(), source })?;
+        vs.save(&weights).map_err(|source| CheckpointError::Torch {
+            path: weights.clone(),
+            source,
+        })?;
         let meta_path = dir.join(format!("{}.json", meta.id));
         let tmp = dir.join(format!(".{}.json.tmp", meta.id));
-        let json = serde_json::to_vec_pretty(&meta)
-            .map_err(|source| CheckpointError::Meta { path: meta_path.clone(), source })?;
+        let json = serde_json::to_vec_pretty(&meta).map_err(|source| CheckpointError::Meta {
+            path: meta_path.clone(),
+            source,
+        })?;
         std::fs::write(&tmp, json)
             .and_then(|()| std::fs::rename(&tmp, &meta_path))
-            .map_err(|source| CheckpointError::Write { path: meta_path.clone(), source })?;
-        Ok(Self { weights, meta_path, meta })
+            .map_err(|source| CheckpointError::Write {
+                path: meta_path.clone(),
+                source,
+            })?;
+        Ok(Self {
+            weights,
+            meta_path,
+            meta,
+        })
     }
 
     /// Reads the JSON sidecar of checkpoint `id` in `dir`.
     pub fn open(dir: &Path, id: &str) -> Result<Self, CheckpointError> {
         check_id(id)?;
         let meta_path = dir.join(format!("{id}.json"));
-        let bytes = std::fs::read(&meta_path)
-            .map_err(|source| CheckpointError::Read { path: meta_path.clone(), source })?;
-        let meta: CheckpointMeta = serde_json::from_slice(&bytes)
-            .map_err(|source| CheckpointError::Meta { path: meta_path.clone(), source })?;
-        Ok(Self { weights: dir.join(format!("{id}.safetensors")), meta_path, meta })
+        let bytes = std::fs::read(&meta_path).map_err(|source| CheckpointError::Read {
+            path: meta_path.clone(),
+            source,
+        })?;
+        let meta: CheckpointMeta =
+            serde_json::from_slice(&bytes).map_err(|source| CheckpointError::Meta {
+                path: meta_path.clone(),
+                source,
+            })?;
+        Ok(Self {
+            weights: dir.join(format!("{id}.safetensors")),
+            meta_path,
+            meta,
+        })
     }
 
     /// Loads the weights into `vs`, which must hold a network built from `meta.config`.
     /// Strict: a missing or misshapen variable is an error.
     pub fn load_into(&self, vs: &mut VarStore) -> Result<(), CheckpointError> {
         vs.load(&self.weights)
-            .map_err(|source| CheckpointError::Torch { path: self.weights.clone(), source })
+            .map_err(|source| CheckpointError::Torch {
+                path: self.weights.clone(),
+                source,
+            })
     }
 }

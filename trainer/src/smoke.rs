@@ -77,7 +77,9 @@ pub fn run(
     let original = vs.variables();
     let copy = reloaded_vs.variables();
     let same_vars = original.len() == copy.len()
-        && original.iter().all(|(name, t)| copy.get(name).is_some_and(|c| c.equal(t)));
+        && original
+            .iter()
+            .all(|(name, t)| copy.get(name).is_some_and(|c| c.equal(t)));
     let same_output = tch::no_grad(|| reloaded.forward(&x).equal(&model.forward(&x)));
 
     Ok(SmokeReport {

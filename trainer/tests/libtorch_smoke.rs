@@ -1,6 +1,8 @@
 //! Proves the libtorch setup end to end: build a tiny network, train it, save a safetensors
 //! checkpoint, reload it into a fresh network and get bit-identical weights and outputs.
 
+#![allow(clippy::unwrap_used)] // a test fails loudly by design
+
 use tch::Device;
 use tch::nn::{self, Module};
 
@@ -36,7 +38,10 @@ fn train_save_reload_round_trips() {
     let after = fresh.forward(&x).double_value(&[0, 0]);
     assert_ne!(before, after);
     // y = sum(x) = 4 for a learnt network.
-    assert!((after - 4.0).abs() < 0.5, "reloaded network predicts {after}, expected about 4");
+    assert!(
+        (after - 4.0).abs() < 0.5,
+        "reloaded network predicts {after}, expected about 4"
+    );
 }
 
 #[test]

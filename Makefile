@@ -1,0 +1,32 @@
+# The front door. `make test` and `make demo` set up what they need first.
+SHELL := /bin/bash
+CARGO ?= cargo
+
+.PHONY: setup test lint fmt demo bench clean-venv
+
+setup:
+	@scripts/setup.sh
+
+# Everything CI runs: formatting, lints, the whole test suite.
+test: setup
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --workspace --all-targets --quiet -- -D warnings
+	$(CARGO) test --workspace
+
+lint: setup
+	$(CARGO) clippy --workspace --all-targets -- -D warnings
+
+fmt:
+	$(CARGO) fmt --all
+
+# The main job, end to end on this machine. Same profile as the tests: one build serves both.
+demo: setup
+	$(CARGO) run -p taco -- demo $(DEMO_ARGS)
+
+# Benchmarks are measured in release builds; each reports its baseline from the same run.
+bench: setup
+	$(CARGO) run --release -p taco -- bench proto --json
+	$(CARGO) run --release -p taco -- bench bus --json
+
+clean-venv:
+	rm -rf .venv .cargo/config.toml

@@ -1,0 +1,115 @@
+//! The command line as a user runs it: the real binary, real files.
+
+#![allow(clippy::unwrap_used)] // a test fails loudly by design
+
+use std::process::Command;
+
+fn taco() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_taco"))
+}
+
+#[test]
+fn help_lists_every_subcommand() {
+    let out = taco().arg("--help").output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    for sub in [
+        "sim", "teleop", "collect", "derive", "train", "serve", "eval", "web", "demo", "bench",
+    ] {
+        assert!(
+            text.lines().any(|l| l.trim_start().starts_with(sub)),
+            "--help lacks {sub}:\n{text}"
+        );
+    }
+}
+
+#[test]
+fn subcommands_not_built_yet_say_so_and_fail() {
+    for sub in [
+        "sim", "teleop", "collect", "derive", "train", "serve", "eval", "web",
+    ] {
+        let out = taco().args([sub, "--some-flag", "x"]).output().unwrap();
+        assert_eq!(out.status.code(), Some(3), "taco {sub}");
+        let err = String::from_utf8(out.stderr).unwrap();
+        assert!(
+            err.contains("not available yet") && err.contains("issue"),
+            "taco {sub}: {err}"
+        );
+        assert!(out.stdout.is_empty(), "taco {sub} printed to stdout");
+    }
+}
+
+#[test]
+fn demo_runs_to_its_end_and_exits() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = taco()
+        .args(["demo", "--exit", "--messages", "60", "--out"])
+        .arg(dir.path())
+        .env("RUST_LOG", "error")
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "demo failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("60 robot states") || stdout.contains("of 60 robot states"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("3 malformed samples skipped"), "{stdout}");
+    assert!(dir.path().join("schemas/taco.RobotState.json").exists());
+    assert!(dir.path().join("schemas/foxglove.RawImage.fds").exists());
+    assert!(
+        dir.path()
+            .join("checkpoints/smoke-000300.safetensors")
+            .exists()
+    );
+    assert!(dir.path().join("checkpoints/smoke-000300.json").exists());
+}
+
+#[test]
+fn bench_prints_one_json_object_with_ratios() {
+    let out = taco()
+        .args(["bench", "proto", "--json", "--scale", "0.01"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["bench"], "proto");
+    assert!(v["machine"]["cores"].as_u64().unwrap() >= 1);
+    let results = v["results"].as_array().unwrap();
+    assert!(!results.is_empty());
+    for r in results {
+        assert!(r["taco"].as_f64().unwrap() > 0.0);
+        assert!(r["baseline_value"].as_f64().unwrap() > 0.0);
+        assert!(r["cost_ratio"].as_f64().unwrap() > 0.0);
+    }
+    let bad = taco().args(["bench", "nonexistent"]).output().unwrap();
+    assert!(!bad.status.success());
+}
+
+#[test]
+fn schemas_are_written_and_parse() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = taco()
+        .args(["schemas", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let json: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.path().join("taco.VrControllerState.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(json["properties"]["tracking_from_controller"].is_object());
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        taco_proto::all_schemas().len()
+    );
+}
