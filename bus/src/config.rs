@@ -39,9 +39,9 @@ impl Mode {
 /// How a service joins the bus. Shared by every subcommand of the `taco` CLI.
 #[derive(Debug, Clone, clap::Args)]
 pub struct BusArgs {
-    /// Zenoh mode.
-    #[arg(long = "zenoh-mode", env = "TACO_ZENOH_MODE", value_enum, default_value_t = Mode::Peer)]
-    pub mode: Mode,
+    /// Zenoh mode [default: the config file's, else peer].
+    #[arg(long = "zenoh-mode", env = "TACO_ZENOH_MODE", value_enum)]
+    pub mode: Option<Mode>,
     /// Endpoints to listen on, e.g. tcp/127.0.0.1:7447 (comma-separated or repeated).
     #[arg(
         long = "zenoh-listen",
@@ -59,7 +59,7 @@ pub struct BusArgs {
     /// A Zenoh JSON5 config file (TLS, credentials, access control…); flags override it.
     #[arg(long = "zenoh-config", env = "TACO_ZENOH_CONFIG")]
     pub config_file: Option<PathBuf>,
-    /// Turn multicast scouting on (off by default).
+    /// Turn multicast scouting on. Off unless this flag is given, whatever a config file says.
     #[arg(long = "zenoh-multicast", env = "TACO_ZENOH_MULTICAST")]
     pub multicast: bool,
     /// Key namespace (first key level).
@@ -76,7 +76,7 @@ pub struct BusArgs {
 impl Default for BusArgs {
     fn default() -> Self {
         Self {
-            mode: Mode::Peer,
+            mode: None,
             listen: Vec::new(),
             connect: Vec::new(),
             config_file: None,
@@ -120,7 +120,14 @@ impl BusArgs {
                 .map_err(|e| BusError::Config(format!("reading {}: {e}", path.display())))?,
             None => zenoh::Config::default(),
         };
-        set(&mut config, "mode", &json_string(self.mode.as_str()))?;
+        let mode = match (self.mode, &self.config_file) {
+            (Some(m), _) => Some(m),
+            (None, None) => Some(Mode::Peer),
+            (None, Some(_)) => None,
+        };
+        if let Some(mode) = mode {
+            set(&mut config, "mode", &json_string(mode.as_str()))?;
+        }
         set(
             &mut config,
             "scouting/multicast/enabled",
@@ -173,7 +180,7 @@ pub(crate) async fn open_session(args: &BusArgs) -> Result<zenoh::Session> {
         }
         Err(listen_err) => {
             let client = BusArgs {
-                mode: Mode::Client,
+                mode: Some(Mode::Client),
                 connect: vec![endpoint.clone()],
                 ..args.clone()
             };

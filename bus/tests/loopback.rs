@@ -310,9 +310,18 @@ fn config_flags_reach_zenoh() {
         config_file: Some(file.clone()),
         ..BusArgs::default()
     };
-    // Flags override the file: mode is peer (the flag default) while the endpoint survives.
+    // The file's mode and endpoint survive when no flag overrides them…
     let text = format!("{}", from_file.zenoh_config().unwrap());
-    assert!(text.contains("17997"), "{text}");
+    assert!(
+        text.contains("17997") && text.contains(r#""mode":"client""#),
+        "{text}"
+    );
+    // …and a flag wins over the file.
+    let peer = BusArgs {
+        mode: Some(taco_bus::Mode::Peer),
+        ..from_file.clone()
+    };
+    assert!(format!("{}", peer.zenoh_config().unwrap()).contains(r#""mode":"peer""#));
     std::fs::write(&file, "{ this is not json5").unwrap();
     assert!(from_file.zenoh_config().is_err());
     std::fs::remove_dir_all(dir).unwrap();
