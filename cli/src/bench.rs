@@ -123,7 +123,79 @@ fn proto_cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
     ))
 }
 
+/// One timed burst of `n` typed messages; returns (delivered, msg/s up to the last delivery).
+async fn typed_burst(
+    publ: &taco_bus::Publisher<RobotState>,
+    sub: &mut taco_bus::Subscriber<RobotState>,
+    n: u64,
+) -> anyhow::Result<(u64, f64)> {
+    let msg = examples::robot_state();
+    let t = Instant::now();
+    for _ in 0..n {
+        publ.put(&msg).await?;
+    }
+    let mut got = 0u64;
+    let mut last = t.elapsed();
+    while got < n {
+        match tokio::time::timeout(Duration::from_millis(500), sub.recv()).await {
+            Ok(r) => {
+                r?;
+                got += 1;
+                last = t.elapsed();
+            }
+            Err(_) => break,
+        }
+    }
+    Ok((got, got as f64 / last.as_secs_f64()))
+}
+
+/// What the baseline's bare callback records: how many arrived, and when the last did.
+#[derive(Default)]
+struct Arrivals {
+    count: u64,
+    last: Option<Instant>,
+}
+
+/// The same burst as raw zenoh puts counted by a bare callback.
+async fn raw_burst(
+    publ: &taco_bus::zenoh::pubsub::Publisher<'_>,
+    arrivals: &std::sync::Mutex<Arrivals>,
+    bytes: &[u8],
+    n: u64,
+) -> anyhow::Result<(u64, f64)> {
+    let lock = || {
+        arrivals
+            .lock()
+            .map_err(|_| anyhow::anyhow!("arrival counter poisoned"))
+    };
+    *lock()? = Arrivals::default();
+    let t = Instant::now();
+    for _ in 0..n {
+        publ.put(bytes.to_vec())
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    // The callback cannot be awaited: check until all arrived or nothing moved for 500 ms.
+    let mut seen = 0;
+    let mut idle = Instant::now();
+    while idle.elapsed() < Duration::from_millis(500) {
+        let now = lock()?.count;
+        if now == n {
+            break;
+        }
+        if now != seen {
+            seen = now;
+            idle = Instant::now();
+        }
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    let a = lock()?;
+    let elapsed = a.last.map_or(Duration::MAX, |l| l - t);
+    Ok((a.count, a.count as f64 / elapsed.as_secs_f64()))
+}
+
 async fn bus_cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
+    const ROUNDS: usize = 5;
     let n = ((5_000.0 * scale) as u64).max(100);
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
@@ -131,9 +203,8 @@ async fn bus_cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
     let a = Bus::open(&BusArgs::loopback(Some(port), &[])).await?;
     let b = Bus::open(&BusArgs::loopback(None, &[port])).await?;
     let key = a.keys().robot_state();
-    let msg = examples::robot_state();
 
-    // taco: typed publisher -> typed subscriber, decode included.
+    // taco: typed publisher -> typed subscriber, encode and decode included.
     let mut sub = b
         .subscriber::<RobotState>(&key, Delivery::Queue(n as usize + 16))
         .await?;
@@ -142,34 +213,18 @@ async fn bus_cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
         publ.wait_for_subscribers(Duration::from_secs(10)).await?,
         "no subscriber matched"
     );
-    let t = Instant::now();
-    for _ in 0..n {
-        publ.put(&msg).await?;
-    }
-    let mut got = 0u64;
-    while got < n {
-        match tokio::time::timeout(Duration::from_secs(2), sub.recv()).await {
-            Ok(r) => {
-                r?;
-                got += 1;
-            }
-            Err(_) => break,
-        }
-    }
-    let taco_rate = got as f64 / t.elapsed().as_secs_f64();
-    drop(sub);
 
-    // Baseline: raw zenoh put of the same bytes, counted in a bare callback.
+    // Baseline: raw zenoh put of the same bytes at the same QoS, counted in a bare callback.
     let raw_key = format!("{key}-raw");
-    let counter = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
-    let (done_tx, mut done_rx) = tokio::sync::mpsc::channel::<()>(1);
-    let c = counter.clone();
+    let arrivals = std::sync::Arc::new(std::sync::Mutex::new(Arrivals::default()));
+    let c = arrivals.clone();
     let _raw_sub = b
         .session()
         .declare_subscriber(raw_key.clone())
         .callback(move |_s| {
-            if c.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1 == n {
-                let _ = done_tx.try_send(());
+            if let Ok(mut a) = c.lock() {
+                a.count += 1;
+                a.last = Some(Instant::now());
             }
         })
         .await
@@ -181,8 +236,6 @@ async fn bus_cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
         .express(true)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let bytes = msg.encode()?;
-    // Wait for the baseline subscriber to be visible.
     let deadline = Instant::now() + Duration::from_secs(10);
     while !raw_pub
         .matching_status()
@@ -196,26 +249,34 @@ async fn bus_cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
         );
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
-    let t = Instant::now();
-    for _ in 0..n {
-        raw_pub
-            .put(bytes.clone())
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let bytes = examples::robot_state().encode()?;
+
+    // Alternate the two, several rounds, and keep each side's best: the first burst of a
+    // process pays for warm-up, and these machines are noisy.
+    let (mut taco_best, mut raw_best) = (0.0f64, 0.0f64);
+    let (mut taco_delivered, mut raw_delivered) = (Vec::new(), Vec::new());
+    for _ in 0..ROUNDS {
+        let (got, rate) = typed_burst(&publ, &mut sub, n).await?;
+        taco_delivered.push(got);
+        taco_best = taco_best.max(rate);
+        let (got, rate) = raw_burst(&raw_pub, &arrivals, &bytes, n).await?;
+        raw_delivered.push(got);
+        raw_best = raw_best.max(rate);
     }
-    let _ = tokio::time::timeout(Duration::from_secs(2), done_rx.recv()).await;
-    let raw_got = counter.load(std::sync::atomic::Ordering::Relaxed);
-    let raw_rate = raw_got as f64 / t.elapsed().as_secs_f64();
     a.close().await?;
     b.close().await?;
     Ok((
-        json!({ "messages": n, "taco_received": got, "baseline_received": raw_got, "transport": "tcp/127.0.0.1, two sessions in one process" }),
+        json!({
+            "messages_per_round": n, "rounds": ROUNDS, "statistic": "best round",
+            "taco_delivered": taco_delivered, "baseline_delivered": raw_delivered,
+            "transport": "tcp/127.0.0.1, two sessions in one process, express, drop on congestion",
+        }),
         vec![Case {
             name: "RobotState pub/sub throughput",
             unit: "msg/s",
-            taco: taco_rate,
+            taco: taco_best,
             baseline_name: "raw zenoh put + bare callback, same bytes",
-            baseline: raw_rate,
+            baseline: raw_best,
             lower_is_better: false,
         }],
     ))

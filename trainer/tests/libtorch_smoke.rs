@@ -32,15 +32,15 @@ fn train_save_reload_round_trips() {
     assert_eq!(reopened.meta, report.checkpoint.meta);
     let mut vs = nn::VarStore::new(Device::Cpu);
     let fresh = smoke::network(&vs.root());
-    let x = tch::Tensor::ones([1, 4], (tch::Kind::Float, Device::Cpu));
+    // An input well inside the training distribution (x ~ N(0, 1)); the target is sum(x) = 1.
+    let x = tch::Tensor::from_slice(&[0.5f32, -0.25, 0.25, 0.5]).view([1, 4]);
     let before = fresh.forward(&x).double_value(&[0, 0]);
     reopened.load_into(&mut vs).unwrap();
     let after = fresh.forward(&x).double_value(&[0, 0]);
     assert_ne!(before, after);
-    // y = sum(x) = 4 for a learnt network.
     assert!(
-        (after - 4.0).abs() < 0.5,
-        "reloaded network predicts {after}, expected about 4"
+        (after - 1.0).abs() < 0.3,
+        "reloaded network predicts {after}, expected about 1"
     );
 }
 
