@@ -1,5 +1,9 @@
-//! Tabletop simulator of the TACO-RL play table: kinematics, interaction rules, renderer, scripted operator, task oracle and evaluation harness.
+//! Tabletop simulator of the TACO-RL play table: kinematics, interaction rules, renderer,
+//! scripted operator, task oracle and evaluation harness.
 //!
-//! Not built yet: this crate is a placeholder in the workspace so that the crate map and the
-//! dependency rules hold from the start. Its work is issue 3; `taco` reports the
-//! subcommand as not available until then.
+//! In progress (issue 3). What exists: [`arm`], the end effector and gripper following
+//! absolute targets with velocity and acceleration limits, with command validation. The
+//! scene, interaction rules, cameras, oracle, operator and the `taco sim` node are not built
+//! yet; `taco sim` reports itself as not available until they are.
+
+pub mod arm;
