@@ -8,12 +8,14 @@
 //! - [`keys`]: key-expression builders and id validation;
 //! - message modules, by who produces them: [`teleop`], [`robot`], [`camera`], [`scene`],
 //!   [`collector`], [`policy`];
+//! - [`conventions`]: the Euler convention and the `robot_obs` layout;
 //! - [`any`]: decoding by encoding string when the type is not known in advance;
 //! - [`examples`]: a valid instance of every message, for tests, benchmarks and docs.
 
 pub mod any;
 pub mod camera;
 pub mod collector;
+pub mod conventions;
 mod error;
 pub mod examples;
 pub mod keys;

@@ -308,3 +308,33 @@ fn any_message_names_match_their_encodings() {
         );
     }
 }
+
+#[test]
+fn floats_round_trip_bit_exactly() {
+    // Snapshots must restore exactly (sim/scene → same pixels), so JSON floats may not lose a ULP.
+    let mut state = examples::robot_state();
+    state.base_from_tcp.quat_xyzw = [
+        0.9987502603949663,
+        -5.551115123125784e-17,
+        0.04997916927067825,
+        2.4286128663675304e-16,
+    ];
+    state.joint_positions_rad = [
+        -1.4459382476541767e-8,
+        0.1 + 0.2,
+        1e-300,
+        -2.047103983152767,
+        5e-324,
+        2.2177368546369505,
+        0.7853981642222789,
+    ];
+    let back = RobotState::decode(&state.encode().unwrap()).unwrap();
+    assert_eq!(back, state);
+    for (a, b) in back
+        .joint_positions_rad
+        .iter()
+        .zip(&state.joint_positions_rad)
+    {
+        assert_eq!(a.to_bits(), b.to_bits());
+    }
+}
