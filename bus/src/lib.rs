@@ -84,6 +84,18 @@ impl Bus {
         Ok(Self { session, keys })
     }
 
+    /// Two sessions on 127.0.0.1: the first listens on a free port, the second connects to it.
+    /// For demos, benchmarks and tests that need a real link inside one process.
+    pub async fn loopback_pair() -> Result<(Self, Self)> {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map_err(|e| BusError::Open(format!("finding a free loopback port: {e}")))?
+            .port();
+        let first = Self::open(&BusArgs::loopback(Some(port), &[])).await?;
+        let second = Self::open(&BusArgs::loopback(None, &[port])).await?;
+        Ok((first, second))
+    }
+
     /// Wraps a session opened elsewhere (e.g. one shared by all services of `taco demo`).
     pub fn from_session(session: zenoh::Session, keys: Keys) -> Self {
         Self { session, keys }

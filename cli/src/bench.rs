@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, ensure};
 use serde_json::{Value, json};
-use taco_bus::{Bus, BusArgs, Delivery};
+use taco_bus::{Bus, Delivery};
 use taco_proto::{RawImage, RobotState, WireMessage, examples};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -197,11 +197,7 @@ async fn raw_burst(
 async fn bus_cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
     const ROUNDS: usize = 5;
     let n = ((5_000.0 * scale) as u64).max(100);
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let a = Bus::open(&BusArgs::loopback(Some(port), &[])).await?;
-    let b = Bus::open(&BusArgs::loopback(None, &[port])).await?;
+    let (a, b) = Bus::loopback_pair().await?;
     let key = a.keys().robot_state();
 
     // taco: typed publisher -> typed subscriber, encode and decode included.

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, bail, ensure};
 use indicatif::{ProgressBar, ProgressStyle};
-use taco_bus::{Bus, BusArgs, Delivery};
+use taco_bus::{Bus, Delivery};
 use taco_proto::{
     ActReply, ActRequest, ErrorCode, RobotState, ServerTiming, WireMessage, examples, now_ns,
 };
@@ -38,12 +38,6 @@ fn bar(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
-fn free_loopback_port() -> anyhow::Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
-}
-
 fn percentile(sorted: &[u64], p: f64) -> u64 {
     if sorted.is_empty() {
         return 0;
@@ -64,13 +58,9 @@ struct BusReport {
 
 /// Two real sessions on loopback: a robot-like publisher and an observer.
 async fn bus_stage(messages: u64) -> anyhow::Result<BusReport> {
-    let port = free_loopback_port()?;
-    let robot = Bus::open(&BusArgs::loopback(Some(port), &[]))
+    let (robot, observer) = Bus::loopback_pair()
         .await
-        .context("opening the robot session")?;
-    let observer = Bus::open(&BusArgs::loopback(None, &[port]))
-        .await
-        .context("opening the observer session")?;
+        .context("opening two loopback sessions")?;
     let _token = robot.alive("demo-robot", "r1").await?;
 
     let key = robot.keys().robot_state();
