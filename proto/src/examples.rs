@@ -156,6 +156,7 @@ pub fn scene_state() -> SceneState {
         sim_time_ns: 1_000_000_000,
         base_from_tcp: tcp_pose(),
         gripper_width_m: 0.08,
+        gripper_action: -1,
         arm_joints_rad: vec![0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8],
         objects: vec![ObjectState {
             name: "block_red".into(),

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::Invalid;
 use crate::robot::Pose;
-use crate::validate::{Validate, finite, in_range, short_text};
+use crate::validate::{Validate, finite, gripper_action, in_range, short_text};
 use crate::wire::serde_message;
 
 /// A movable object (block, container) in the robot base frame.
@@ -40,6 +40,8 @@ pub struct SceneState {
     /// End-effector pose in the robot base frame.
     pub base_from_tcp: Pose,
     pub gripper_width_m: f64,
+    /// The gripper action in force (+1 close, −1 open): restoring needs it to keep a grasp.
+    pub gripper_action: i8,
     /// Joint angles of the arm, radians.
     pub arm_joints_rad: Vec<f64>,
     pub objects: Vec<ObjectState>,
@@ -55,6 +57,7 @@ impl Validate for SceneState {
             .validate()
             .map_err(|e| e.within("base_from_tcp"))?;
         in_range("gripper_width_m", self.gripper_width_m, 0.0, 1.0)?;
+        gripper_action("gripper_action", self.gripper_action)?;
         finite("arm_joints_rad", &self.arm_joints_rad)?;
         for (i, o) in self.objects.iter().enumerate() {
             short_text("objects.name", &o.name, 128)?;

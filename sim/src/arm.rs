@@ -94,10 +94,18 @@ fn braking_speed(distance: f64, accel: f64, dt: f64) -> f64 {
     step * k
 }
 
-fn isometry(pose: &Pose) -> Isometry3<f64> {
+/// The isometry of a wire pose (the quaternion is normalised).
+pub fn isometry(pose: &Pose) -> Isometry3<f64> {
     let [x, y, z] = pose.pos_m;
     let [qx, qy, qz, qw] = pose.quat_xyzw;
-    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(qw, qx, qy, qz));
+    let q = nalgebra::Quaternion::new(qw, qx, qy, qz);
+    // Already unit to rounding: keep the bits, so a restored snapshot renders exactly as the
+    // original; otherwise normalise.
+    let q = if (q.norm() - 1.0).abs() < 1e-12 {
+        UnitQuaternion::new_unchecked(q)
+    } else {
+        UnitQuaternion::from_quaternion(q)
+    };
     Isometry3::from_parts(Translation3::new(x, y, z), q)
 }
 
@@ -125,6 +133,20 @@ impl Arm {
             target: home,
             counters: CommandCounters::default(),
         }
+    }
+
+    /// An arm at rest at `pose` with the given gripper state, holding `pose` as its target:
+    /// how a restored snapshot starts.
+    pub fn at_rest(
+        limits: ArmLimits,
+        pose: &Pose,
+        gripper_width_m: f64,
+        gripper_action: i8,
+    ) -> Self {
+        let mut arm = Self::new(limits, pose);
+        arm.gripper_width_m = gripper_width_m.clamp(0.0, GRIPPER_OPEN_M);
+        arm.gripper_action = if gripper_action > 0 { 1 } else { -1 };
+        arm
     }
 
     pub fn limits(&self) -> &ArmLimits {

@@ -67,6 +67,19 @@ pub fn forward(q: &[f64; JOINTS]) -> Isometry3<f64> {
     )
 }
 
+/// The frames of joints 1–7 and the flange in the robot base frame, base first excluded:
+/// what the renderer draws the arm's links between.
+pub fn link_frames(q: &[f64; JOINTS]) -> [Isometry3<f64>; 8] {
+    let mut frames = [Isometry3::identity(); 8];
+    let mut t = Isometry3::identity();
+    for (i, &(a, d, alpha)) in DH.iter().enumerate() {
+        let theta = if i < JOINTS { q[i] } else { 0.0 };
+        t *= link(a, d, alpha, theta);
+        frames[i] = t;
+    }
+    frames
+}
+
 /// Pose error `target ⊖ current` as (position, rotation vector), base frame.
 fn error(target: &Isometry3<f64>, current: &Isometry3<f64>) -> SVector<f64, 6> {
     let dp = target.translation.vector - current.translation.vector;

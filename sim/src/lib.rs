@@ -1,13 +1,15 @@
 //! Tabletop simulator of the TACO-RL play table: kinematics, interaction rules, renderer,
-//! scripted operator, task oracle and evaluation harness.
+//! scripted operator, task oracle.
 //!
-//! In progress (issue 3). What exists: [`arm`], the end effector and gripper following
-//! absolute targets with velocity and acceleration limits, with command validation, and
-//! [`ik`], Panda-like forward kinematics and a warm-started IK for the joint angles of
-//! `robot_obs`, joined in [`robot::SimRobot`] (commands in, `RobotState` out). The
-//! scene, interaction rules, cameras, oracle, operator and the `taco sim` node are not built
-//! yet; `taco sim` reports itself as not available until they are.
+//! - [`layout`]: every dimension of the table, drawer, sliding door, buttons, blocks, container.
+//! - [`arm`], [`ik`], [`robot`]: the end effector following absolute targets with velocity and
+//!   acceleration limits, and the joint angles of a Panda-like arm for `robot_obs`.
+//! - [`scene`]: the objects and the deterministic interaction rules; complete snapshots.
+//! - [`oracle`]: the 25 tasks of the paper's real-world table as predicates over two states.
 
 pub mod arm;
 pub mod ik;
+pub mod layout;
+pub mod oracle;
 pub mod robot;
+pub mod scene;

@@ -30,6 +30,23 @@ impl SimRobot {
         }
     }
 
+    /// A robot at rest at a snapshot's pose, gripper and joints (see [`crate::scene::Scene::restore`]).
+    pub fn at_rest(
+        limits: ArmLimits,
+        base_from_tcp: &Pose,
+        gripper_width_m: f64,
+        gripper_action: i8,
+        joints_rad: [f64; ik::JOINTS],
+        sim_time_ns: u64,
+    ) -> Self {
+        Self {
+            arm: Arm::at_rest(limits, base_from_tcp, gripper_width_m, gripper_action),
+            joints_rad,
+            sim_time_ns,
+            seq: 0,
+        }
+    }
+
     /// The TCP pose of the neutral posture.
     pub fn home_pose() -> Pose {
         to_pose(&ik::forward(&ik::NEUTRAL_RAD))
