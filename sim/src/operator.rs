@@ -1,0 +1,1063 @@
+//! The scripted play operator: a seeded stand-in for a person with a VR controller.
+//!
+//! It does what the seed paper's operators did: calibrates (grip press, a move along the
+//! robot's +x, menu press), starts an episode with the menu button, and then plays — it looks
+//! at the table, picks a feasible task at random (no fixed sequence), and carries it out with
+//! the grip held as a deadman, the trigger for the gripper, varied speeds, via points, pauses,
+//! occasional failed grasps and re-clutching when the hand is far from where it is
+//! comfortable. After 1–3 minutes it stops the episode with the menu button (and, rarely,
+//! holds it to discard the episode), rests, and starts the next.
+//!
+//! Output, every 1/90 s ([`Operator::step`]):
+//! - a [`VrControllerState`] in VR tracking space (y up), with a random but fixed yaw and origin
+//!   relative to the robot base, as a SteamVR/OpenXR bridge would publish it;
+//! - while engaged, the absolute TCP target the person means (the plan as `robot/cmd`), for
+//!   runs that bypass teleop.
+//!
+//! The hand is computed from the target through the clutch mapping the teleop service uses
+//! (latched controller and *measured* TCP poses on each grip press, yaw-only calibration), so
+//! that a teleop in the loop turns the VR stream back into the same targets.
+//!
+//! Plans are built from the true scene state: the operator sees the table. Every dimension it
+//! uses comes from [`crate::layout`]; durations and distances are drawn from `Rng`.
+
+use std::collections::VecDeque;
+use std::f64::consts::{FRAC_PI_2, PI};
+
+use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use taco_proto::{CommandSource, EeCommand, VrControllerState};
+
+use crate::arm::to_pose;
+use crate::layout::{self as l, Rect};
+use crate::rng::Rng;
+use crate::scene::{Scene, Surface, down_with_yaw, tcp_yaw, wrap};
+
+/// Operator sample period: 90 Hz, three samples per 30 Hz sim tick.
+pub const VR_PERIOD_NS: u64 = 11_111_111;
+/// Height at which the hand carries things across the table, clear of all furniture.
+const TRANSIT_Z_M: f64 = 0.26;
+/// The hand re-clutches before a move that would take it this far from its rest position.
+const REACH_LIMIT_M: f64 = 0.38;
+/// The range of TCP yaw the operator's wrist stays in.
+const YAW_LIMIT_RAD: f64 = 2.0;
+const TRIGGER_CLOSE: f64 = 0.6;
+const TRIGGER_OPEN: f64 = 0.4;
+
+/// How the operator plays.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OperatorConfig {
+    pub seed: u64,
+    /// Episode length, seconds: drawn uniformly in this range.
+    pub episode_s: (f64, f64),
+    /// Rest between episodes, seconds.
+    pub rest_s: (f64, f64),
+    /// Hand speed while moving, m/s (a min-jerk profile peaks at 1.9× this).
+    pub speed_m_s: (f64, f64),
+    /// Chance that a grasp is first tried beside the block and misses.
+    pub failed_grasp_probability: f64,
+    /// Chance of re-clutching between two tasks even when not needed.
+    pub reclutch_probability: f64,
+    /// Chance, at the end of an episode, of holding the menu to discard it.
+    pub discard_probability: f64,
+    /// Hand tremor amplitude, metres.
+    pub tremor_m: f64,
+}
+
+impl Default for OperatorConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            episode_s: (60.0, 180.0),
+            rest_s: (3.0, 8.0),
+            speed_m_s: (0.12, 0.28),
+            failed_grasp_probability: 0.1,
+            reclutch_probability: 0.2,
+            discard_probability: 0.05,
+            tremor_m: 0.0006,
+        }
+    }
+}
+
+/// What the operator did, for the fast generator and for tests.
+#[derive(Debug, Clone, PartialEq)]
+pub enum OperatorEvent {
+    /// The calibration gesture is complete (the menu press after the move along +x).
+    CalibrationGesture,
+    /// Menu pressed to start recording.
+    RecordStart,
+    /// Menu pressed to stop recording.
+    RecordStop,
+    /// Menu held to discard the episode just stopped.
+    DiscardLast,
+    /// The operator set out to do something; `intent` says what, e.g.
+    /// `pick block_red from table, place on container`.
+    TaskStarted { intent: String },
+    /// The operator considers the task done (the oracle decides whether it was).
+    TaskEnded,
+}
+
+/// One 90 Hz sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OperatorSample {
+    pub vr: VrControllerState,
+    /// The TCP target the person means, while the grip is held; `None` when not engaged.
+    pub command: Option<EeCommand>,
+    pub events: Vec<OperatorEvent>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Act {
+    /// Move the intended TCP pose (min-jerk), hand following through the clutch.
+    Move {
+        to: Isometry3<f64>,
+        duration_s: f64,
+    },
+    Wait {
+        duration_s: f64,
+    },
+    Trigger {
+        close: bool,
+    },
+    /// Hold the menu button; under 2 s is a press, longer discards.
+    Menu {
+        duration_s: f64,
+    },
+    GripPress {
+        engage: bool,
+    },
+    GripRelease,
+    /// Move the hand in VR space with the grip released (calibration, re-clutching).
+    Hand {
+        to: Isometry3<f64>,
+        duration_s: f64,
+    },
+    Mark(OperatorEvent),
+    StartEpisode,
+    Plan,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+struct Running {
+    act: Act,
+    elapsed_s: f64,
+    from_target: Isometry3<f64>,
+    from_hand: Isometry3<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Clutch {
+    hand: Isometry3<f64>,
+    tcp: Isometry3<f64>,
+    /// The tremor in the sample teleop latched: the robot follows the hand as it really
+    /// moved, tremor included, relative to that sample.
+    tremor: Vector3<f64>,
+}
+
+/// The scripted operator.
+#[derive(Debug, Clone)]
+pub struct Operator {
+    config: OperatorConfig,
+    rng: Rng,
+    tracking_from_base: Isometry3<f64>,
+    rest_hand: Isometry3<f64>,
+    hand: Isometry3<f64>,
+    target: Isometry3<f64>,
+    trigger: f64,
+    gripper_action: i8,
+    grip: bool,
+    menu: bool,
+    clutch: Option<Clutch>,
+    acts: VecDeque<Act>,
+    running: Option<Running>,
+    t_s: f64,
+    seq: u64,
+    cmd_seq: u64,
+    episode_end_s: f64,
+    tremor_phase: [f64; 6],
+}
+
+fn min_jerk(tau: f64) -> f64 {
+    let t = tau.clamp(0.0, 1.0);
+    t * t * t * (10.0 - 15.0 * t + 6.0 * t * t)
+}
+
+fn interpolate(a: &Isometry3<f64>, b: &Isometry3<f64>, s: f64) -> Isometry3<f64> {
+    let p = a.translation.vector.lerp(&b.translation.vector, s);
+    let r = a
+        .rotation
+        .try_slerp(&b.rotation, s, 1e-9)
+        .unwrap_or(b.rotation);
+    Isometry3::from_parts(Translation3::from(p), r)
+}
+
+fn pose_at(p: [f64; 3], yaw_rad: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), down_with_yaw(yaw_rad))
+}
+
+impl Operator {
+    /// An operator about to start a session, standing at a random place and heading relative
+    /// to the robot; `scene` is the table it will play with.
+    pub fn new(config: OperatorConfig, scene: &Scene) -> Self {
+        let mut rng = Rng::new(config.seed);
+        // VR tracking space: y up. Base x (forward) maps to tracking −z, base y to −x, base z
+        // to +y, then a random heading about the vertical and a random origin.
+        let axes = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
+            0.0, -1.0, 0.0, //
+            0.0, 0.0, 1.0, //
+            -1.0, 0.0, 0.0,
+        ));
+        let heading = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), rng.range(-PI, PI));
+        let rotation = heading * UnitQuaternion::from_rotation_matrix(&axes);
+        let origin = Vector3::new(
+            rng.range(-2.0, 2.0),
+            rng.range(-0.1, 0.1),
+            rng.range(-2.0, 2.0),
+        );
+        let tracking_from_base = Isometry3::from_parts(Translation3::from(origin), rotation);
+        // The hand rests in front of the person's chest, about 1.1 m above the floor.
+        let rest_hand = Isometry3::from_parts(
+            Translation3::new(
+                rng.range(-0.3, 0.3),
+                rng.range(1.0, 1.2),
+                rng.range(-0.3, 0.3),
+            ),
+            UnitQuaternion::from_euler_angles(rng.range(-0.3, 0.3), rng.range(-PI, PI), 0.0),
+        );
+        let mut tremor_phase = [0.0; 6];
+        for p in &mut tremor_phase {
+            *p = rng.range(0.0, 2.0 * PI);
+        }
+        let mut op = Self {
+            config,
+            rng,
+            tracking_from_base,
+            rest_hand,
+            hand: rest_hand,
+            target: *scene.base_from_tcp(),
+            trigger: 0.0,
+            gripper_action: -1,
+            grip: false,
+            menu: false,
+            clutch: None,
+            acts: VecDeque::new(),
+            running: None,
+            t_s: 0.0,
+            seq: 0,
+            cmd_seq: 0,
+            episode_end_s: 0.0,
+            tremor_phase,
+        };
+        op.calibration_gesture();
+        op
+    }
+
+    /// Where the robot base is in VR tracking space (what calibration should find).
+    pub fn tracking_from_base(&self) -> &Isometry3<f64> {
+        &self.tracking_from_base
+    }
+
+    /// Operator time since the session started, seconds.
+    pub fn time_s(&self) -> f64 {
+        self.t_s
+    }
+
+    pub fn is_engaged(&self) -> bool {
+        self.grip && self.clutch.is_some()
+    }
+
+    fn calibration_gesture(&mut self) {
+        let r = &mut self.rng;
+        let along_x = r.range(0.15, 0.25);
+        let sideways = r.range(-0.015, 0.015);
+        let dir = self.tracking_from_base.rotation
+            * Vector3::new(along_x, sideways, r.range(-0.01, 0.01));
+        let moved = Isometry3::from_parts(
+            Translation3::from(self.rest_hand.translation.vector + dir),
+            self.rest_hand.rotation,
+        );
+        let settle = r.range(0.5, 1.5);
+        let move_s = r.range(0.8, 1.5);
+        let rest_again = r.range(1.0, 2.0);
+        self.acts.extend([
+            Act::Wait { duration_s: settle },
+            Act::GripPress { engage: false },
+            Act::Wait { duration_s: 0.2 },
+            Act::GripRelease,
+            Act::Hand {
+                to: moved,
+                duration_s: move_s,
+            },
+            Act::Wait { duration_s: 0.3 },
+            Act::Menu { duration_s: 0.2 },
+            Act::Mark(OperatorEvent::CalibrationGesture),
+            Act::Hand {
+                to: self.rest_hand,
+                duration_s: 1.0,
+            },
+            Act::Wait {
+                duration_s: rest_again,
+            },
+            Act::StartEpisode,
+        ]);
+    }
+
+    /// The hand pose that makes teleop's clutch mapping produce `target`.
+    fn hand_for(&self, target: &Isometry3<f64>) -> Isometry3<f64> {
+        let Some(c) = self.clutch else {
+            return self.hand;
+        };
+        let r_tb = self.tracking_from_base.rotation;
+        let p = c.hand.translation.vector
+            + r_tb * (target.translation.vector - c.tcp.translation.vector);
+        let r =
+            r_tb * (target.rotation * c.tcp.rotation.inverse()) * r_tb.inverse() * c.hand.rotation;
+        Isometry3::from_parts(Translation3::from(p), r)
+    }
+
+    /// Tremor offset in tracking space at operator time `t`.
+    fn tremor_at(&self, t: f64) -> Vector3<f64> {
+        let a = self.config.tremor_m;
+        let ph = &self.tremor_phase;
+        Vector3::new(
+            a * ((2.0 * PI * 1.3 * t + ph[0]).sin() + 0.5 * (2.0 * PI * 7.1 * t + ph[1]).sin()),
+            a * ((2.0 * PI * 1.7 * t + ph[2]).sin() + 0.5 * (2.0 * PI * 6.3 * t + ph[3]).sin()),
+            a * ((2.0 * PI * 1.1 * t + ph[4]).sin() + 0.5 * (2.0 * PI * 5.3 * t + ph[5]).sin()),
+        )
+    }
+
+    /// Advances 1/90 s. `scene` is what the operator sees (and, on a grip press, the measured
+    /// TCP it latches); `stamp_ns` stamps the samples.
+    pub fn step(&mut self, stamp_ns: u64, scene: &Scene) -> OperatorSample {
+        let dt_s = VR_PERIOD_NS as f64 * 1e-9;
+        let mut events = Vec::new();
+        let mut budget = 64;
+        // Instantaneous acts run until one takes time.
+        while self.running.is_none() && budget > 0 {
+            budget -= 1;
+            let Some(act) = self.acts.pop_front() else {
+                self.acts.push_back(Act::Plan);
+                continue;
+            };
+            self.begin(act, scene, &mut events);
+        }
+        if let Some(mut run) = self.running.take() {
+            run.elapsed_s += dt_s;
+            let done = self.advance(&run);
+            if !done {
+                self.running = Some(run);
+            } else {
+                self.finish(&run.act);
+            }
+        }
+        self.t_s += dt_s;
+        if self.trigger >= TRIGGER_CLOSE {
+            self.gripper_action = 1;
+        } else if self.trigger <= TRIGGER_OPEN {
+            self.gripper_action = -1;
+        }
+        self.seq += 1;
+        let tremor = self.tremor_at(self.t_s);
+        let hand = Isometry3::from_parts(
+            Translation3::from(self.hand.translation.vector + tremor),
+            self.hand.rotation,
+        );
+        let vr = VrControllerState {
+            stamp_ns,
+            seq: self.seq,
+            tracking_from_controller: to_pose(&hand),
+            tracking_valid: true,
+            grip: self.grip,
+            menu: self.menu,
+            trigger: self.trigger,
+            trackpad: [0.0, 0.0],
+            trackpad_pressed: false,
+        };
+        let command = if self.is_engaged() {
+            self.cmd_seq += 1;
+            let target = Isometry3::from_parts(
+                Translation3::from(
+                    self.target.translation.vector
+                        + self.tracking_from_base.rotation.inverse()
+                            * (tremor - self.clutch.map_or(tremor, |c| c.tremor)),
+                ),
+                self.target.rotation,
+            );
+            Some(EeCommand {
+                stamp_ns,
+                seq: self.cmd_seq,
+                base_from_tcp: to_pose(&target),
+                gripper_action: self.gripper_action,
+                source: CommandSource::Script,
+            })
+        } else {
+            None
+        };
+        OperatorSample {
+            vr,
+            command,
+            events,
+        }
+    }
+
+    fn begin(&mut self, act: Act, scene: &Scene, events: &mut Vec<OperatorEvent>) {
+        match act {
+            Act::Mark(e) => events.push(e),
+            Act::GripPress { engage } => {
+                self.grip = true;
+                if engage {
+                    let tcp = *scene.base_from_tcp();
+                    // This step's sample is stamped after the clock advances.
+                    let dt_s = VR_PERIOD_NS as f64 * 1e-9;
+                    self.clutch = Some(Clutch {
+                        hand: self.hand,
+                        tcp,
+                        tremor: self.tremor_at(self.t_s + dt_s),
+                    });
+                    // The person accepts where the robot is and goes on from there.
+                    self.target = tcp;
+                    // Hold still for the sample teleop latches on.
+                    self.start(Act::Wait { duration_s: 0.0 });
+                }
+            }
+            Act::GripRelease => {
+                self.grip = false;
+                self.clutch = None;
+            }
+            Act::StartEpisode => {
+                let (lo, hi) = self.config.episode_s;
+                self.episode_end_s = self.t_s + self.rng.range(lo, hi);
+                self.acts.extend([
+                    Act::Menu { duration_s: 0.2 },
+                    Act::Mark(OperatorEvent::RecordStart),
+                    Act::Wait { duration_s: 0.5 },
+                    Act::GripPress { engage: true },
+                    Act::Plan,
+                ]);
+            }
+            Act::Plan => {
+                let acts = self.plan(scene);
+                for a in acts.into_iter().rev() {
+                    self.acts.push_front(a);
+                }
+            }
+            Act::Move { to, duration_s } => {
+                // Re-clutch first if this move would take the hand too far from rest.
+                if self.is_engaged() {
+                    let hand_end = self.hand_for(&to);
+                    let reach =
+                        (hand_end.translation.vector - self.rest_hand.translation.vector).norm();
+                    if reach > REACH_LIMIT_M {
+                        let fresh = (self.hand.translation.vector
+                            - self.rest_hand.translation.vector)
+                            .norm()
+                            < 0.12;
+                        if fresh {
+                            // Too long a reach even from rest: do it in two strokes.
+                            let mid = interpolate(&self.target, &to, 0.5);
+                            self.acts.push_front(Act::Move {
+                                to,
+                                duration_s: duration_s / 2.0,
+                            });
+                            self.acts.push_front(Act::Move {
+                                to: mid,
+                                duration_s: duration_s / 2.0,
+                            });
+                        } else {
+                            self.acts.push_front(Act::Move { to, duration_s });
+                            for a in self.reclutch().into_iter().rev() {
+                                self.acts.push_front(a);
+                            }
+                        }
+                        return;
+                    }
+                }
+                self.start(Act::Move { to, duration_s });
+            }
+            other => self.start(other),
+        }
+    }
+
+    fn start(&mut self, act: Act) {
+        if let Act::Menu { .. } = act {
+            self.menu = true;
+        }
+        self.running = Some(Running {
+            act,
+            elapsed_s: 0.0,
+            from_target: self.target,
+            from_hand: self.hand,
+        });
+    }
+
+    /// Applies a running act at its elapsed time; true when it is over.
+    fn advance(&mut self, run: &Running) -> bool {
+        match &run.act {
+            Act::Move { to, duration_s } => {
+                let s = min_jerk(run.elapsed_s / duration_s);
+                self.target = interpolate(&run.from_target, to, s);
+                self.hand = self.hand_for(&self.target);
+                run.elapsed_s >= *duration_s
+            }
+            Act::Hand { to, duration_s } => {
+                let s = min_jerk(run.elapsed_s / duration_s);
+                self.hand = interpolate(&run.from_hand, to, s);
+                run.elapsed_s >= *duration_s
+            }
+            Act::Wait { duration_s } | Act::Menu { duration_s } => run.elapsed_s >= *duration_s,
+            Act::Trigger { close } => {
+                // A finger squeezes or lets go over ~0.15 s.
+                let s = (run.elapsed_s / 0.15).min(1.0);
+                self.trigger = if *close { 0.95 * s } else { 0.95 * (1.0 - s) };
+                s >= 1.0
+            }
+            _ => true,
+        }
+    }
+
+    fn finish(&mut self, act: &Act) {
+        if let Act::Menu { .. } = act {
+            self.menu = false;
+        }
+    }
+
+    fn reclutch(&mut self) -> Vec<Act> {
+        let r = &mut self.rng;
+        let back = Isometry3::from_parts(
+            Translation3::from(
+                self.rest_hand.translation.vector
+                    + Vector3::new(
+                        r.range(-0.05, 0.05),
+                        r.range(-0.05, 0.05),
+                        r.range(-0.05, 0.05),
+                    ),
+            ),
+            self.rest_hand.rotation,
+        );
+        vec![
+            Act::GripRelease,
+            Act::Hand {
+                to: back,
+                duration_s: r.range(0.5, 1.0),
+            },
+            Act::Wait {
+                duration_s: r.range(0.1, 0.3),
+            },
+            Act::GripPress { engage: true },
+        ]
+    }
+
+    // ---------------------------------------------------------------- planning
+
+    fn duration(&mut self, from: &Isometry3<f64>, to: &Isometry3<f64>) -> f64 {
+        let d = (to.translation.vector - from.translation.vector).norm();
+        let angle = (to.rotation * from.rotation.inverse()).angle();
+        let v = self
+            .rng
+            .range(self.config.speed_m_s.0, self.config.speed_m_s.1);
+        (d / v).max(angle / 1.2).max(0.35)
+    }
+
+    /// Appends a move from `*at` to `to`, updating `*at`.
+    fn go(&mut self, acts: &mut Vec<Act>, at: &mut Isometry3<f64>, to: Isometry3<f64>) {
+        let duration_s = self.duration(at, &to);
+        acts.push(Act::Move { to, duration_s });
+        *at = to;
+    }
+
+    fn wait(&mut self, acts: &mut Vec<Act>, lo: f64, hi: f64) {
+        acts.push(Act::Wait {
+            duration_s: self.rng.range(lo, hi),
+        });
+    }
+
+    /// Travel to `to` the way a person does: up to a safe height, across (sometimes through a
+    /// via point), down.
+    fn travel(&mut self, acts: &mut Vec<Act>, at: &mut Isometry3<f64>, to: Isometry3<f64>) {
+        let a = at.translation.vector;
+        let b = to.translation.vector;
+        let horizontal = ((b.x - a.x).powi(2) + (b.y - a.y).powi(2)).sqrt();
+        if horizontal > 0.06 {
+            let z = TRANSIT_Z_M + self.rng.range(-0.02, 0.04);
+            if a.z < z - 0.03 {
+                let up = Isometry3::from_parts(Translation3::new(a.x, a.y, z), at.rotation);
+                self.go(acts, at, up);
+            }
+            if horizontal > 0.25 && self.rng.chance(0.4) {
+                let mid = (a + b) / 2.0;
+                let via = Isometry3::from_parts(
+                    Translation3::new(
+                        mid.x + self.rng.range(-0.04, 0.04),
+                        mid.y + self.rng.range(-0.04, 0.04),
+                        z + self.rng.range(0.0, 0.04),
+                    ),
+                    interpolate(at, &to, 0.5).rotation,
+                );
+                self.go(acts, at, via);
+            }
+            let above = Isometry3::from_parts(Translation3::new(b.x, b.y, z.max(b.z)), to.rotation);
+            self.go(acts, at, above);
+        }
+        self.go(acts, at, to);
+    }
+
+    fn trigger(acts: &mut Vec<Act>, close: bool) {
+        acts.push(Act::Trigger { close });
+    }
+
+    /// The yaw among `base + k·period` closest to `current`, within the wrist's range.
+    fn choose_yaw(current: f64, base: f64, period: f64) -> f64 {
+        let mut best = base;
+        let mut best_d = f64::INFINITY;
+        for k in -8..=8 {
+            let y = base + f64::from(k) * period;
+            let d = (y - current).abs();
+            if y.abs() <= YAW_LIMIT_RAD && d < best_d {
+                best = y;
+                best_d = d;
+            }
+        }
+        best
+    }
+
+    fn plan(&mut self, scene: &Scene) -> Vec<Act> {
+        let mut acts = Vec::new();
+        if self.t_s >= self.episode_end_s {
+            self.end_episode(&mut acts);
+            return acts;
+        }
+        if !self.is_engaged() {
+            acts.push(Act::GripPress { engage: true });
+        }
+        let mut at = self.target;
+        let options = self.feasible(scene);
+        let weights: Vec<f64> = options.iter().map(Choice::weight).collect();
+        match self
+            .rng
+            .weighted(&weights)
+            .and_then(|i| options.get(i).cloned())
+        {
+            Some(choice) => {
+                acts.push(Act::Mark(OperatorEvent::TaskStarted {
+                    intent: choice.describe(),
+                }));
+                self.execute(&choice, scene, &mut acts, &mut at);
+                acts.push(Act::Mark(OperatorEvent::TaskEnded));
+            }
+            None => self.wait(&mut acts, 0.5, 1.0),
+        }
+        self.wait(&mut acts, 0.3, 2.5);
+        if self.rng.chance(self.config.reclutch_probability) {
+            acts.extend(self.reclutch());
+        }
+        acts.push(Act::Plan);
+        acts
+    }
+
+    fn end_episode(&mut self, acts: &mut Vec<Act>) {
+        let r = &mut self.rng;
+        let rest = r.range(self.config.rest_s.0, self.config.rest_s.1);
+        let discard = r.chance(self.config.discard_probability);
+        acts.push(Act::GripRelease);
+        self.wait(acts, 0.4, 1.0);
+        acts.push(Act::Menu { duration_s: 0.2 });
+        acts.push(Act::Mark(OperatorEvent::RecordStop));
+        if discard {
+            acts.push(Act::Wait { duration_s: 0.5 });
+            acts.push(Act::Menu { duration_s: 2.3 });
+            acts.push(Act::Mark(OperatorEvent::DiscardLast));
+        }
+        acts.push(Act::Hand {
+            to: self.rest_hand,
+            duration_s: 1.0,
+        });
+        acts.push(Act::Wait { duration_s: rest });
+        acts.push(Act::StartEpisode);
+    }
+
+    /// Every task that can be done from this scene.
+    fn feasible(&mut self, scene: &Scene) -> Vec<Choice> {
+        let mut out = Vec::new();
+        let d = scene.drawer_m();
+        if d < 0.06 {
+            out.push(Choice::Drawer {
+                to_m: self.rng.range(0.15, l::DRAWER_TRAVEL_M),
+            });
+        } else if d > 0.13 {
+            out.push(Choice::Drawer {
+                to_m: self.rng.range(0.0, 0.01),
+            });
+        }
+        let s = scene.slider_m();
+        if s < 0.13 {
+            out.push(Choice::Slider {
+                to_m: self.rng.range(s + 0.16, l::SLIDER_TRAVEL_M),
+            });
+        }
+        if s > 0.17 {
+            out.push(Choice::Slider {
+                to_m: self.rng.range(0.0, s - 0.16),
+            });
+        }
+        for k in 0..l::BUTTONS.len() {
+            out.push(Choice::Button(k));
+        }
+        for i in 0..l::BLOCKS.len() {
+            if !self.reachable(scene, i) {
+                continue;
+            }
+            let from = scene.support(i);
+            for dest in [
+                Surface::Table,
+                Surface::DrawerTop,
+                Surface::DrawerInside,
+                Surface::SliderFloor,
+                Surface::Container,
+            ] {
+                if Some(dest) == from && dest != Surface::Table {
+                    continue;
+                }
+                if let Some(xy) = self.free_spot(scene, dest, i) {
+                    out.push(Choice::PickPlace {
+                        block: i,
+                        to: dest,
+                        xy,
+                    });
+                }
+            }
+            for j in 0..l::BLOCKS.len() {
+                if j != i && self.reachable(scene, j) && from != Some(Surface::Block(j)) {
+                    out.push(Choice::Stack { block: i, on: j });
+                }
+            }
+            let left = if self.rng.chance(0.5) { 1.0 } else { -1.0 };
+            out.push(Choice::Rotate {
+                block: i,
+                by_rad: left * self.rng.range(1.25, 1.9),
+            });
+            if from == Some(Surface::Table) {
+                for side in [1.0, -1.0] {
+                    let dist = self.rng.range(0.14, 0.18);
+                    let b = scene.blocks()[i].pos_m;
+                    let end = [b.x, b.y + side * (dist - 0.025)];
+                    if l::TABLE_PLAY_AREA.shrink(-0.03).contains(end[0], end[1])
+                        && self.clear_of_blocks(scene, end, i, 0.07)
+                        && self.clear_path(scene, i, side)
+                    {
+                        out.push(Choice::Push {
+                            block: i,
+                            dy_m: side * dist,
+                        });
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Whether block `i` can be picked: nothing on top, and its place open to the gripper.
+    fn reachable(&self, scene: &Scene, i: usize) -> bool {
+        let b = scene.blocks()[i].pos_m;
+        let covered =
+            (0..l::BLOCKS.len()).any(|j| j != i && scene.support(j) == Some(Surface::Block(i)));
+        if covered {
+            return false;
+        }
+        let mut base = scene.support(i);
+        let mut hops = 0;
+        while let Some(Surface::Block(j)) = base {
+            base = scene.support(j);
+            hops += 1;
+            if hops > 3 {
+                return false;
+            }
+        }
+        match base {
+            Some(Surface::DrawerInside) => {
+                scene.drawer_m() >= 0.14 && b.x <= l::CABINET.min_m[0] - l::BLOCK_HALF_M - 0.01
+            }
+            Some(Surface::SliderFloor) => {
+                (b.y - l::slider_door_y(scene.slider_m())).abs()
+                    > l::SLIDER_DOOR_WIDTH_M / 2.0 + l::BLOCK_HALF_M + 0.01
+            }
+            Some(_) => true,
+            None => false,
+        }
+    }
+
+    fn clear_of_blocks(&self, scene: &Scene, xy: [f64; 2], except: usize, min_m: f64) -> bool {
+        scene.blocks().iter().enumerate().all(|(j, b)| {
+            j == except
+                || ((b.pos_m.x - xy[0]).powi(2) + (b.pos_m.y - xy[1]).powi(2)).sqrt() >= min_m
+        })
+    }
+
+    /// No other block in the strip a push of block `i` along `side`·y sweeps.
+    fn clear_path(&self, scene: &Scene, i: usize, side: f64) -> bool {
+        let b = scene.blocks()[i].pos_m;
+        scene.blocks().iter().enumerate().all(|(j, o)| {
+            let dy = side * (o.pos_m.y - b.y);
+            j == i || (o.pos_m.x - b.x).abs() > 0.07 || dy < -0.07 || dy > 0.26
+        })
+    }
+
+    /// A free spot for block `i` on `surface`, if the operator can find one.
+    fn free_spot(&mut self, scene: &Scene, surface: Surface, i: usize) -> Option<[f64; 2]> {
+        let area: Rect = match surface {
+            Surface::Table => l::TABLE_PLAY_AREA,
+            Surface::DrawerTop => l::DRAWER_TOP_PLAY_AREA,
+            Surface::DrawerInside => {
+                if scene.drawer_m() < 0.14 {
+                    return None;
+                }
+                let inner = l::drawer_inner(scene.drawer_m()).shrink(l::BLOCK_HALF_M + 0.01);
+                Rect::new(
+                    inner.min_m[0],
+                    inner.min_m[1],
+                    inner.max_m[0].min(l::CABINET.min_m[0] - l::BLOCK_HALF_M - 0.015),
+                    inner.max_m[1],
+                )
+            }
+            Surface::SliderFloor => l::SLIDER_PLAY_AREA,
+            Surface::Container => {
+                l::CONTAINER_RECT.shrink(l::CONTAINER_WALL_M + l::BLOCK_HALF_M + 0.01)
+            }
+            Surface::Block(_) => return None,
+        };
+        if area.min_m[0] >= area.max_m[0] || area.min_m[1] >= area.max_m[1] {
+            return None;
+        }
+        let door_y = l::slider_door_y(scene.slider_m());
+        for _ in 0..30 {
+            let xy = [
+                self.rng.range(area.min_m[0], area.max_m[0]),
+                self.rng.range(area.min_m[1], area.max_m[1]),
+            ];
+            if surface == Surface::SliderFloor
+                && (xy[1] - door_y).abs() <= l::SLIDER_DOOR_WIDTH_M / 2.0 + l::BLOCK_HALF_M + 0.015
+            {
+                continue;
+            }
+            if self.clear_of_blocks(scene, xy, i, 0.075) {
+                return Some(xy);
+            }
+        }
+        None
+    }
+
+    fn surface_top(scene: &Scene, surface: Surface) -> f64 {
+        match surface {
+            Surface::Table => 0.0,
+            Surface::DrawerTop => l::CABINET_TOP_Z_M,
+            Surface::DrawerInside => l::DRAWER_FLOOR_Z_M,
+            Surface::SliderFloor => l::SLIDER_FLOOR_Z_M,
+            Surface::Container => l::CONTAINER_FLOOR_Z_M,
+            Surface::Block(j) => scene.blocks()[j].pos_m.z + l::BLOCK_HALF_M,
+        }
+    }
+
+    fn execute(
+        &mut self,
+        choice: &Choice,
+        scene: &Scene,
+        acts: &mut Vec<Act>,
+        at: &mut Isometry3<f64>,
+    ) {
+        match *choice {
+            Choice::Drawer { to_m } => {
+                let h = l::drawer_handle(scene.drawer_m());
+                let yaw = Self::choose_yaw(tcp_yaw(&at.rotation), FRAC_PI_2, PI);
+                self.handle_move(acts, at, h, yaw, [-(to_m - scene.drawer_m()), 0.0]);
+            }
+            Choice::Slider { to_m } => {
+                let h = l::slider_handle(scene.slider_m());
+                let yaw = Self::choose_yaw(tcp_yaw(&at.rotation), 0.0, PI);
+                self.handle_move(acts, at, h, yaw, [0.0, to_m - scene.slider_m()]);
+            }
+            Choice::Button(k) => {
+                let [x, y] = l::BUTTON_XY_M[k];
+                let yaw = tcp_yaw(&at.rotation).clamp(-YAW_LIMIT_RAD, YAW_LIMIT_RAD);
+                Self::trigger(acts, true);
+                let z = l::BUTTON_REST_TOP_Z_M;
+                self.travel(acts, at, pose_at([x, y, z + 0.07], yaw));
+                let depth = self.rng.range(0.0095, 0.012);
+                self.go(acts, at, pose_at([x, y, z - depth], yaw));
+                self.wait(acts, 0.05, 0.3);
+                self.go(acts, at, pose_at([x, y, z + 0.07], yaw));
+                Self::trigger(acts, false);
+            }
+            Choice::PickPlace { block, to, xy } => {
+                let yaw = self.pick(scene, block, acts, at);
+                let top = Self::surface_top(scene, to);
+                self.place(acts, at, [xy[0], xy[1], top], yaw);
+            }
+            Choice::Stack { block, on } => {
+                let yaw = self.pick(scene, block, acts, at);
+                let o = scene.blocks()[on];
+                let top = Self::surface_top(scene, Surface::Block(on));
+                // Align with the lower block's faces so the stack looks deliberate.
+                let yaw = yaw + wrap(o.yaw_rad() - yaw, FRAC_PI_2);
+                self.place(acts, at, [o.pos_m.x, o.pos_m.y, top], yaw);
+            }
+            Choice::Rotate { block, by_rad } => {
+                let yaw = self.pick(scene, block, acts, at);
+                let by = if (yaw + by_rad).abs() > YAW_LIMIT_RAD {
+                    -by_rad
+                } else {
+                    by_rad
+                };
+                let b = scene.blocks()[block].pos_m;
+                let p = at.translation.vector;
+                self.go(acts, at, pose_at([p.x, p.y, p.z], yaw + by));
+                let top = b.z - l::BLOCK_HALF_M;
+                self.place(acts, at, [b.x, b.y, top], yaw + by);
+            }
+            Choice::Push { block, dy_m } => {
+                let b = scene.blocks()[block].pos_m;
+                let side = dy_m.signum();
+                let yaw = tcp_yaw(&at.rotation).clamp(-YAW_LIMIT_RAD, YAW_LIMIT_RAD);
+                let start_y = b.y - side * 0.06;
+                let low = b.z - l::BLOCK_HALF_M + 0.012;
+                Self::trigger(acts, true);
+                self.travel(acts, at, pose_at([b.x, start_y, b.z + 0.08], yaw));
+                self.go(acts, at, pose_at([b.x, start_y, low], yaw));
+                self.wait(acts, 0.1, 0.4);
+                self.go(acts, at, pose_at([b.x, start_y + dy_m, low], yaw));
+                self.go(acts, at, pose_at([b.x, start_y + dy_m, b.z + 0.08], yaw));
+                Self::trigger(acts, false);
+            }
+        }
+    }
+
+    /// Grasp a handle at `h`, move it by `delta` (x, y), let go, back off.
+    fn handle_move(
+        &mut self,
+        acts: &mut Vec<Act>,
+        at: &mut Isometry3<f64>,
+        h: [f64; 3],
+        yaw: f64,
+        delta: [f64; 2],
+    ) {
+        self.travel(acts, at, pose_at([h[0], h[1], h[2] + 0.08], yaw));
+        self.go(acts, at, pose_at(h, yaw));
+        self.wait(acts, 0.1, 0.3);
+        Self::trigger(acts, true);
+        self.wait(acts, 0.6, 0.9);
+        let end = [h[0] + delta[0], h[1] + delta[1], h[2]];
+        self.go(acts, at, pose_at(end, yaw));
+        self.wait(acts, 0.1, 0.3);
+        Self::trigger(acts, false);
+        self.wait(acts, 0.5, 0.8);
+        self.go(acts, at, pose_at([end[0], end[1], end[2] + 0.08], yaw));
+    }
+
+    /// Approach, (perhaps miss first,) grasp and lift block `i`; returns the grasp yaw.
+    fn pick(
+        &mut self,
+        scene: &Scene,
+        i: usize,
+        acts: &mut Vec<Act>,
+        at: &mut Isometry3<f64>,
+    ) -> f64 {
+        let b = scene.blocks()[i];
+        let p = b.pos_m;
+        let yaw = Self::choose_yaw(tcp_yaw(&at.rotation), b.yaw_rad(), FRAC_PI_2);
+        self.travel(acts, at, pose_at([p.x, p.y, p.z + 0.09], yaw));
+        if self.rng.chance(self.config.failed_grasp_probability) {
+            let dir = self.rng.range(0.0, 2.0 * PI);
+            let off = self.rng.range(0.025, 0.035);
+            let miss = [p.x + off * dir.cos(), p.y + off * dir.sin(), p.z + 0.004];
+            self.go(acts, at, pose_at(miss, yaw));
+            Self::trigger(acts, true);
+            self.wait(acts, 0.6, 1.0);
+            Self::trigger(acts, false);
+            self.wait(acts, 0.6, 0.9);
+            self.go(acts, at, pose_at([p.x, p.y, p.z + 0.06], yaw));
+        }
+        self.go(acts, at, pose_at([p.x, p.y, p.z + 0.002], yaw));
+        self.wait(acts, 0.1, 0.4);
+        Self::trigger(acts, true);
+        self.wait(acts, 0.4, 0.7);
+        let lift = self.rng.range(0.07, 0.12);
+        self.go(acts, at, pose_at([p.x, p.y, p.z + lift], yaw));
+        yaw
+    }
+
+    /// Carry the held block over `(x, y)`, lower it onto the surface at `top_z`, let go.
+    fn place(&mut self, acts: &mut Vec<Act>, at: &mut Isometry3<f64>, spot: [f64; 3], yaw: f64) {
+        let [x, y, top] = spot;
+        let z = top + l::BLOCK_HALF_M + 0.005;
+        self.travel(acts, at, pose_at([x, y, z + 0.07], yaw));
+        self.go(acts, at, pose_at([x, y, z], yaw));
+        self.wait(acts, 0.1, 0.4);
+        Self::trigger(acts, false);
+        self.wait(acts, 0.5, 0.8);
+        self.go(acts, at, pose_at([x, y, z + 0.08], yaw));
+    }
+}
+
+/// A task the operator can set out to do.
+#[derive(Debug, Clone, PartialEq)]
+enum Choice {
+    Drawer {
+        to_m: f64,
+    },
+    Slider {
+        to_m: f64,
+    },
+    Button(usize),
+    PickPlace {
+        block: usize,
+        to: Surface,
+        xy: [f64; 2],
+    },
+    Stack {
+        block: usize,
+        on: usize,
+    },
+    Rotate {
+        block: usize,
+        by_rad: f64,
+    },
+    Push {
+        block: usize,
+        dy_m: f64,
+    },
+}
+
+impl Choice {
+    /// How often a person picks this kind of task: manipulation of blocks dominates play.
+    fn weight(&self) -> f64 {
+        match self {
+            Choice::Drawer { .. } | Choice::Slider { .. } => 2.0,
+            Choice::Button(_) => 0.8,
+            Choice::PickPlace { .. } => 0.5,
+            Choice::Stack { .. } => 0.5,
+            Choice::Rotate { .. } => 0.5,
+            Choice::Push { .. } => 1.0,
+        }
+    }
+
+    fn describe(&self) -> String {
+        match self {
+            Choice::Drawer { to_m } => format!("move the drawer to {to_m:.2} m"),
+            Choice::Slider { to_m } => format!("move the sliding door to {to_m:.2} m"),
+            Choice::Button(k) => format!("press {}", l::BUTTONS[*k]),
+            Choice::PickPlace { block, to, .. } => {
+                format!("pick {} and place it on {}", l::BLOCKS[*block], to.name())
+            }
+            Choice::Stack { block, on } => {
+                format!("stack {} on {}", l::BLOCKS[*block], l::BLOCKS[*on])
+            }
+            Choice::Rotate { block, by_rad } => {
+                format!(
+                    "rotate {} by {:.0}°",
+                    l::BLOCKS[*block],
+                    by_rad.to_degrees()
+                )
+            }
+            Choice::Push { block, dy_m } => {
+                format!("push {} by {dy_m:+.2} m along y", l::BLOCKS[*block])
+            }
+        }
+    }
+}
