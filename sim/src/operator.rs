@@ -796,7 +796,7 @@ impl Operator {
         let b = scene.blocks()[i].pos_m;
         scene.blocks().iter().enumerate().all(|(j, o)| {
             let dy = side * (o.pos_m.y - b.y);
-            j == i || (o.pos_m.x - b.x).abs() > 0.07 || dy < -0.07 || dy > 0.26
+            j == i || (o.pos_m.x - b.x).abs() > 0.07 || !(-0.07..=0.26).contains(&dy)
         })
     }
 

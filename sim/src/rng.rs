@@ -49,7 +49,7 @@ impl Rng {
     /// An index drawn with the given non-negative weights; `None` if they sum to zero.
     pub fn weighted(&mut self, weights: &[f64]) -> Option<usize> {
         let total: f64 = weights.iter().filter(|w| **w > 0.0).sum();
-        if !(total > 0.0) {
+        if total.is_nan() || total <= 0.0 {
             return None;
         }
         let mut x = self.unit() * total;
