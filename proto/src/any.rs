@@ -1,7 +1,7 @@
 //! Decoding without knowing the type in advance: the collector, the dashboard and tools see
 //! `(encoding, bytes)` and need a typed message or a typed error.
 
-use crate::camera::{CameraCalibration, CompressedImage, RawImage};
+use crate::camera::{CameraCalibration, CompressedImage, FrameTransform, RawImage};
 use crate::collector::{CollectorStatus, DatasetCatalog, EpisodeEvent};
 use crate::error::{DecodeError, EncodeError};
 use crate::policy::{
@@ -70,6 +70,7 @@ any_message!(
     RawImage,
     CompressedImage,
     CameraCalibration,
+    FrameTransform,
     SceneState,
     CollectorStatus,
     EpisodeEvent,

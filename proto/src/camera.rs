@@ -2,7 +2,9 @@
 //! open our MCAP files directly. RGB is `rgb8` RawImage or a JPEG/PNG CompressedImage; depth is
 //! `16UC1` RawImage in millimetres (DESIGN.md §4).
 
-pub use foxglove::messages::{CameraCalibration, CompressedImage, RawImage, Timestamp};
+pub use foxglove::messages::{
+    CameraCalibration, CompressedImage, FrameTransform, Quaternion, RawImage, Timestamp, Vector3,
+};
 
 use std::borrow::Cow;
 
@@ -123,6 +125,35 @@ impl Validate for CameraCalibration {
     }
 }
 
+/// A camera's extrinsics: `parent_frame_id` from `child_frame_id` (the optical frame, z
+/// forward, x right, y down). Foxglove's CameraCalibration has no extrinsics field, so they
+/// travel beside it as Foxglove's own FrameTransform, which its 3D panel understands.
+impl Validate for FrameTransform {
+    fn validate(&self) -> Result<(), Invalid> {
+        timestamp(self.timestamp.as_ref())?;
+        short_text("parent_frame_id", &self.parent_frame_id, 256)?;
+        short_text("child_frame_id", &self.child_frame_id, 256)?;
+        let t = self
+            .translation
+            .as_ref()
+            .ok_or_else(|| Invalid::new("translation", "is missing"))?;
+        finite("translation", &[t.x, t.y, t.z])?;
+        let q = self
+            .rotation
+            .as_ref()
+            .ok_or_else(|| Invalid::new("rotation", "is missing"))?;
+        finite("rotation", &[q.x, q.y, q.z, q.w])?;
+        let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
+        if (norm - 1.0).abs() > 1e-3 {
+            return Err(Invalid::new(
+                "rotation",
+                format!("has norm {norm:.6}; must be a unit quaternion"),
+            ));
+        }
+        Ok(())
+    }
+}
+
 fn foxglove_schema<T: foxglove::Encode>(name: &'static str) -> Schema {
     let data = T::get_schema()
         .map(|s| s.data)
@@ -172,3 +203,4 @@ foxglove_message!(
     Status,
     64 * 1024
 );
+foxglove_message!(FrameTransform, "foxglove.FrameTransform", Status, 64 * 1024);

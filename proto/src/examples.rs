@@ -4,7 +4,9 @@
 use std::collections::BTreeMap;
 
 use crate::any::AnyMessage;
-use crate::camera::{CameraCalibration, CompressedImage, RawImage, Timestamp};
+use crate::camera::{
+    CameraCalibration, CompressedImage, FrameTransform, Quaternion, RawImage, Timestamp, Vector3,
+};
 use crate::collector::{
     CatalogEntry, CollectorStatus, DatasetCatalog, EpisodeEvent, EpisodeEventKind, EpisodeSummary,
 };
@@ -120,6 +122,25 @@ pub fn camera_calibration() -> CameraCalibration {
         p: vec![
             180.0, 0.0, 100.0, 0.0, 0.0, 180.0, 75.0, 0.0, 0.0, 0.0, 1.0, 0.0,
         ],
+    }
+}
+
+pub fn camera_extrinsics() -> FrameTransform {
+    FrameTransform {
+        timestamp: Some(Timestamp::new(1_797_206_399, 0)),
+        parent_frame_id: "base".into(),
+        child_frame_id: "static_optical".into(),
+        translation: Some(Vector3 {
+            x: -0.1,
+            y: -0.6,
+            z: 0.9,
+        }),
+        rotation: Some(Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 1.0,
+        }),
     }
 }
 
@@ -338,6 +359,7 @@ pub fn all() -> Vec<AnyMessage> {
         AnyMessage::RawImage(raw_rgb(8, 6)),
         AnyMessage::CompressedImage(compressed_image()),
         AnyMessage::CameraCalibration(camera_calibration()),
+        AnyMessage::FrameTransform(camera_extrinsics()),
         AnyMessage::SceneState(scene_state()),
         AnyMessage::CollectorStatus(collector_status()),
         AnyMessage::EpisodeEvent(episode_event()),

@@ -120,6 +120,12 @@ impl Keys {
         Ok(self.robot_key(&format!("camera/{camera}/calibration")))
     }
 
+    /// The camera's extrinsics (`foxglove.FrameTransform`, parent frame to optical frame).
+    pub fn camera_extrinsics(&self, camera: &str) -> Result<String, KeyError> {
+        validate_id("camera", camera)?;
+        Ok(self.robot_key(&format!("camera/{camera}/extrinsics")))
+    }
+
     pub fn sim_scene(&self) -> String {
         self.robot_key("sim/scene")
     }

@@ -27,7 +27,7 @@ pub mod validate;
 pub mod wire;
 
 pub use any::{AnyMessage, all_schemas, decode_any};
-pub use camera::{CameraCalibration, CompressedImage, RawImage, Timestamp};
+pub use camera::{CameraCalibration, CompressedImage, FrameTransform, RawImage, Timestamp};
 pub use collector::{
     CatalogEntry, CollectorStatus, DatasetCatalog, EpisodeEvent, EpisodeEventKind, EpisodeSummary,
 };

@@ -5,14 +5,18 @@
 //! - [`arm`], [`ik`], [`robot`]: the end effector following absolute targets with velocity and
 //!   acceleration limits, and the joint angles of a Panda-like arm for `robot_obs`.
 //! - [`scene`]: the objects and the deterministic interaction rules; complete snapshots.
+//! - [`render`], [`cameras`]: a flat-shaded z-buffer rasterizer and the static and gripper
+//!   RGB-D cameras, published as Foxglove images with calibration and extrinsics.
 //! - [`operator`]: the seeded scripted play operator (VR controller samples or EE targets).
 //! - [`oracle`]: the 25 tasks of the paper's real-world table as predicates over two states.
 
 pub mod arm;
+pub mod cameras;
 pub mod ik;
 pub mod layout;
 pub mod operator;
 pub mod oracle;
+pub mod render;
 pub mod rng;
 pub mod robot;
 pub mod scene;

@@ -66,7 +66,10 @@ fn run(seed: u64, minutes: f64) -> Run {
         for k in 0..3 {
             let stamp = (tick * 3 + k) * VR_PERIOD_NS;
             let sample = op.step(stamp, &scene);
-            fnv(&mut out.vr_bytes_hash, &sample.vr.encode().expect("valid sample"));
+            fnv(
+                &mut out.vr_bytes_hash,
+                &sample.vr.encode().expect("valid sample"),
+            );
             // Teleop's mapping, from the VR stream alone plus the measured TCP at each press.
             let hand = iso(&sample.vr.tracking_from_controller);
             if sample.vr.grip && !grip_was {
@@ -98,7 +101,9 @@ fn run(seed: u64, minutes: f64) -> Run {
                 out.events.push(e.clone());
             }
             if let Some(cmd) = sample.command {
-                scene.command(&cmd).expect("the operator sends valid commands");
+                scene
+                    .command(&cmd)
+                    .expect("the operator sends valid commands");
             }
         }
         scene.step(TICK_NS);
