@@ -37,7 +37,7 @@ struct Pending {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Tabletop simulator node (robot, cameras, scene), optionally with the scripted operator.
-    Sim(Pending),
+    Sim(SimCommand),
     /// VR controller to end-effector targets: calibration, clutch, safety filter.
     Teleop(Pending),
     /// Record episodes to crash-safe MCAP files.
@@ -62,6 +62,14 @@ enum Command {
         #[arg(long, default_value = "schemas")]
         out: PathBuf,
     },
+}
+
+#[derive(Debug, clap::Args)]
+struct SimCommand {
+    #[command(flatten)]
+    bus: taco_bus::BusArgs,
+    #[command(flatten)]
+    sim: taco_sim::node::SimArgs,
 }
 
 fn not_built(name: &str, what: &str, issue: u32) -> ExitCode {
@@ -95,7 +103,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
     let result = match cli.command {
-        Command::Sim(_) => return not_built("sim", "the simulator (sim/)", 3),
+        Command::Sim(cmd) => run_async(|| sim(cmd)),
         Command::Teleop(_) => return not_built("teleop", "the teleop service (teleop/)", 4),
         Command::Collect(_) => return not_built("collect", "the collector (collector/)", 5),
         Command::Derive(_) => return not_built("derive", "dataset derivation (collector/)", 5),
@@ -114,6 +122,25 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+async fn sim(cmd: SimCommand) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    cmd.sim.validate()?;
+    let bus = taco_bus::Bus::open(&cmd.bus)
+        .await
+        .context("opening the Zenoh session")?;
+    let shutdown = async {
+        if tokio::signal::ctrl_c().await.is_err() {
+            std::future::pending::<()>().await;
+        }
+    };
+    let report = taco_sim::node::run(&bus, &cmd.sim, shutdown).await?;
+    for path in &report.snapshots {
+        println!("wrote {}", path.display());
+    }
+    bus.close().await?;
+    Ok(())
 }
 
 /// Writes every schema as `<out>/<name>.json` (JSON Schema) or `<out>/<name>.fds`

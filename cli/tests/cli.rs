@@ -26,7 +26,7 @@ fn help_lists_every_subcommand() {
 #[test]
 fn subcommands_not_built_yet_say_so_and_fail() {
     for sub in [
-        "sim", "teleop", "collect", "derive", "train", "serve", "eval", "web",
+        "teleop", "collect", "derive", "train", "serve", "eval", "web",
     ] {
         let out = taco().args([sub, "--some-flag", "x"]).output().unwrap();
         assert_eq!(out.status.code(), Some(3), "taco {sub}");
@@ -37,6 +37,23 @@ fn subcommands_not_built_yet_say_so_and_fail() {
         );
         assert!(out.stdout.is_empty(), "taco {sub} printed to stdout");
     }
+}
+
+#[test]
+fn sim_refuses_bad_flags_with_a_clear_error() {
+    let out = taco().args(["sim", "--rate-hz", "0"]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("--rate-hz"), "{err}");
+    let out = taco()
+        .args(["sim", "--operator-commands"])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "clap: --operator-commands requires --operator"
+    );
 }
 
 #[test]
