@@ -232,7 +232,7 @@ pub async fn run(
             }
         }
         substep += 1;
-        if substep % substeps != 0 {
+        if !substep.is_multiple_of(substeps) {
             continue;
         }
 

@@ -207,7 +207,10 @@ async fn with_the_operator_it_streams_the_vr_controller() {
         report.vr_samples
     );
     assert!(got.windows(2).all(|w| w[1].seq > w[0].seq));
-    assert!(got.iter().all(|s| s.validate_ok()));
+    assert!(
+        got.iter()
+            .all(|s| VrControllerState::decode(&s.encode().unwrap()).is_ok())
+    );
     for name in [
         "static_rgb.png",
         "static_depth.png",
@@ -216,15 +219,5 @@ async fn with_the_operator_it_streams_the_vr_controller() {
     ] {
         let bytes = std::fs::read(dir.path().join(name)).unwrap();
         assert_eq!(&bytes[1..4], b"PNG", "{name}");
-    }
-}
-
-trait ValidateOk {
-    fn validate_ok(&self) -> bool;
-}
-
-impl ValidateOk for VrControllerState {
-    fn validate_ok(&self) -> bool {
-        Self::decode(&self.encode().unwrap()).is_ok()
     }
 }
