@@ -16,6 +16,9 @@ enum Name {
     Proto,
     /// Typed publish/subscribe through bus against raw Zenoh puts, over loopback.
     Bus,
+    /// One 30 Hz simulator tick: physics and each RGB-D camera, against a ray-casting
+    /// reference renderer and the real-time budget.
+    Sim,
 }
 
 #[derive(Debug, clap::Args)]
@@ -278,10 +281,127 @@ async fn bus_cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
     ))
 }
 
+fn ms_per_op(iters: u64, f: impl FnMut()) -> f64 {
+    ns_per_op(iters, f) / 1e6
+}
+
+fn sim_cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
+    use taco_sim::cameras::{Cameras, scene_cuboids};
+    use taco_sim::operator::{Operator, OperatorConfig, VR_PERIOD_NS};
+    use taco_sim::render::{RgbdFrame, raycast_reference};
+    use taco_sim::scene::Scene;
+
+    const TICK_NS: u64 = 3 * VR_PERIOD_NS;
+    const BUDGET_MS: f64 = 1e3 / 30.0;
+    let n = ((300.0 * scale) as u64).max(30);
+    // A scene in play: let the operator work for 40 simulated seconds first.
+    let mut scene = Scene::default();
+    let mut op = Operator::new(OperatorConfig::default(), &scene);
+    let mut t: u64 = 0;
+    let mut advance = |scene: &mut Scene, op: &mut Operator| -> anyhow::Result<()> {
+        for _ in 0..3 {
+            let s = op.step(t * VR_PERIOD_NS, scene);
+            t += 1;
+            if let Some(c) = s.command {
+                scene.command(&c)?;
+            }
+        }
+        Ok(())
+    };
+    for _ in 0..1200 {
+        advance(&mut scene, &mut op)?;
+        scene.step(TICK_NS);
+    }
+    // Physics: one tick of the scene (arm, IK, interaction rules), commands fed by the operator.
+    let mut physics_ns = 0u128;
+    let mut operator_ns = 0u128;
+    for _ in 0..n {
+        let a = Instant::now();
+        advance(&mut scene, &mut op)?;
+        let b = Instant::now();
+        scene.step(TICK_NS);
+        physics_ns += b.elapsed().as_nanos();
+        operator_ns += (b - a).as_nanos();
+    }
+    let physics_ms = physics_ns as f64 / n as f64 / 1e6;
+    let operator_ms = operator_ns as f64 / n as f64 / 1e6;
+
+    let mut cams = Cameras::new();
+    cams.prepare(&scene);
+    let static_ms = ms_per_op(n, || {
+        black_box(cams.render_one(0, black_box(&scene)));
+    });
+    let gripper_ms = ms_per_op(n, || {
+        black_box(cams.render_one(1, black_box(&scene)));
+    });
+    let prepare_ms = ms_per_op(n, || cams.prepare(black_box(&scene)));
+    let mut boxes = Vec::new();
+    scene_cuboids(&scene, &mut boxes);
+    let rigs = cams.rigs().clone();
+    let n_ref = (n / 10).max(5);
+    let mut frame = RgbdFrame::new(1, 1);
+    let mut reference = |i: usize| {
+        let cam = rigs[i].camera(scene.base_from_tcp());
+        ms_per_op(n_ref, || {
+            raycast_reference(&cam, &boxes, [0, 0, 0], &mut frame);
+        })
+    };
+    let static_ref_ms = reference(0);
+    let gripper_ref_ms = reference(1);
+    let tick_ms = physics_ms + prepare_ms + static_ms + gripper_ms;
+    ensure!(tick_ms.is_finite() && tick_ms > 0.0, "no time measured");
+    Ok((
+        json!({
+            "ticks": n, "reference_renders": n_ref, "cuboids": boxes.len(),
+            "static_px": [150, 200], "gripper_px": [200, 200], "threads": 1,
+            "scene": "after 40 s of scripted play (seed 0)",
+            "operator_ms_per_tick": operator_ms,
+            "tick_ms": tick_ms,
+            "tick_target_ms": 3.0,
+            "faster_than_real_time": BUDGET_MS / tick_ms,
+        }),
+        vec![
+            Case {
+                name: "physics: scene step (arm, IK, rules)",
+                unit: "ms/tick",
+                taco: physics_ms,
+                baseline_name: "30 Hz real-time budget",
+                baseline: BUDGET_MS,
+                lower_is_better: true,
+            },
+            Case {
+                name: "static camera 150x200 RGB-D",
+                unit: "ms/frame",
+                taco: static_ms + prepare_ms,
+                baseline_name: "ray-casting reference, same boxes",
+                baseline: static_ref_ms + prepare_ms,
+                lower_is_better: true,
+            },
+            Case {
+                name: "gripper camera 200x200 RGB-D",
+                unit: "ms/frame",
+                taco: gripper_ms,
+                baseline_name: "ray-casting reference, same boxes",
+                baseline: gripper_ref_ms,
+                lower_is_better: true,
+            },
+            Case {
+                name: "full tick: physics + both cameras",
+                unit: "ms/tick",
+                taco: tick_ms,
+                baseline_name: "30 Hz real-time budget",
+                baseline: BUDGET_MS,
+                lower_is_better: true,
+            },
+        ],
+    ))
+}
+
 pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
     let (name, (config, cases)) = match args.name {
         Name::Proto => ("proto", proto_cases(args.scale)?),
         Name::Bus => ("bus", bus_cases(args.scale).await.context("bus benchmark")?),
+        Name::Sim => ("sim", sim_cases(args.scale).context("sim benchmark")?),
     };
     let mut table = format!(
         "bench {name} on {}\n",
@@ -293,7 +413,7 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
     ));
     for c in &cases {
         table.push_str(&format!(
-            "{:<42} {:>10.1} {:<3} {:>10.1} {:<3} {:>8.2}  {}\n",
+            "{:<42} {:>10.3} {:<3} {:>10.3} {:<3} {:>8.3}  {}\n",
             c.name,
             c.taco,
             c.unit.split('/').next().unwrap_or(""),

@@ -1,6 +1,7 @@
 //! `taco demo`: runs what exists of the pipeline on this machine, end to end, with progress,
 //! and reports what it measured. It grows with every service: today it exercises the wire
-//! protocol over real Zenoh sessions on loopback, the libtorch setup, and the schemas.
+//! protocol over real Zenoh sessions on loopback, the simulator node driven by the scripted
+//! operator (with camera snapshots), the libtorch setup, and the schemas.
 //! Every figure printed is measured in this run; a failed check makes the demo fail.
 
 use std::path::PathBuf;
@@ -21,6 +22,9 @@ pub struct DemoArgs {
     /// Robot states to stream over the bus.
     #[arg(long, default_value_t = 300)]
     messages: u64,
+    /// Wall-clock seconds to run the simulator with the scripted operator.
+    #[arg(long, default_value_t = 14.0)]
+    sim_seconds: f64,
     /// Exit when the pipeline has run instead of keeping services up. (Nothing is kept up yet:
     /// the dashboard arrives with issue 8; the flag is accepted so scripts can rely on it.)
     #[arg(long)]
@@ -182,6 +186,82 @@ async fn bus_stage(messages: u64) -> anyhow::Result<BusReport> {
     })
 }
 
+struct SimReport {
+    ticks: u64,
+    vr_samples: u64,
+    states_seen: u64,
+    tcp_travel_m: f64,
+    tasks_started: usize,
+    late_ticks: u64,
+    snapshots: Vec<PathBuf>,
+}
+
+/// The simulator node with the scripted operator driving it, observed over the bus.
+async fn sim_stage(out: &std::path::Path, seconds: f64) -> anyhow::Result<SimReport> {
+    use taco_sim::node::{SimArgs, run};
+    use taco_sim::operator::OperatorEvent;
+    let (sim_bus, observer) = Bus::loopback_pair()
+        .await
+        .context("opening two loopback sessions")?;
+    let mut states = observer
+        .subscriber::<RobotState>(&observer.keys().robot_state(), Delivery::Queue(8192))
+        .await?;
+    let args = SimArgs {
+        operator: true,
+        operator_commands: true,
+        seed: 0,
+        duration_s: Some(seconds),
+        snapshot_dir: Some(out.join("sim")),
+        ..SimArgs::default()
+    };
+    let node = tokio::spawn(async move {
+        let report = run(&sim_bus, &args, std::future::pending()).await;
+        let _ = sim_bus.close().await;
+        report
+    });
+    let pb = bar((seconds * 10.0) as u64, "sim");
+    pb.set_message("operator: calibrating, then playing");
+    let mut states_seen = 0u64;
+    let mut first: Option<[f64; 3]> = None;
+    let mut travel = 0.0f64;
+    let started = Instant::now();
+    while !node.is_finished() {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        while let Some(s) = states.try_recv() {
+            states_seen += 1;
+            let p = s.msg.base_from_tcp.pos_m;
+            let f = *first.get_or_insert(p);
+            travel = travel.max((0..3).map(|i| (p[i] - f[i]).powi(2)).sum::<f64>().sqrt());
+        }
+        pb.set_position(
+            ((started.elapsed().as_secs_f64() * 10.0) as u64).min(pb.length().unwrap_or(0)),
+        );
+        pb.set_message(format!(
+            "{states_seen} states, TCP moved up to {:.2} m",
+            travel
+        ));
+    }
+    let report = node.await.context("sim node task")??;
+    pb.finish_with_message(format!(
+        "{} ticks, {} controller samples",
+        report.ticks, report.vr_samples
+    ));
+    observer.close().await?;
+    Ok(SimReport {
+        ticks: report.ticks,
+        vr_samples: report.vr_samples,
+        states_seen,
+        tcp_travel_m: travel,
+        tasks_started: report
+            .operator_events
+            .iter()
+            .filter(|e| matches!(e, OperatorEvent::TaskStarted { .. }))
+            .count(),
+        late_ticks: report.late_ticks,
+        snapshots: report.snapshots,
+    })
+}
+
 #[cfg(feature = "torch")]
 fn torch_stage(out: &std::path::Path) -> anyhow::Result<String> {
     let steps = 300;
@@ -234,6 +314,25 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
         "the request/reply round trip did not complete"
     );
 
+    let sim = sim_stage(&args.out, args.sim_seconds)
+        .await
+        .context("sim stage")?;
+    ensure!(
+        sim.states_seen > 0,
+        "no robot state arrived from the simulator"
+    );
+    ensure!(
+        sim.vr_samples > 0,
+        "the operator sent no controller samples"
+    );
+    ensure!(sim.snapshots.len() == 4, "expected 4 camera snapshots");
+    // The operator calibrates for about 7 s before it first moves the robot.
+    ensure!(
+        args.sim_seconds < 12.0 || sim.tcp_travel_m > 0.02,
+        "the operator never moved the robot ({:.3} m)",
+        sim.tcp_travel_m
+    );
+
     let out = args.out.clone();
     let torch = tokio::task::spawn_blocking(move || torch_stage(&out)).await??;
 
@@ -249,13 +348,24 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
         bus.malformed,
         bus.alive.join(", ")
     );
+    println!(
+        "  sim       {} ticks at 30 Hz ({} late), {} robot states observed, {} controller samples at 90 Hz",
+        sim.ticks, sim.late_ticks, sim.states_seen, sim.vr_samples
+    );
+    println!(
+        "            operator started {} tasks; the TCP travelled up to {:.2} m; snapshots:",
+        sim.tasks_started, sim.tcp_travel_m
+    );
+    for p in &sim.snapshots {
+        println!("              {}", p.display());
+    }
     println!("  libtorch  {torch}");
     println!(
         "  schemas   {schemas} message schemas in {}",
         args.out.join("schemas").display()
     );
     println!(
-        "  not yet   sim (issue 3), teleop (4), collector (5), trainer models (6), serving (7), dashboard (8)"
+        "  not yet   teleop (4), collector (5), trainer models (6), serving (7), dashboard (8)"
     );
     if !args.exit {
         tracing::debug!("no long-running services yet; exiting");

@@ -84,6 +84,14 @@ fn demo_runs_to_its_end_and_exits() {
             .exists()
     );
     assert!(dir.path().join("checkpoints/smoke-000300.json").exists());
+    // The simulator ran with the operator and left PNG snapshots of both cameras.
+    for cam in ["static", "gripper"] {
+        for kind in ["rgb", "depth"] {
+            let png = std::fs::read(dir.path().join(format!("sim/{cam}_{kind}.png"))).unwrap();
+            assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        }
+    }
+    assert!(stdout.contains("controller samples at 90 Hz"), "{stdout}");
 }
 
 #[test]
@@ -107,6 +115,25 @@ fn bench_prints_one_json_object_with_ratios() {
         assert!(r["baseline_value"].as_f64().unwrap() > 0.0);
         assert!(r["cost_ratio"].as_f64().unwrap() > 0.0);
     }
+    let out = taco()
+        .args(["bench", "sim", "--json", "--scale", "0.1"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["bench"], "sim");
+    let cases: Vec<&str> = v["results"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["case"].as_str().unwrap())
+        .collect();
+    assert_eq!(cases.len(), 4, "{cases:?}");
+    assert!(v["config"]["faster_than_real_time"].as_f64().unwrap() > 1.0);
     let bad = taco().args(["bench", "nonexistent"]).output().unwrap();
     assert!(!bad.status.success());
 }

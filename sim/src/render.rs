@@ -758,6 +758,102 @@ fn ceil_div(numerator: i64, denominator: i64) -> i64 {
     -((-numerator).div_euclid(denominator))
 }
 
+/// The slow reference: casts one ray per pixel centre against every box (slab test) and shades
+/// the nearest hit like [`Renderer::render`]. It shares no code with the rasterizer beyond the
+/// shading formula, which is what makes it useful to check the rasterizer (they must agree on
+/// all but edge pixels) and as the benchmark's baseline.
+pub fn raycast_reference(
+    camera: &Camera,
+    cuboids: &[Cuboid],
+    background_rgb: [u8; 3],
+    frame: &mut RgbdFrame,
+) {
+    let i = &camera.intrinsics;
+    if frame.width != i.width || frame.height != i.height {
+        *frame = RgbdFrame::new(i.width, i.height);
+    }
+    let light = Vector3::from(TOWARD_LIGHT_BASE);
+    let origin = camera.base_from_optical.translation.vector;
+    let boxes: Vec<(Isometry3<f64>, &Cuboid)> = cuboids
+        .iter()
+        .filter(|c| {
+            isometry_is_finite(&c.base_from_box) && c.half_extents_m.iter().all(|h| h.is_finite())
+        })
+        .map(|c| (c.base_from_box.inverse(), c))
+        .collect();
+    for row in 0..i.height {
+        for col in 0..i.width {
+            let dir_optical = Vector3::new(
+                (f64::from(col) - i.cx) / i.fx,
+                (f64::from(row) - i.cy) / i.fy,
+                1.0,
+            );
+            let dir = camera.base_from_optical.rotation * dir_optical;
+            let mut best: Option<(f64, Vector3<f64>, [u8; 3])> = None;
+            for (box_from_base, c) in &boxes {
+                let o = box_from_base * Point3::from(origin);
+                let d = box_from_base.rotation * dir;
+                let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+                let mut axis = 0;
+                let mut sign = 1.0;
+                let mut hit = true;
+                for a in 0..3 {
+                    let h = c.half_extents_m[a];
+                    if d[a].abs() < 1e-15 {
+                        if o[a].abs() > h {
+                            hit = false;
+                            break;
+                        }
+                        continue;
+                    }
+                    let (mut ta, mut tb) = ((-h - o[a]) / d[a], (h - o[a]) / d[a]);
+                    let mut s = -1.0;
+                    if ta > tb {
+                        std::mem::swap(&mut ta, &mut tb);
+                        s = 1.0;
+                    }
+                    if ta > t0 {
+                        t0 = ta;
+                        axis = a;
+                        sign = s;
+                    }
+                    t1 = t1.min(tb);
+                }
+                // Rays starting inside a box see nothing of it (its faces are back faces).
+                if !hit || t0 > t1 || t0 <= 0.0 {
+                    continue;
+                }
+                let z = t0; // dir_optical.z == 1, so t is the optical z.
+                if z < camera.near_m || z > camera.far_m {
+                    continue;
+                }
+                if best.is_none_or(|(bz, _, _)| z < bz) {
+                    let mut n = Vector3::zeros();
+                    n[axis] = sign;
+                    best = Some((z, c.base_from_box.rotation * n, c.rgb));
+                }
+            }
+            let p = (row * i.width + col) as usize;
+            match best {
+                Some((z, n, rgb)) => {
+                    let shaded = shade(rgb, n.dot(&light));
+                    frame.rgb[p * 3..p * 3 + 3].copy_from_slice(&shaded);
+                    let mm = (z * 1000.0).round();
+                    frame.depth_mm[p] = if mm <= f64::from(u16::MAX) {
+                        mm as u16
+                    } else {
+                        0
+                    };
+                }
+                None => {
+                    frame.rgb[p * 3..p * 3 + 3].copy_from_slice(&background_rgb);
+                    frame.depth_mm[p] = 0;
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -208,3 +208,44 @@ fn images_calibration_and_extrinsics_are_valid_foxglove_messages() {
         (200, 200)
     );
 }
+
+#[test]
+fn the_rasterizer_agrees_with_the_ray_casting_reference() {
+    use taco_sim::cameras::scene_cuboids;
+    use taco_sim::render::{Renderer, raycast_reference};
+    let mut scene = Scene::default();
+    scene.set_joints(0.15, 0.2);
+    let mut boxes = Vec::new();
+    scene_cuboids(&scene, &mut boxes);
+    for rig in CameraRig::both() {
+        let cam = rig.camera(scene.base_from_tcp());
+        let mut fast = RgbdFrame::new(1, 1);
+        let mut slow = RgbdFrame::new(1, 1);
+        Renderer::new().render(&cam, &boxes, [0, 0, 0], &mut fast);
+        raycast_reference(&cam, &boxes, [0, 0, 0], &mut slow);
+        let n = fast.depth_mm.len();
+        let rgb_differs = fast
+            .rgb
+            .chunks(3)
+            .zip(slow.rgb.chunks(3))
+            .filter(|(a, b)| a != b)
+            .count();
+        let depth_differs = fast
+            .depth_mm
+            .iter()
+            .zip(&slow.depth_mm)
+            .filter(|(a, b)| a.abs_diff(**b) > 2)
+            .count();
+        // Only pixels on silhouette edges may differ.
+        assert!(
+            rgb_differs * 100 < n * 3,
+            "{}: {rgb_differs} of {n} pixels differ",
+            rig.name
+        );
+        assert!(
+            depth_differs * 100 < n * 3,
+            "{}: {depth_differs} of {n} depths differ",
+            rig.name
+        );
+    }
+}
