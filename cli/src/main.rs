@@ -65,11 +65,21 @@ enum Command {
 }
 
 #[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
 struct SimCommand {
+    #[command(subcommand)]
+    action: Option<SimAction>,
     #[command(flatten)]
     bus: taco_bus::BusArgs,
     #[command(flatten)]
     sim: taco_sim::node::SimArgs,
+}
+
+#[derive(Debug, Subcommand)]
+enum SimAction {
+    /// Generate play episodes faster than real time (sim + scripted operator on a simulated
+    /// clock) and write them as raw MCAP files.
+    Generate(taco_sim::generate::GenerateArgs),
 }
 
 fn not_built(name: &str, what: &str, issue: u32) -> ExitCode {
@@ -103,6 +113,10 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
     let result = match cli.command {
+        Command::Sim(SimCommand {
+            action: Some(SimAction::Generate(args)),
+            ..
+        }) => sim_generate(&args),
         Command::Sim(cmd) => run_async(|| sim(cmd)),
         Command::Teleop(_) => return not_built("teleop", "the teleop service (teleop/)", 4),
         Command::Collect(_) => return not_built("collect", "the collector (collector/)", 5),
@@ -122,6 +136,45 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn sim_generate(args: &taco_sim::generate::GenerateArgs) -> anyhow::Result<()> {
+    let pb = indicatif::ProgressBar::new(0);
+    pb.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix:>10} [{bar:40}] {percent}% of simulated time, eta {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    pb.set_prefix("generate");
+    let report = taco_sim::generate::generate(args, |done, total| {
+        if done % 30 == 0 || done == total {
+            pb.set_length(total);
+            pb.set_position(done);
+        }
+    })?;
+    pb.finish_and_clear();
+    for e in &report.episodes {
+        println!(
+            "{}  {} messages, {:.1} MB",
+            e.path.display(),
+            e.messages,
+            e.bytes as f64 / 1e6
+        );
+    }
+    for p in &report.discarded {
+        println!("{}  (discarded by the operator)", p.display());
+    }
+    println!(
+        "{} episodes, {:.0} s simulated in {:.1} s ({:.1}× real time), {} tasks attempted",
+        report.episodes.len(),
+        report.sim_s,
+        report.wall_s,
+        report.sim_s / report.wall_s.max(1e-9),
+        report.tasks_started
+    );
+    Ok(())
 }
 
 async fn sim(cmd: SimCommand) -> anyhow::Result<()> {

@@ -9,15 +9,20 @@
 //!   RGB-D cameras, published as Foxglove images with calibration and extrinsics.
 //! - [`operator`]: the seeded scripted play operator (VR controller samples or EE targets).
 //! - [`oracle`]: the 25 tasks of the paper's real-world table as predicates over two states.
+//! - [`fast`], [`generate`]: the same messages on a simulated clock, faster than real time, and
+//!   `taco sim generate`, which writes the operator's episodes as raw MCAP files.
 //! - [`node`]: `taco sim`, the Zenoh node on the wall clock (the only module that knows the bus).
 
 pub mod arm;
 pub mod cameras;
+pub mod fast;
+pub mod generate;
 pub mod ik;
 pub mod layout;
 pub mod node;
 pub mod operator;
 pub mod oracle;
+pub mod outputs;
 pub mod render;
 pub mod rng;
 pub mod robot;

@@ -24,6 +24,7 @@ use taco_proto::{
 use crate::arm::ArmLimits;
 use crate::cameras::{self, Cameras, ImageError};
 use crate::operator::{Operator, OperatorConfig, OperatorEvent};
+use crate::outputs::{Outgoing, tick_outputs};
 use crate::scene::{RestoreError, Scene};
 
 /// Flags of `taco sim` (the bus flags come separately).
@@ -199,6 +200,7 @@ pub async fn run(
     );
 
     let mut report = NodeReport::default();
+    let mut outgoing = Vec::new();
     let mut substep: u64 = 0;
     let mut last_calibration: Option<Instant> = None;
     let mut last_log = Instant::now();
@@ -223,7 +225,9 @@ pub async fn run(
                 p.put(&sample.vr).await?;
                 report.vr_samples += 1;
             }
-            if let (Some(p), Some(cmd)) = (&cmd_pub, &sample.command) {
+            // Commands at the robot's rate, like teleop: the last sample before each tick.
+            let last_before_tick = (substep + 1).is_multiple_of(substeps);
+            if let (Some(p), Some(cmd), true) = (&cmd_pub, &sample.command, last_before_tick) {
                 p.put(cmd).await?;
             }
             for e in sample.events {
@@ -242,29 +246,32 @@ pub async fn run(
             }
         }
         scene.step(tick_ns);
-        let stamp_ns = now_ns();
-        state_pub.put(&scene.robot_state(stamp_ns)).await?;
-        scene_pub.put(&scene.snapshot(stamp_ns)).await?;
-        cams.prepare(&scene);
         let send_calibration =
-            last_calibration.is_none_or(|t| t.elapsed() >= Duration::from_secs(1));
-        for (i, pubs) in camera_pubs.iter().enumerate() {
-            let rig = cams.rigs()[i].clone();
-            let frame = cams.render_one(i, &scene);
-            let id = rig.frame_id();
-            pubs.rgb
-                .put(&cameras::rgb_message(frame, &id, stamp_ns))
-                .await?;
-            pubs.depth
-                .put(&cameras::depth_message(frame, &id, stamp_ns))
-                .await?;
-            if send_calibration {
-                pubs.calibration.put(&rig.calibration(stamp_ns)).await?;
-                pubs.extrinsics.put(&rig.extrinsics(stamp_ns)).await?;
-            }
-        }
+            last_calibration.is_none_or(|t: Instant| t.elapsed() >= Duration::from_secs(1));
         if send_calibration {
             last_calibration = Some(Instant::now());
+        }
+        tick_outputs(
+            &mut scene,
+            &mut cams,
+            now_ns(),
+            send_calibration,
+            &mut outgoing,
+        );
+        for msg in &outgoing {
+            match msg {
+                Outgoing::State(m) => state_pub.put(m).await?,
+                Outgoing::Scene(m) => scene_pub.put(m).await?,
+                Outgoing::Rgb { camera, image } => camera_pubs[*camera].rgb.put(image).await?,
+                Outgoing::Depth { camera, image } => camera_pubs[*camera].depth.put(image).await?,
+                Outgoing::Calibration {
+                    camera,
+                    calibration,
+                } => camera_pubs[*camera].calibration.put(calibration).await?,
+                Outgoing::Extrinsics { camera, transform } => {
+                    camera_pubs[*camera].extrinsics.put(transform).await?;
+                }
+            }
         }
         report.ticks += 1;
         if last_log.elapsed() >= Duration::from_secs(10) {

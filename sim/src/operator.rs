@@ -173,6 +173,7 @@ pub struct Operator {
     seq: u64,
     cmd_seq: u64,
     episode_end_s: f64,
+    episode_length_s: f64,
     tremor_phase: [f64; 6],
 }
 
@@ -245,6 +246,7 @@ impl Operator {
             seq: 0,
             cmd_seq: 0,
             episode_end_s: 0.0,
+            episode_length_s: 0.0,
             tremor_phase,
         };
         op.calibration_gesture();
@@ -425,7 +427,8 @@ impl Operator {
             }
             Act::StartEpisode => {
                 let (lo, hi) = self.config.episode_s;
-                self.episode_end_s = self.t_s + self.rng.range(lo, hi);
+                self.episode_length_s = self.rng.range(lo, hi);
+                self.episode_end_s = self.t_s + self.episode_length_s;
                 self.acts.extend([
                     Act::Menu { duration_s: 0.2 },
                     Act::Mark(OperatorEvent::RecordStart),
@@ -621,7 +624,9 @@ impl Operator {
 
     fn plan(&mut self, scene: &Scene) -> Vec<Act> {
         let mut acts = Vec::new();
-        if self.t_s >= self.episode_end_s {
+        // A person glances at the clock between tasks: stop once most of the planned length is
+        // used, rather than start a task that would run long.
+        if self.t_s >= self.episode_end_s - 0.15 * self.episode_length_s {
             self.end_episode(&mut acts);
             return acts;
         }

@@ -1,0 +1,283 @@
+//! Raw episode files: one MCAP per episode holding the wire bytes of every topic, verbatim,
+//! under the schema of its encoding (DESIGN.md §6).
+//!
+//! What crosses the bus is what lands in the file: a sample's Zenoh key becomes the channel
+//! topic, its encoding (`application/json;taco.RobotState`) picks the schema from
+//! [`taco_proto::all_schemas`], and the bytes are not re-encoded. Per message,
+//! `log_time` = when the recorder received it, `publish_time` = the producer's `stamp_ns`,
+//! `sequence` = the producer's `seq` (DESIGN.md §5). Foxglove and Rerun open the files as they
+//! are; so does the Python `mcap` package.
+//!
+//! A file is written as `raw/<id>.mcap.partial` and renamed to `raw/<id>.mcap` only once
+//! complete (summary written and synced), so a finished name always means a complete file.
+//! Used by the simulator's fast generator today; the live collector (issue 5) adds periodic
+//! flushing, salvage of `.partial` files after a crash, and sidecars on top of it.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use taco_proto::Schema;
+
+use crate::{DatasetLayout, EpisodeId};
+
+/// MCAP chunk size (uncompressed): a few ticks of images, so a crash loses little.
+const CHUNK_BYTES: u64 = 4 << 20;
+
+/// Why an episode file could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum EpisodeError {
+    #[error("{op} {path}: {source}")]
+    Io {
+        op: &'static str,
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("MCAP error in {path}: {source}")]
+    Mcap {
+        path: PathBuf,
+        source: mcap::McapError,
+    },
+    #[error(transparent)]
+    Id(#[from] crate::EpisodeIdError),
+    #[error("no schema is known for encoding {0:?}")]
+    UnknownEncoding(String),
+    #[error("{0} already exists; episode files are never overwritten")]
+    Exists(PathBuf),
+}
+
+/// The MCAP message encoding of a Zenoh encoding string (`application/json;…` → `json`).
+pub fn message_encoding(encoding: &str) -> Option<&'static str> {
+    let mime = encoding.split(';').next()?;
+    Some(match mime {
+        "application/json" => "json",
+        "application/protobuf" => "protobuf",
+        "application/cbor" => "cbor",
+        _ => return None,
+    })
+}
+
+/// Writes one raw episode.
+pub struct EpisodeWriter {
+    partial: PathBuf,
+    finished: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    schemas: HashMap<&'static str, Schema>,
+    schema_ids: HashMap<&'static str, u16>,
+    channels: HashMap<(String, String), u16>,
+    messages: u64,
+}
+
+impl std::fmt::Debug for EpisodeWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EpisodeWriter")
+            .field("partial", &self.partial)
+            .field("messages", &self.messages)
+            .finish_non_exhaustive()
+    }
+}
+
+/// A finished episode file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FinishedEpisode {
+    pub path: PathBuf,
+    pub messages: u64,
+    pub bytes: u64,
+}
+
+impl EpisodeWriter {
+    /// Starts `raw/<id>.mcap.partial` in `layout` (folders are created).
+    pub fn create(layout: &DatasetLayout, id: &EpisodeId) -> Result<Self, EpisodeError> {
+        let raw = layout.raw_dir();
+        std::fs::create_dir_all(&raw).map_err(|source| EpisodeError::Io {
+            op: "creating",
+            path: raw.clone(),
+            source,
+        })?;
+        let partial = layout.raw_partial(id);
+        let finished = layout.raw(id);
+        if finished.exists() {
+            return Err(EpisodeError::Exists(finished));
+        }
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(&partial)
+            .map_err(|source| EpisodeError::Io {
+                op: "creating",
+                path: partial.clone(),
+                source,
+            })?;
+        // zstd at its fastest level: rendered and depth images shrink ~10×, and it costs about
+        // a millisecond per tick of images. Single-threaded, so recording never competes
+        // with the robot for cores.
+        let writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(1)
+            .compression_threads(0)
+            .chunk_size(Some(CHUNK_BYTES))
+            .library(concat!("taco ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))
+            .map_err(|source| EpisodeError::Mcap {
+                path: partial.clone(),
+                source,
+            })?;
+        Ok(Self {
+            partial,
+            finished,
+            writer,
+            schemas: taco_proto::all_schemas().into_iter().collect(),
+            schema_ids: HashMap::new(),
+            channels: HashMap::new(),
+            messages: 0,
+        })
+    }
+
+    fn mcap_err(&self) -> impl Fn(mcap::McapError) -> EpisodeError + '_ {
+        |source| EpisodeError::Mcap {
+            path: self.partial.clone(),
+            source,
+        }
+    }
+
+    fn channel(&mut self, topic: &str, encoding: &str) -> Result<u16, EpisodeError> {
+        if let Some(id) = self.channels.get(&(topic.to_owned(), encoding.to_owned())) {
+            return Ok(*id);
+        }
+        let (&enc_key, schema) = self
+            .schemas
+            .get_key_value(encoding)
+            .ok_or_else(|| EpisodeError::UnknownEncoding(encoding.to_owned()))?;
+        let msg_encoding = message_encoding(encoding)
+            .ok_or_else(|| EpisodeError::UnknownEncoding(encoding.to_owned()))?;
+        let schema_id = match self.schema_ids.get(enc_key) {
+            Some(id) => *id,
+            None => {
+                let (name, enc, data) = (schema.name, schema.encoding, schema.data.clone());
+                let id = self
+                    .writer
+                    .add_schema(name, enc, &data)
+                    .map_err(self.mcap_err())?;
+                self.schema_ids.insert(enc_key, id);
+                id
+            }
+        };
+        let id = self
+            .writer
+            .add_channel(schema_id, topic, msg_encoding, &BTreeMap::new())
+            .map_err(self.mcap_err())?;
+        self.channels
+            .insert((topic.to_owned(), encoding.to_owned()), id);
+        Ok(id)
+    }
+
+    /// Appends one sample: its key, its encoding and its bytes as they were on the wire.
+    pub fn write(
+        &mut self,
+        topic: &str,
+        encoding: &str,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+        sequence: u64,
+        payload: &[u8],
+    ) -> Result<(), EpisodeError> {
+        let channel_id = self.channel(topic, encoding)?;
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            // MCAP sequences are 32-bit; they wrap, as the format allows.
+            sequence: sequence as u32,
+            log_time: log_time_ns,
+            publish_time: publish_time_ns,
+        };
+        self.writer
+            .write_to_known_channel(&header, payload)
+            .map_err(self.mcap_err())?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    /// Adds an attachment (a calibration, the configs in force).
+    pub fn attach(
+        &mut self,
+        name: &str,
+        media_type: &str,
+        data: &[u8],
+    ) -> Result<(), EpisodeError> {
+        let attachment = mcap::Attachment {
+            log_time: 0,
+            create_time: 0,
+            name: name.to_owned(),
+            media_type: media_type.to_owned(),
+            data: std::borrow::Cow::Borrowed(data),
+        };
+        self.writer.attach(&attachment).map_err(self.mcap_err())
+    }
+
+    pub fn messages(&self) -> u64 {
+        self.messages
+    }
+
+    /// Writes the `episode` metadata record and the summary, syncs, and renames the file to
+    /// its final name.
+    pub fn finish(
+        mut self,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<FinishedEpisode, EpisodeError> {
+        self.writer
+            .write_metadata(&mcap::records::Metadata {
+                name: "episode".into(),
+                metadata,
+            })
+            .map_err(self.mcap_err())?;
+        self.writer.finish().map_err(self.mcap_err())?;
+        let partial = self.partial.clone();
+        let io = |op: &'static str| {
+            let path = partial.clone();
+            move |source| EpisodeError::Io { op, path, source }
+        };
+        let file = self
+            .writer
+            .into_inner()
+            .into_inner()
+            .map_err(|e| e.into_error())
+            .map_err(io("flushing"))?;
+        file.sync_all().map_err(io("syncing"))?;
+        let bytes = file.metadata().map_err(io("reading the size of"))?.len();
+        drop(file);
+        std::fs::rename(&partial, &self.finished).map_err(io("renaming"))?;
+        sync_dir(self.finished.parent());
+        Ok(FinishedEpisode {
+            path: self.finished,
+            messages: self.messages,
+            bytes,
+        })
+    }
+}
+
+/// Makes a rename durable where the platform allows it; failure only weakens durability.
+fn sync_dir(dir: Option<&Path>) {
+    if let Some(d) = dir
+        && let Ok(f) = File::open(d)
+    {
+        let _ = f.sync_all();
+    }
+}
+
+/// Moves a finished episode to `trash/` (recoverable), as a discard does.
+pub fn discard(layout: &DatasetLayout, id: &EpisodeId) -> Result<PathBuf, EpisodeError> {
+    let trash = layout.trash_dir();
+    std::fs::create_dir_all(&trash).map_err(|source| EpisodeError::Io {
+        op: "creating",
+        path: trash.clone(),
+        source,
+    })?;
+    let from = layout.raw(id);
+    let to = trash.join(from.file_name().unwrap_or_default());
+    std::fs::rename(&from, &to).map_err(|source| EpisodeError::Io {
+        op: "moving to trash",
+        path: from.clone(),
+        source,
+    })?;
+    Ok(to)
+}
