@@ -27,6 +27,7 @@ demo: setup
 bench: setup
 	$(CARGO) run --release -p taco -- bench proto --json
 	$(CARGO) run --release -p taco -- bench bus --json
+	$(CARGO) run --release -p taco -- bench sim --json
 
 clean-venv:
 	rm -rf .venv .cargo/config.toml

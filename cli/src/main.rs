@@ -37,7 +37,7 @@ struct Pending {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Tabletop simulator node (robot, cameras, scene), optionally with the scripted operator.
-    Sim(SimCommand),
+    Sim(Box<SimCommand>),
     /// VR controller to end-effector targets: calibration, clutch, safety filter.
     Teleop(Pending),
     /// Record episodes to crash-safe MCAP files.
@@ -113,11 +113,10 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
     let result = match cli.command {
-        Command::Sim(SimCommand {
-            action: Some(SimAction::Generate(args)),
-            ..
-        }) => sim_generate(&args),
-        Command::Sim(cmd) => run_async(|| sim(cmd)),
+        Command::Sim(cmd) => match &cmd.action {
+            Some(SimAction::Generate(args)) => sim_generate(args),
+            None => run_async(|| sim(*cmd)),
+        },
         Command::Teleop(_) => return not_built("teleop", "the teleop service (teleop/)", 4),
         Command::Collect(_) => return not_built("collect", "the collector (collector/)", 5),
         Command::Derive(_) => return not_built("derive", "dataset derivation (collector/)", 5),
