@@ -94,10 +94,10 @@ fn demo_runs_to_its_end_and_exits() {
     assert!(stdout.contains("controller samples at 90 Hz"), "{stdout}");
 }
 
-#[test]
-fn bench_prints_one_json_object_with_ratios() {
+/// Runs `taco bench <name> --json`, checks the common shape, returns the object.
+fn bench_json(name: &str, scale: &str) -> serde_json::Value {
     let out = taco()
-        .args(["bench", "proto", "--json", "--scale", "0.01"])
+        .args(["bench", name, "--json", "--scale", scale])
         .output()
         .unwrap();
     assert!(
@@ -106,7 +106,7 @@ fn bench_prints_one_json_object_with_ratios() {
         String::from_utf8_lossy(&out.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(v["bench"], "proto");
+    assert_eq!(v["bench"], name);
     assert!(v["machine"]["cores"].as_u64().unwrap() >= 1);
     let results = v["results"].as_array().unwrap();
     assert!(!results.is_empty());
@@ -115,24 +115,14 @@ fn bench_prints_one_json_object_with_ratios() {
         assert!(r["baseline_value"].as_f64().unwrap() > 0.0);
         assert!(r["cost_ratio"].as_f64().unwrap() > 0.0);
     }
-    let out = taco()
-        .args(["bench", "sim", "--json", "--scale", "0.1"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(v["bench"], "sim");
-    let cases: Vec<&str> = v["results"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| r["case"].as_str().unwrap())
-        .collect();
-    assert_eq!(cases.len(), 4, "{cases:?}");
+    v
+}
+
+#[test]
+fn bench_prints_one_json_object_with_ratios() {
+    bench_json("proto", "0.01");
+    let v = bench_json("sim", "0.1");
+    assert_eq!(v["results"].as_array().unwrap().len(), 4);
     assert!(v["config"]["faster_than_real_time"].as_f64().unwrap() > 1.0);
     let bad = taco().args(["bench", "nonexistent"]).output().unwrap();
     assert!(!bad.status.success());

@@ -149,17 +149,28 @@ pub fn timestamp(stamp_ns: u64) -> Timestamp {
     Timestamp::new(secs, (stamp_ns % 1_000_000_000) as u32)
 }
 
-/// The `rgb8` RawImage of a frame.
-pub fn rgb_message(frame: &RgbdFrame, frame_id: &str, stamp_ns: u64) -> RawImage {
+fn raw_image(
+    frame: &RgbdFrame,
+    frame_id: &str,
+    stamp_ns: u64,
+    encoding: &str,
+    bytes_per_pixel: u32,
+    data: Vec<u8>,
+) -> RawImage {
     RawImage {
         timestamp: Some(timestamp(stamp_ns)),
         frame_id: frame_id.into(),
         width: frame.width,
         height: frame.height,
-        encoding: "rgb8".into(),
-        step: frame.width * 3,
-        data: frame.rgb.clone().into(),
+        encoding: encoding.into(),
+        step: frame.width * bytes_per_pixel,
+        data: data.into(),
     }
+}
+
+/// The `rgb8` RawImage of a frame.
+pub fn rgb_message(frame: &RgbdFrame, frame_id: &str, stamp_ns: u64) -> RawImage {
+    raw_image(frame, frame_id, stamp_ns, "rgb8", 3, frame.rgb.clone())
 }
 
 /// The `16UC1` (little-endian, millimetres, 0 = no return) RawImage of a frame.
@@ -168,15 +179,7 @@ pub fn depth_message(frame: &RgbdFrame, frame_id: &str, stamp_ns: u64) -> RawIma
     for d in &frame.depth_mm {
         data.extend_from_slice(&d.to_le_bytes());
     }
-    RawImage {
-        timestamp: Some(timestamp(stamp_ns)),
-        frame_id: frame_id.into(),
-        width: frame.width,
-        height: frame.height,
-        encoding: "16UC1".into(),
-        step: frame.width * 2,
-        data: data.into(),
-    }
+    raw_image(frame, frame_id, stamp_ns, "16UC1", 2, data)
 }
 
 /// Colours.
