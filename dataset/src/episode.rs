@@ -245,7 +245,19 @@ impl EpisodeWriter {
         file.sync_all().map_err(io("syncing"))?;
         let bytes = file.metadata().map_err(io("reading the size of"))?.len();
         drop(file);
-        std::fs::rename(&partial, &self.finished).map_err(io("renaming"))?;
+        // A hard link fails if the final name exists, so a finished episode is never
+        // replaced, even by one that started before it was written.
+        match std::fs::hard_link(&partial, &self.finished) {
+            Ok(()) => std::fs::remove_file(&partial).map_err(io("removing"))?,
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                return Err(EpisodeError::Exists(self.finished));
+            }
+            // Filesystems without hard links: check, then rename.
+            Err(_) if !self.finished.exists() => {
+                std::fs::rename(&partial, &self.finished).map_err(io("renaming"))?;
+            }
+            Err(_) => return Err(EpisodeError::Exists(self.finished)),
+        }
         sync_dir(self.finished.parent());
         Ok(FinishedEpisode {
             path: self.finished,
@@ -274,6 +286,9 @@ pub fn discard(layout: &DatasetLayout, id: &EpisodeId) -> Result<PathBuf, Episod
     })?;
     let from = layout.raw(id);
     let to = trash.join(from.file_name().unwrap_or_default());
+    if to.exists() {
+        return Err(EpisodeError::Exists(to));
+    }
     std::fs::rename(&from, &to).map_err(|source| EpisodeError::Io {
         op: "moving to trash",
         path: from.clone(),

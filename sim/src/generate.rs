@@ -87,6 +87,12 @@ pub fn generate(
             )));
         }
     };
+    // Up to 2200-01-01: stamps stay far from u64 overflow whatever the run length.
+    if args.start_unix_s.is_some_and(|s| s > 7_258_118_400) {
+        return Err(GenerateError::Flags(
+            "--start-unix-s must be before 2200-01-01 (7258118400)".into(),
+        ));
+    }
     let keys = Keys::new("taco", &args.robot)?;
     let layout = DatasetLayout::new(&args.out, &args.dataset)?;
     let start_stamp_ns = match args.start_unix_s {
@@ -126,6 +132,8 @@ pub fn generate(
             }
             FastItem::Operator { event, stamp_ns } => match event {
                 OperatorEvent::RecordStart if current.is_none() => {
+                    // A discard refers to the episode just stopped, never an older one.
+                    last_finished = None;
                     counter += 1;
                     let id = EpisodeId::new(stamp_ns, &args.robot, counter)?;
                     let mut writer = EpisodeWriter::create(&layout, &id)?;

@@ -77,6 +77,13 @@ impl SimArgs {
                 self.rate_hz
             )));
         }
+        if let Some(d) = self.duration_s
+            && !(d.is_finite() && (0.0..=1e9).contains(&d))
+        {
+            return Err(NodeError::Flags(format!(
+                "--duration-s {d} must be a number of seconds within 0..=1e9"
+            )));
+        }
         if self.operator && self.rate_hz != 30.0 {
             return Err(NodeError::Flags(
                 "--operator samples the controller at 90 Hz, three per tick: it needs --rate-hz 30"
@@ -188,8 +195,8 @@ pub async fn run(
     let started = Instant::now();
     let deadline = args
         .duration_s
-        .filter(|s| s.is_finite() && *s >= 0.0)
-        .map(|s| started + Duration::from_secs_f64(s));
+        .and_then(|s| Duration::try_from_secs_f64(s).ok())
+        .and_then(|d| started.checked_add(d));
     tracing::info!(
         robot = keys.robot(),
         rate_hz = args.rate_hz,
@@ -205,14 +212,14 @@ pub async fn run(
     let mut last_calibration: Option<Instant> = None;
     let mut last_log = Instant::now();
     let mut expected = Instant::now();
+    let mut late = false;
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
             _ = &mut shutdown => break,
             at = interval.tick() => {
-                if at.into_std() > expected + period {
-                    report.late_ticks += 1;
-                }
+                // Skipped grid points mean the loop fell behind; counted once per physics tick.
+                late |= at.into_std() > expected + period;
                 expected = at.into_std() + period;
             }
         }
@@ -238,6 +245,9 @@ pub async fn run(
         substep += 1;
         if !substep.is_multiple_of(substeps) {
             continue;
+        }
+        if std::mem::take(&mut late) {
+            report.late_ticks += 1;
         }
 
         while let Some(received) = commands.try_recv() {

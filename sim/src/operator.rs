@@ -735,10 +735,17 @@ impl Operator {
                 }
             }
             let left = if self.rng.chance(0.5) { 1.0 } else { -1.0 };
-            out.push(Choice::Rotate {
-                block: i,
-                by_rad: left * self.rng.range(1.25, 1.9),
-            });
+            let mut by_rad = left * self.rng.range(1.25, 1.9);
+            // The same grasp yaw `pick` will choose: turn the way the wrist can go.
+            let grasp_yaw = Self::choose_yaw(
+                tcp_yaw(&self.target.rotation),
+                scene.blocks()[i].yaw_rad(),
+                FRAC_PI_2,
+            );
+            if (grasp_yaw + by_rad).abs() > YAW_LIMIT_RAD {
+                by_rad = -by_rad;
+            }
+            out.push(Choice::Rotate { block: i, by_rad });
             if from == Some(Surface::Table) {
                 for side in [1.0, -1.0] {
                     let dist = self.rng.range(0.14, 0.18);

@@ -18,6 +18,9 @@
 //! | `turn_on_<colour>_light` / `turn_off_…` | the light was off / on at the start and is on / off now |
 //!
 //! `<surface>` is `table`, `drawer_top`, `drawer` (inside), `slider` or `container`.
+//!
+//! Like CALVIN's, the predicates see only the two states, not the path between them: a
+//! pick-and-place that ends 10 cm to the side on the same surface also counts as a push.
 
 use taco_proto::SceneState;
 

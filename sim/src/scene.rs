@@ -20,7 +20,7 @@
 //! 3. **Carry.** A grasped block keeps its offset to the TCP in the TCP's yaw frame and turns
 //!    with the TCP's yaw; it stays upright. A grasped handle moves its drawer (x) or door (y)
 //!    by the TCP's motion along that axis, within the joint's travel; if the TCP ends up more
-//!    than 4 cm from the handle, the handle slips out and the fingers close on nothing.
+//!    than 4 cm from the handle bar, the handle slips out and the fingers close on nothing.
 //! 4. **Push.** A nearly closed gripper (under 2 cm) holding nothing, whose TCP is inside a
 //!    block's footprint grown by 1 cm and between its bottom and 5 mm below its top, moves that
 //!    block by the TCP's horizontal motion. Blocks do not push each other.
@@ -28,9 +28,11 @@
 //!    move with the drawer.
 //! 6. **Gravity.** Every block not in the gripper rests on the highest surface under its
 //!    centre that is not above its bottom (so a block pushed off an edge, or left on top of a
-//!    block that was taken away, drops at once).
+//!    block that was taken away, drops at once); a block just released may land on a surface
+//!    up to 1 cm above its bottom.
 //! 7. **Buttons.** A TCP over a button's cap and below its rest height depresses it (up to
-//!    12 mm of travel); crossing 8 mm on the way down — the press edge — toggles its light.
+//!    12 mm of travel); crossing 8 mm on the way down from above the cap — the press edge —
+//!    toggles its light.
 //!    Caps spring back when the TCP leaves.
 //!
 //! The gripper passes through fixed furniture: the sim is kinematic, and the operator's plans
@@ -264,18 +266,21 @@ impl Scene {
             b.pos_m = Vector3::from(pos_m);
             b.rotation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad);
         }
-        self.apply_gravity();
+        self.apply_gravity(Some(i));
     }
 
-    /// Sets the drawer and door positions (clamped to their travel).
+    /// Sets the drawer and door positions (clamped to their travel); what is in the drawer
+    /// moves with it.
     pub fn set_joints(&mut self, drawer_m: f64, slider_m: f64) {
+        let drawer_before = self.drawer_m;
         if drawer_m.is_finite() {
             self.drawer_m = drawer_m.clamp(0.0, l::DRAWER_TRAVEL_M);
         }
         if slider_m.is_finite() {
             self.slider_m = slider_m.clamp(0.0, l::SLIDER_TRAVEL_M);
         }
-        self.apply_gravity();
+        self.move_drawer_contents(drawer_before);
+        self.apply_gravity(None);
     }
 
     /// Hands a `robot/cmd` to the arm: rejected or clamped and counted there.
@@ -305,7 +310,13 @@ impl Scene {
         let after = *self.base_from_tcp();
         let drawer_before = self.drawer_m;
 
-        if self.grasp.is_some() && !closing {
+        let mut released = None;
+        if let Some(g) = self.grasp
+            && !closing
+        {
+            if let Grasp::Block(i) = g {
+                released = Some(i);
+            }
             self.grasp = None;
         }
         match self.grasp {
@@ -313,14 +324,16 @@ impl Scene {
             Some(Grasp::DrawerHandle) => {
                 let dx = after.translation.x - before.translation.x;
                 self.drawer_m = (self.drawer_m - dx).clamp(0.0, l::DRAWER_TRAVEL_M);
-                if distance(&after, l::drawer_handle(self.drawer_m)) > HANDLE_SLIP_M {
+                let along = [0.0, l::DRAWER_HANDLE_LENGTH_M / 2.0, 0.0];
+                if distance_to_bar(&after, l::drawer_handle(self.drawer_m), along) > HANDLE_SLIP_M {
                     self.grasp = None;
                 }
             }
             Some(Grasp::SliderHandle) => {
                 let dy = after.translation.y - before.translation.y;
                 self.slider_m = (self.slider_m + dy).clamp(0.0, l::SLIDER_TRAVEL_M);
-                if distance(&after, l::slider_handle(self.slider_m)) > HANDLE_SLIP_M {
+                let along = [l::SLIDER_HANDLE_LENGTH_M / 2.0, 0.0, 0.0];
+                if distance_to_bar(&after, l::slider_handle(self.slider_m), along) > HANDLE_SLIP_M {
                     self.grasp = None;
                 }
             }
@@ -336,8 +349,8 @@ impl Scene {
             self.push(&before, &after);
         }
         self.move_drawer_contents(drawer_before);
-        self.apply_gravity();
-        self.press_buttons(&after);
+        self.apply_gravity(released);
+        self.press_buttons(&before, &after);
     }
 
     /// The object a closing gripper at `tcp` would grasp, if any (rule 1).
@@ -440,14 +453,21 @@ impl Scene {
         }
     }
 
-    /// Rule 6, lowest blocks first so stacks settle in one pass.
-    fn apply_gravity(&mut self) {
+    /// Rule 6, lowest blocks first so stacks settle in one pass. Only a block released this
+    /// step may land on a surface slightly above its bottom (fingers let go of a block a
+    /// little sunk into its support); every other block only falls.
+    fn apply_gravity(&mut self, released: Option<usize>) {
         let mut order: Vec<usize> = (0..self.blocks.len())
             .filter(|&i| self.grasp != Some(Grasp::Block(i)))
             .collect();
         order.sort_by(|&a, &b| self.blocks[a].pos_m.z.total_cmp(&self.blocks[b].pos_m.z));
         for i in order {
-            let top = self.landing_height(i);
+            let tolerance = if released == Some(i) {
+                LAND_TOLERANCE_M
+            } else {
+                REST_TOLERANCE_M
+            };
+            let top = self.landing_height(i, tolerance);
             self.blocks[i].pos_m.z = top + l::BLOCK_HALF_M;
         }
     }
@@ -488,13 +508,13 @@ impl Scene {
         out
     }
 
-    /// Top of the highest surface under block `i` not above its bottom (plus a tolerance).
-    fn landing_height(&self, i: usize) -> f64 {
+    /// Top of the highest surface under block `i` not above its bottom (plus `tolerance`).
+    fn landing_height(&self, i: usize, tolerance: f64) -> f64 {
         let bottom = self.blocks[i].bottom_z();
         self.surfaces_under(i, self.drawer_m)
             .into_iter()
             .map(|(_, z)| z)
-            .filter(|&z| z <= bottom + LAND_TOLERANCE_M)
+            .filter(|&z| z <= bottom + tolerance)
             .fold(0.0, f64::max)
     }
 
@@ -518,18 +538,24 @@ impl Scene {
         self.support_at(i, self.drawer_m)
     }
 
-    /// Rule 7.
-    fn press_buttons(&mut self, tcp: &Isometry3<f64>) {
+    /// Rule 7. Only a press from above counts: the TCP must have been over the cap before
+    /// the step too, so sliding in sideways under a cap does not toggle it.
+    fn press_buttons(&mut self, before: &Isometry3<f64>, tcp: &Isometry3<f64>) {
         let p = tcp.translation.vector;
+        let b = before.translation.vector;
+        let reach = l::BUTTON_SIDE_M / 2.0 + 0.005;
         for (k, c) in l::BUTTON_XY_M.iter().enumerate() {
-            let over = (p.x - c[0]).abs() <= l::BUTTON_SIDE_M / 2.0 + 0.005
-                && (p.y - c[1]).abs() <= l::BUTTON_SIDE_M / 2.0 + 0.005;
+            let over = (p.x - c[0]).abs() <= reach && (p.y - c[1]).abs() <= reach;
+            let was_over = (b.x - c[0]).abs() <= reach && (b.y - c[1]).abs() <= reach;
             let depth = if over {
                 (l::BUTTON_REST_TOP_Z_M - p.z).clamp(0.0, l::BUTTON_TRAVEL_M)
             } else {
                 0.0
             };
-            if self.button_depth_m[k] < l::BUTTON_TRIGGER_M && depth >= l::BUTTON_TRIGGER_M {
+            if was_over
+                && self.button_depth_m[k] < l::BUTTON_TRIGGER_M
+                && depth >= l::BUTTON_TRIGGER_M
+            {
                 self.lights_on[k] = !self.lights_on[k];
             }
             self.button_depth_m[k] = depth;
@@ -697,8 +723,17 @@ impl Scene {
     }
 }
 
-fn distance(tcp: &Isometry3<f64>, p: [f64; 3]) -> f64 {
-    (tcp.translation.vector - Vector3::from(p)).norm()
+/// Distance from the TCP to a handle bar centred at `centre` with half-length vector `half`.
+fn distance_to_bar(tcp: &Isometry3<f64>, centre: [f64; 3], half: [f64; 3]) -> f64 {
+    let d = tcp.translation.vector - Vector3::from(centre);
+    let h = Vector3::from(half);
+    let len = h.norm();
+    if len == 0.0 {
+        return d.norm();
+    }
+    let axis = h / len;
+    let along = d.dot(&axis).clamp(-len, len);
+    (d - axis * along).norm()
 }
 
 /// A TCP orientation pointing straight down with the given yaw: `Rz(yaw)·Rx(π)`.

@@ -524,3 +524,63 @@ fn bad_commands_are_rejected_or_clamped_and_counted_and_nothing_panics() {
     let p = s.base_from_tcp().translation.vector;
     assert!((p.x - 0.8).abs() < 1e-6 && (p.y + 0.45).abs() < 1e-6 && p.z.abs() < 1e-6);
 }
+
+#[test]
+fn a_handle_grasped_near_the_end_of_its_bar_holds() {
+    let mut s = Scene::default();
+    let [hx, hy, hz] = l::drawer_handle(0.0);
+    let (x, y) = (hx + 0.015, hy + 0.045);
+    go(&mut s, [x, y, hz], 90.0, OPEN);
+    go(&mut s, [x, y, hz], 90.0, CLOSE);
+    assert_eq!(s.grasp(), Some(Grasp::DrawerHandle));
+    go(&mut s, [x - 0.15, y, hz], 90.0, CLOSE);
+    assert_eq!(s.grasp(), Some(Grasp::DrawerHandle));
+    assert!((s.drawer_m() - 0.15).abs() < 1e-6);
+}
+
+#[test]
+fn sliding_sideways_under_a_button_cap_does_not_toggle_it() {
+    let mut s = Scene::default();
+    let [bx, by] = l::BUTTON_XY_M[0];
+    let low = l::BUTTON_REST_TOP_Z_M - 0.011;
+    go(&mut s, [bx - 0.1, by, low], 0.0, CLOSE);
+    go(&mut s, [bx, by, low], 0.0, CLOSE);
+    assert!(s.button_depth_m()[0] > l::BUTTON_TRIGGER_M);
+    assert!(!s.lights_on()[0], "a sideways entry is not a press");
+}
+
+#[test]
+fn moving_the_drawer_by_hand_moves_what_is_inside() {
+    let mut s = Scene::default();
+    s.set_joints(0.2, 0.0);
+    let inner = l::drawer_inner(0.2);
+    s.set_block(
+        0,
+        [inner.min_m[0] + 0.05, 0.25, l::DRAWER_FLOOR_Z_M + 0.03],
+        0.0,
+    );
+    assert_eq!(s.support(0), Some(Surface::DrawerInside));
+    s.set_joints(0.05, 0.0);
+    assert!((block(&s, 0)[0] - (inner.min_m[0] + 0.05 + 0.15)).abs() < 1e-9);
+    assert_eq!(s.support(0), Some(Surface::DrawerInside));
+}
+
+#[test]
+fn a_block_pushed_into_the_container_footprint_does_not_climb_onto_its_floor() {
+    let mut s = Scene::default();
+    let c = l::CONTAINER_RECT.center();
+    // Stand a block on the table just beside the container, then push it in along −y.
+    s.set_block(1, [c[0], c[1] + 0.13, l::BLOCK_HALF_M], 0.0);
+    let [x, y, z] = block(&s, 1);
+    go(&mut s, [x, y + 0.06, z + 0.1], 0.0, CLOSE);
+    go(&mut s, [x, y + 0.06, z - 0.01], 0.0, CLOSE);
+    go(&mut s, [x, c[1] + 0.06, z - 0.01], 0.0, CLOSE);
+    let [bx, by, bz] = block(&s, 1);
+    assert!(
+        l::CONTAINER_RECT
+            .shrink(l::CONTAINER_WALL_M)
+            .contains(bx, by),
+        "pushed to {by}, not over the container floor"
+    );
+    assert_eq!(bz, l::BLOCK_HALF_M, "it stays at table height");
+}
