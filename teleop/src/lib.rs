@@ -1,5 +1,18 @@
-//! VR controller to absolute end-effector targets: calibration, clutch and the safety filter shared with the policy server.
+//! VR controller to absolute end-effector targets: calibration, clutch and the safety filter
+//! shared with the policy server.
 //!
-//! Not built yet: this crate is a placeholder in the workspace so that the crate map and the
-//! dependency rules hold from the start. Its work is issue 4; `taco` reports the
-//! subcommand as not available until then.
+//! - [`calibration`]: the yaw-only rotation from VR tracking space to the robot base, from the
+//!   paper's gesture; saved per robot.
+//! - [`safety`]: the reusable filter (input checks, workspace, step clamp, jumps, staleness).
+//! - [`service`]: the state machine (calibrate, clutch, gripper, menu), with no bus or clock.
+//!
+//! In progress (issue 4): the Zenoh node (`taco teleop`), the Python reference publisher, the
+//! benchmark and the demo stage are not built yet.
+
+pub mod calibration;
+pub mod safety;
+pub mod service;
+
+pub use calibration::{Calibration, CalibrationError};
+pub use safety::{SafetyConfig, SafetyFilter, Workspace};
+pub use service::{Teleop, TeleopConfig};

@@ -1,0 +1,228 @@
+//! The safety filter between a source of absolute TCP targets (teleop, a policy) and the robot:
+//! one piece of code for every command path, on by default.
+//!
+//! - **Input**: a pose with a non-finite value or a quaternion off unit norm is rejected.
+//! - **Workspace**: targets are pulled back inside a box or a hollow cylinder about the base's
+//!   z axis (robot_io's shape: too close to the base is as bad as too far).
+//! - **Step**: per tick, position and orientation may move at most `max_step_m` /
+//!   `max_step_rad` from the previous command; longer steps are shortened.
+//! - **Jumps**: a source sample more than `jump_m` from the previous one freezes the target
+//!   (the caller decides until when; teleop: until the next clutch).
+//! - **Staleness**: the caller asks [`SafetyFilter::is_stale`] with its input's age.
+//!
+//! Every intervention is counted in [`SafetyCounters`]; nothing here knows the bus or a clock.
+
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use taco_proto::{Pose, SafetyCounters};
+
+/// Where targets may go, robot base frame, metres.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Workspace {
+    Box {
+        min_m: [f64; 3],
+        max_m: [f64; 3],
+    },
+    /// A hollow cylinder about the base z axis: radius within `[r_min_m, r_max_m]`, height
+    /// within `[z_min_m, z_max_m]`.
+    Cylinder {
+        r_min_m: f64,
+        r_max_m: f64,
+        z_min_m: f64,
+        z_max_m: f64,
+    },
+}
+
+/// Filter settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SafetyConfig {
+    /// Off only for bench tests of a bare robot; every service starts with it on.
+    pub enabled: bool,
+    pub workspace: Workspace,
+    /// Largest position change per tick, metres (30 Hz: 0.03 m is 0.9 m/s).
+    pub max_step_m: f64,
+    /// Largest orientation change per tick, radians.
+    pub max_step_rad: f64,
+    /// A source jump beyond this between consecutive samples freezes the target.
+    pub jump_m: f64,
+    /// Input older than this is stale.
+    pub stale_after_ms: f64,
+    /// Largest accepted `| |q| − 1 |`.
+    pub quat_norm_tolerance: f64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            workspace: Workspace::Box {
+                min_m: [0.2, -0.45, 0.0],
+                max_m: [0.8, 0.45, 0.6],
+            },
+            max_step_m: 0.03,
+            max_step_rad: 0.2,
+            jump_m: 0.05,
+            stale_after_ms: 100.0,
+            quat_norm_tolerance: 1e-3,
+        }
+    }
+}
+
+/// Why an input pose was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum InputRejected {
+    #[error("non-finite value in the pose")]
+    NonFinite,
+    #[error("quaternion norm {norm:.6} is not 1 within {tolerance}")]
+    NonUnitQuaternion { norm: f64, tolerance: f64 },
+}
+
+/// What [`SafetyFilter::limit`] changed.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Limited {
+    pub workspace: bool,
+    pub step: bool,
+}
+
+/// The filter and its counters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SafetyFilter {
+    config: SafetyConfig,
+    counters: SafetyCounters,
+}
+
+impl SafetyFilter {
+    pub fn new(config: SafetyConfig) -> Self {
+        Self {
+            config,
+            counters: SafetyCounters::default(),
+        }
+    }
+
+    pub fn config(&self) -> &SafetyConfig {
+        &self.config
+    }
+
+    pub fn counters(&self) -> &SafetyCounters {
+        &self.counters
+    }
+
+    /// Counts an engage refused for lack of a fresh robot state.
+    pub fn count_refused_engage(&mut self) {
+        self.counters.refused_engages += 1;
+    }
+
+    /// The pose as an isometry, or why it is refused (counted).
+    pub fn check_pose(&mut self, pose: &Pose) -> Result<Isometry3<f64>, InputRejected> {
+        let result = check(pose, self.config.quat_norm_tolerance);
+        if result.is_err() {
+            self.counters.rejected_inputs += 1;
+        }
+        result
+    }
+
+    /// Whether input of this age is stale; counts when it is.
+    pub fn is_stale(&mut self, age_ms: f64) -> bool {
+        let stale = age_ms.is_nan() || age_ms > self.config.stale_after_ms;
+        if stale && self.config.enabled {
+            self.counters.stale_inputs += 1;
+        }
+        stale && self.config.enabled
+    }
+
+    /// Whether a source moved from `previous` to `next` in one sample by more than `jump_m`;
+    /// counts when it did.
+    pub fn is_jump(&mut self, previous: &Vector3<f64>, next: &Vector3<f64>) -> bool {
+        let jump = self.config.enabled && (next - previous).norm() > self.config.jump_m;
+        if jump {
+            self.counters.tracking_jumps += 1;
+        }
+        jump
+    }
+
+    /// `target` pulled inside the workspace and at most one step from `previous` (the last
+    /// command sent, or the measured TCP when there is none).
+    pub fn limit(
+        &mut self,
+        previous: &Isometry3<f64>,
+        target: &Isometry3<f64>,
+    ) -> (Isometry3<f64>, Limited) {
+        let mut out = *target;
+        let mut limited = Limited::default();
+        if !self.config.enabled {
+            return (out, limited);
+        }
+        let p = clamp_to_workspace(&self.config.workspace, &out.translation.vector);
+        if p != out.translation.vector {
+            limited.workspace = true;
+            self.counters.workspace_clamps += 1;
+            out.translation = Translation3::from(p);
+        }
+        let dp = out.translation.vector - previous.translation.vector;
+        if dp.norm() > self.config.max_step_m {
+            limited.step = true;
+            out.translation = Translation3::from(
+                previous.translation.vector + dp * (self.config.max_step_m / dp.norm()),
+            );
+        }
+        let dr = out.rotation * previous.rotation.inverse();
+        let angle = dr.angle();
+        if angle > self.config.max_step_rad {
+            limited.step = true;
+            let s = self.config.max_step_rad / angle;
+            out.rotation = previous
+                .rotation
+                .try_slerp(&out.rotation, s, 1e-9)
+                .unwrap_or(previous.rotation);
+        }
+        if limited.step {
+            self.counters.step_clamps += 1;
+        }
+        (out, limited)
+    }
+}
+
+fn check(pose: &Pose, tolerance: f64) -> Result<Isometry3<f64>, InputRejected> {
+    if pose
+        .pos_m
+        .iter()
+        .chain(&pose.quat_xyzw)
+        .any(|v| !v.is_finite())
+    {
+        return Err(InputRejected::NonFinite);
+    }
+    let norm = pose.quat_norm();
+    if (norm - 1.0).abs() > tolerance {
+        return Err(InputRejected::NonUnitQuaternion { norm, tolerance });
+    }
+    let [x, y, z] = pose.pos_m;
+    let [qx, qy, qz, qw] = pose.quat_xyzw;
+    Ok(Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_quaternion(Quaternion::new(qw, qx, qy, qz)),
+    ))
+}
+
+fn clamp_to_workspace(w: &Workspace, p: &Vector3<f64>) -> Vector3<f64> {
+    match w {
+        Workspace::Box { min_m, max_m } => Vector3::new(
+            p.x.clamp(min_m[0], max_m[0]),
+            p.y.clamp(min_m[1], max_m[1]),
+            p.z.clamp(min_m[2], max_m[2]),
+        ),
+        Workspace::Cylinder {
+            r_min_m,
+            r_max_m,
+            z_min_m,
+            z_max_m,
+        } => {
+            let r = (p.x * p.x + p.y * p.y).sqrt();
+            let (x, y) = if r < 1e-12 {
+                (*r_min_m, 0.0)
+            } else {
+                let rc = r.clamp(*r_min_m, *r_max_m);
+                (p.x * rc / r, p.y * rc / r)
+            };
+            Vector3::new(x, y, p.z.clamp(*z_min_m, *z_max_m))
+        }
+    }
+}
