@@ -1,7 +1,7 @@
 //! `taco demo`: runs what exists of the pipeline on this machine, end to end, with progress,
 //! and reports what it measured. It grows with every service: today it exercises the wire
-//! protocol over real Zenoh sessions on loopback, the simulator node driven by the scripted
-//! operator (with camera snapshots), the libtorch setup, and the schemas.
+//! protocol over real Zenoh sessions on loopback, the scripted operator driving the simulator
+//! through the teleop service (with camera snapshots), the libtorch setup, and the schemas.
 //! Every figure printed is measured in this run; a failed check makes the demo fail.
 
 use std::path::PathBuf;
@@ -194,6 +194,9 @@ struct SimReport {
     tasks_started: usize,
     late_ticks: u64,
     snapshots: Vec<PathBuf>,
+    teleop_commands: u64,
+    teleop_events: usize,
+    calibration_id: Option<String>,
 }
 
 /// The simulator node with the scripted operator driving it, observed over the bus.
@@ -206,9 +209,24 @@ async fn sim_stage(out: &std::path::Path, seconds: f64) -> anyhow::Result<SimRep
     let mut states = observer
         .subscriber::<RobotState>(&observer.keys().robot_state(), Delivery::Queue(8192))
         .await?;
+    // Operator → teleop → sim: the operator's controller samples reach the robot only
+    // through teleop's calibration, clutch and safety filter.
+    let calibration_dir = out.join("calibration");
+    if calibration_dir.exists() {
+        std::fs::remove_dir_all(&calibration_dir)
+            .with_context(|| format!("clearing {}", calibration_dir.display()))?;
+    }
+    let teleop_args = taco_teleop::node::TeleopArgs {
+        calibration_dir,
+        duration_s: Some(seconds),
+        ..taco_teleop::node::TeleopArgs::default()
+    };
+    let teleop_bus = observer.clone();
+    let teleop = tokio::spawn(async move {
+        taco_teleop::node::run(&teleop_bus, &teleop_args, std::future::pending()).await
+    });
     let args = SimArgs {
         operator: true,
-        operator_commands: true,
         seed: 0,
         duration_s: Some(seconds),
         snapshot_dir: Some(out.join("sim")),
@@ -242,6 +260,7 @@ async fn sim_stage(out: &std::path::Path, seconds: f64) -> anyhow::Result<SimRep
         ));
     }
     let report = node.await.context("sim node task")??;
+    let teleop = teleop.await.context("teleop node task")??;
     pb.finish_with_message(format!(
         "{} ticks, {} controller samples",
         report.ticks, report.vr_samples
@@ -259,6 +278,9 @@ async fn sim_stage(out: &std::path::Path, seconds: f64) -> anyhow::Result<SimRep
             .count(),
         late_ticks: report.late_ticks,
         snapshots: report.snapshots,
+        teleop_commands: teleop.commands,
+        teleop_events: teleop.events.len(),
+        calibration_id: teleop.calibration_id,
     })
 }
 
@@ -328,8 +350,12 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
     ensure!(sim.snapshots.len() == 4, "expected 4 camera snapshots");
     // The operator calibrates for about 7 s before it first moves the robot.
     ensure!(
+        args.sim_seconds < 12.0 || (sim.calibration_id.is_some() && sim.teleop_commands > 0),
+        "teleop never calibrated or never sent a command"
+    );
+    ensure!(
         args.sim_seconds < 12.0 || sim.tcp_travel_m > 0.02,
-        "the operator never moved the robot ({:.3} m)",
+        "the operator never moved the robot through teleop ({:.3} m)",
         sim.tcp_travel_m
     );
 
@@ -353,6 +379,12 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
         sim.ticks, sim.late_ticks, sim.states_seen, sim.vr_samples
     );
     println!(
+        "  teleop    calibrated from the operator's gesture ({}); {} commands at 30 Hz, {} events",
+        sim.calibration_id.as_deref().unwrap_or("not calibrated"),
+        sim.teleop_commands,
+        sim.teleop_events
+    );
+    println!(
         "            operator started {} tasks; the TCP travelled up to {:.2} m; snapshots:",
         sim.tasks_started, sim.tcp_travel_m
     );
@@ -364,9 +396,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
         "  schemas   {schemas} message schemas in {}",
         args.out.join("schemas").display()
     );
-    println!(
-        "  not yet   teleop (4), collector (5), trainer models (6), serving (7), dashboard (8)"
-    );
+    println!("  not yet   collector (5), trainer models (6), serving (7), dashboard (8)");
     if !args.exit {
         tracing::debug!("no long-running services yet; exiting");
     }

@@ -39,7 +39,7 @@ enum Command {
     /// Tabletop simulator node (robot, cameras, scene), optionally with the scripted operator.
     Sim(Box<SimCommand>),
     /// VR controller to end-effector targets: calibration, clutch, safety filter.
-    Teleop(Pending),
+    Teleop(Box<TeleopCommand>),
     /// Record episodes to crash-safe MCAP files.
     Collect(Pending),
     /// Derive fixed-rate datasets with relative actions from raw episodes.
@@ -73,6 +73,14 @@ struct SimCommand {
     bus: taco_bus::BusArgs,
     #[command(flatten)]
     sim: taco_sim::node::SimArgs,
+}
+
+#[derive(Debug, clap::Args)]
+struct TeleopCommand {
+    #[command(flatten)]
+    bus: taco_bus::BusArgs,
+    #[command(flatten)]
+    teleop: taco_teleop::node::TeleopArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -117,7 +125,7 @@ fn main() -> ExitCode {
             Some(SimAction::Generate(args)) => sim_generate(args),
             None => run_async(|| sim(*cmd)),
         },
-        Command::Teleop(_) => return not_built("teleop", "the teleop service (teleop/)", 4),
+        Command::Teleop(cmd) => run_async(|| teleop(*cmd)),
         Command::Collect(_) => return not_built("collect", "the collector (collector/)", 5),
         Command::Derive(_) => return not_built("derive", "dataset derivation (collector/)", 5),
         Command::Train(_) => return not_built("train", "training (trainer/)", 6),
@@ -173,6 +181,22 @@ fn sim_generate(args: &taco_sim::generate::GenerateArgs) -> anyhow::Result<()> {
         report.sim_s / report.wall_s.max(1e-9),
         report.tasks_started
     );
+    Ok(())
+}
+
+async fn teleop(cmd: TeleopCommand) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    cmd.teleop.config(&cmd.bus.robot)?;
+    let bus = taco_bus::Bus::open(&cmd.bus)
+        .await
+        .context("opening the Zenoh session")?;
+    let shutdown = async {
+        if tokio::signal::ctrl_c().await.is_err() {
+            std::future::pending::<()>().await;
+        }
+    };
+    taco_teleop::node::run(&bus, &cmd.teleop, shutdown).await?;
+    bus.close().await?;
     Ok(())
 }
 

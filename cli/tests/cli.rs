@@ -25,9 +25,7 @@ fn help_lists_every_subcommand() {
 
 #[test]
 fn subcommands_not_built_yet_say_so_and_fail() {
-    for sub in [
-        "teleop", "collect", "derive", "train", "serve", "eval", "web",
-    ] {
+    for sub in ["collect", "derive", "train", "serve", "eval", "web"] {
         let out = taco().args([sub, "--some-flag", "x"]).output().unwrap();
         assert_eq!(out.status.code(), Some(3), "taco {sub}");
         let err = String::from_utf8(out.stderr).unwrap();
@@ -54,6 +52,17 @@ fn sim_refuses_bad_flags_with_a_clear_error() {
         Some(2),
         "clap: --operator-commands requires --operator"
     );
+}
+
+#[test]
+fn teleop_refuses_bad_flags_with_a_clear_error() {
+    let out = taco()
+        .args(["teleop", "--workspace", "sphere"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("--workspace"), "{err}");
 }
 
 #[test]
@@ -92,6 +101,10 @@ fn demo_runs_to_its_end_and_exits() {
         }
     }
     assert!(stdout.contains("controller samples at 90 Hz"), "{stdout}");
+    assert!(
+        stdout.contains("calibrated from the operator's gesture (cal-"),
+        "{stdout}"
+    );
 }
 
 /// Runs `taco bench <name> --json`, checks the common shape, returns the object.

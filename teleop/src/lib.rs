@@ -5,11 +5,13 @@
 //!   paper's gesture; saved per robot.
 //! - [`safety`]: the reusable filter (input checks, workspace, step clamp, jumps, staleness).
 //! - [`service`]: the state machine (calibrate, clutch, gripper, menu), with no bus or clock.
+//! - [`node`]: `taco teleop`, the service on the bus (the crate's only bus code).
 //!
-//! In progress (issue 4): the Zenoh node (`taco teleop`), the Python reference publisher, the
-//! benchmark and the demo stage are not built yet.
+//! In progress (issue 4): the Python reference publisher, the benchmark and the demo stage
+//! are not built yet.
 
 pub mod calibration;
+pub mod node;
 pub mod safety;
 pub mod service;
 

@@ -1,0 +1,238 @@
+//! `taco teleop`: the state machine of [`crate::service`] on the bus. Controller samples and
+//! robot states are fed in as they arrive (stamped with their receive time); a 30 Hz timer
+//! sends `robot/cmd` while engaged; `teleop/status` goes out at 10 Hz and on every change,
+//! `teleop/event` on every event. A new calibration is saved to `--calibration-dir` and
+//! reloaded on restart.
+
+use std::future::Future;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use taco_bus::{Bus, BusError, Delivery};
+use taco_proto::{
+    EeCommand, RobotState, TeleopEvent, TeleopEventKind, TeleopStatus, VrControllerState, now_ns,
+};
+
+use crate::calibration::{Calibration, CalibrationError};
+use crate::safety::{SafetyConfig, Workspace};
+use crate::service::{Teleop, TeleopConfig};
+
+/// Flags of `taco teleop` (the bus flags come separately).
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct TeleopArgs {
+    /// Command rate while engaged, Hz.
+    #[arg(long, default_value_t = 30.0)]
+    pub rate_hz: f64,
+    /// Where calibrations are saved, one `<robot>.json` per robot.
+    #[arg(long, default_value = "calibration")]
+    pub calibration_dir: PathBuf,
+    /// Workspace shape: `box` (x 0.2–0.8, y ±0.45, z 0–0.6 m) or `cylinder` (robot_io's
+    /// hollow cylinder: radius 0.3–0.8 m, z 0–0.6 m).
+    #[arg(long, default_value = "box")]
+    pub workspace: String,
+    /// Largest position step per tick, metres.
+    #[arg(long, default_value_t = 0.03)]
+    pub max_step_m: f64,
+    /// Largest orientation step per tick, radians.
+    #[arg(long, default_value_t = 0.2)]
+    pub max_step_rad: f64,
+    /// A controller jump beyond this between samples freezes the target, metres.
+    #[arg(long, default_value_t = 0.05)]
+    pub jump_m: f64,
+    /// Controller input older than this disengages, ms.
+    #[arg(long, default_value_t = 100.0)]
+    pub stale_ms: f64,
+    /// Stop after this many seconds (default: until Ctrl-C).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+}
+
+impl Default for TeleopArgs {
+    fn default() -> Self {
+        Self {
+            rate_hz: 30.0,
+            calibration_dir: PathBuf::from("calibration"),
+            workspace: "box".into(),
+            max_step_m: 0.03,
+            max_step_rad: 0.2,
+            jump_m: 0.05,
+            stale_ms: 100.0,
+            duration_s: None,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Calibration(#[from] CalibrationError),
+    #[error("invalid flags: {0}")]
+    Flags(String),
+}
+
+/// What the node did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TeleopReport {
+    pub samples: u64,
+    pub malformed_samples: u64,
+    pub commands: u64,
+    pub events: Vec<TeleopEventKind>,
+    pub calibration_id: Option<String>,
+}
+
+impl TeleopArgs {
+    /// The service settings these flags describe, or why they are invalid.
+    pub fn config(&self, robot: &str) -> Result<TeleopConfig, NodeError> {
+        let positive = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(v)
+            } else {
+                Err(NodeError::Flags(format!(
+                    "--{name} {v} must be a positive number"
+                )))
+            }
+        };
+        positive("rate-hz", self.rate_hz)?;
+        if let Some(d) = self.duration_s
+            && !(d.is_finite() && (0.0..=1e9).contains(&d))
+        {
+            return Err(NodeError::Flags(format!(
+                "--duration-s {d} must be within 0..=1e9"
+            )));
+        }
+        let workspace = match self.workspace.as_str() {
+            "box" => SafetyConfig::default().workspace,
+            "cylinder" => Workspace::Cylinder {
+                r_min_m: 0.3,
+                r_max_m: 0.8,
+                z_min_m: 0.0,
+                z_max_m: 0.6,
+            },
+            other => {
+                return Err(NodeError::Flags(format!(
+                    "--workspace {other:?} must be `box` or `cylinder`"
+                )));
+            }
+        };
+        Ok(TeleopConfig {
+            robot: robot.to_owned(),
+            safety: SafetyConfig {
+                enabled: true,
+                workspace,
+                max_step_m: positive("max-step-m", self.max_step_m)?,
+                max_step_rad: positive("max-step-rad", self.max_step_rad)?,
+                jump_m: positive("jump-m", self.jump_m)?,
+                stale_after_ms: positive("stale-ms", self.stale_ms)?,
+                quat_norm_tolerance: 1e-3,
+            },
+            ..TeleopConfig::default()
+        })
+    }
+}
+
+/// Runs the node until `shutdown` resolves or `--duration-s` passes.
+pub async fn run(
+    bus: &Bus,
+    args: &TeleopArgs,
+    shutdown: impl Future<Output = ()>,
+) -> Result<TeleopReport, NodeError> {
+    let keys = bus.keys().clone();
+    let config = args.config(keys.robot())?;
+    let saved = match Calibration::load(&args.calibration_dir, keys.robot()) {
+        Ok(c) => c,
+        Err(e) => {
+            tracing::warn!(error = %e, "ignoring the saved calibration");
+            None
+        }
+    };
+    if let Some(c) = &saved {
+        tracing::info!(calibration_id = %c.id, "loaded calibration");
+    }
+    let mut teleop = Teleop::new(config, saved);
+    let mut vr = bus
+        .subscriber::<VrControllerState>(&keys.vr_controller(), Delivery::Queue(1024))
+        .await?;
+    let mut states = bus
+        .subscriber::<RobotState>(&keys.robot_state(), Delivery::Latest)
+        .await?;
+    let cmd_pub = bus.publisher::<EeCommand>(&keys.robot_cmd()).await?;
+    let status_pub = bus.publisher::<TeleopStatus>(&keys.teleop_status()).await?;
+    let event_pub = bus.publisher::<TeleopEvent>(&keys.teleop_event()).await?;
+    let _alive = bus.alive("teleop", keys.robot()).await?;
+
+    let period = Duration::from_secs_f64(1.0 / args.rate_hz);
+    let mut ticker = tokio::time::interval(period);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let status_every = (args.rate_hz / 10.0).round().max(1.0) as u64;
+    let deadline = args
+        .duration_s
+        .and_then(|s| Duration::try_from_secs_f64(s).ok())
+        .and_then(|d| tokio::time::Instant::now().checked_add(d));
+    let sleep_until = async move {
+        match deadline {
+            Some(d) => tokio::time::sleep_until(d).await,
+            None => std::future::pending().await,
+        }
+    };
+    tokio::pin!(shutdown);
+    tokio::pin!(sleep_until);
+    let mut report = TeleopReport::default();
+    let mut ticks: u64 = 0;
+    tracing::info!(
+        robot = keys.robot(),
+        rate_hz = args.rate_hz,
+        "teleop running"
+    );
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => break,
+            _ = &mut sleep_until => break,
+            sample = vr.recv() => {
+                let sample = sample?;
+                report.samples += 1;
+                teleop.on_controller(&sample.msg, now_ns());
+            }
+            state = states.recv() => {
+                let state = state?;
+                teleop.on_robot_state(&state.msg, now_ns());
+            }
+            _ = ticker.tick() => {
+                ticks += 1;
+                let now = now_ns();
+                if let Some(cmd) = teleop.tick(now) {
+                    cmd_pub.put(&cmd).await?;
+                    report.commands += 1;
+                }
+                if teleop.status_changed() || ticks.is_multiple_of(status_every) {
+                    status_pub.put(&teleop.status(now)).await?;
+                }
+            }
+        }
+        for event in teleop.take_events() {
+            if event.kind == TeleopEventKind::Calibrated
+                && let Some(cal) = teleop.calibration()
+            {
+                match cal.save(&args.calibration_dir) {
+                    Ok(path) => {
+                        tracing::info!(path = %path.display(), calibration_id = %cal.id, "calibration saved");
+                    }
+                    Err(e) => tracing::error!(error = %e, "could not save the calibration"),
+                }
+            }
+            tracing::info!(kind = ?event.kind, detail = ?event.detail, "teleop event");
+            report.events.push(event.kind);
+            event_pub.put(&event).await?;
+        }
+    }
+    report.malformed_samples = vr.stats().malformed;
+    report.calibration_id = teleop.calibration().map(|c| c.id.clone());
+    tracing::info!(
+        samples = report.samples,
+        commands = report.commands,
+        malformed = report.malformed_samples,
+        "teleop stopped"
+    );
+    Ok(report)
+}
