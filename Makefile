@@ -28,6 +28,7 @@ bench: setup
 	$(CARGO) run --release -p taco -- bench proto --json
 	$(CARGO) run --release -p taco -- bench bus --json
 	$(CARGO) run --release -p taco -- bench sim --json
+	$(CARGO) run --release -p taco -- bench teleop --json
 
 clean-venv:
 	rm -rf .venv .cargo/config.toml

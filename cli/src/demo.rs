@@ -42,7 +42,7 @@ fn bar(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
-fn percentile(sorted: &[u64], p: f64) -> u64 {
+pub(crate) fn percentile(sorted: &[u64], p: f64) -> u64 {
     if sorted.is_empty() {
         return 0;
     }

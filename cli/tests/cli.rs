@@ -137,6 +137,9 @@ fn bench_prints_one_json_object_with_ratios() {
     let v = bench_json("sim", "0.1");
     assert_eq!(v["results"].as_array().unwrap().len(), 4);
     assert!(v["config"]["faster_than_real_time"].as_f64().unwrap() > 1.0);
+    let v = bench_json("teleop", "0.05");
+    assert_eq!(v["results"].as_array().unwrap().len(), 4);
+    assert!(v["config"]["loopback_us"]["p99"].as_f64().unwrap() > 0.0);
     let bad = taco().args(["bench", "nonexistent"]).output().unwrap();
     assert!(!bad.status.success());
 }
