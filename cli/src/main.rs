@@ -184,34 +184,33 @@ fn sim_generate(args: &taco_sim::generate::GenerateArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-async fn teleop(cmd: TeleopCommand) -> anyhow::Result<()> {
+/// The session of a service node.
+async fn open_bus(args: &taco_bus::BusArgs) -> anyhow::Result<taco_bus::Bus> {
     use anyhow::Context as _;
-    cmd.teleop.config(&cmd.bus.robot)?;
-    let bus = taco_bus::Bus::open(&cmd.bus)
+    taco_bus::Bus::open(args)
         .await
-        .context("opening the Zenoh session")?;
-    let shutdown = async {
-        if tokio::signal::ctrl_c().await.is_err() {
-            std::future::pending::<()>().await;
-        }
-    };
-    taco_teleop::node::run(&bus, &cmd.teleop, shutdown).await?;
+        .context("opening the Zenoh session")
+}
+
+/// Resolves on Ctrl-C (never, if the signal cannot be watched).
+async fn ctrl_c() {
+    if tokio::signal::ctrl_c().await.is_err() {
+        std::future::pending::<()>().await;
+    }
+}
+
+async fn teleop(cmd: TeleopCommand) -> anyhow::Result<()> {
+    cmd.teleop.config(&cmd.bus.robot)?;
+    let bus = open_bus(&cmd.bus).await?;
+    taco_teleop::node::run(&bus, &cmd.teleop, ctrl_c()).await?;
     bus.close().await?;
     Ok(())
 }
 
 async fn sim(cmd: SimCommand) -> anyhow::Result<()> {
-    use anyhow::Context as _;
     cmd.sim.validate()?;
-    let bus = taco_bus::Bus::open(&cmd.bus)
-        .await
-        .context("opening the Zenoh session")?;
-    let shutdown = async {
-        if tokio::signal::ctrl_c().await.is_err() {
-            std::future::pending::<()>().await;
-        }
-    };
-    let report = taco_sim::node::run(&bus, &cmd.sim, shutdown).await?;
+    let bus = open_bus(&cmd.bus).await?;
+    let report = taco_sim::node::run(&bus, &cmd.sim, ctrl_c()).await?;
     for path in &report.snapshots {
         println!("wrote {}", path.display());
     }

@@ -19,6 +19,13 @@ pub fn python() -> PathBuf {
     workspace_root().join(".venv/bin/python")
 }
 
+/// [`python`], failing the test with the fix when `make setup` has not run.
+pub fn require_python() -> PathBuf {
+    let p = python();
+    assert!(p.exists(), "{} is missing: run `make setup`", p.display());
+    p
+}
+
 /// A TCP port on 127.0.0.1 that was free a moment ago.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")

@@ -9,12 +9,7 @@ use taco_sim::generate::{GenerateArgs, generate};
 
 #[test]
 fn python_mcap_reads_a_generated_episode() {
-    let python = taco_tests::python();
-    assert!(
-        python.exists(),
-        "{} is missing: run `make setup`",
-        python.display()
-    );
+    let python = taco_tests::require_python();
     let dir = tempfile::tempdir().unwrap();
     let args = GenerateArgs {
         minutes: 0.5,

@@ -16,12 +16,7 @@ use taco_teleop::node::TeleopArgs;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn python_replays_a_session_and_reads_teleop_targets_back() {
-    let python = taco_tests::python();
-    assert!(
-        python.exists(),
-        "{} is missing: run `make setup`",
-        python.display()
-    );
+    let python = taco_tests::require_python();
     // A recording: the operator's first 10 s (calibration gesture, record start, engage, move).
     let dir = tempfile::tempdir().unwrap();
     let recording = dir.path().join("session.jsonl");
