@@ -144,6 +144,20 @@ impl Calibration {
                 reason: "the rotation is not a unit quaternion".into(),
             });
         }
+        if cal.robot != robot {
+            return Err(CalibrationError::Corrupt {
+                path,
+                reason: format!("it is the calibration of robot {:?}", cal.robot),
+            });
+        }
+        // Yaw only: tracking up must be the robot's up.
+        let up = cal.base_from_tracking() * Vector3::y();
+        if (up - Vector3::z()).norm() > 1e-6 {
+            return Err(CalibrationError::Corrupt {
+                path,
+                reason: "the rotation is not a yaw about the vertical".into(),
+            });
+        }
         Ok(Some(cal))
     }
 }

@@ -94,7 +94,12 @@ impl TeleopArgs {
                 )))
             }
         };
-        positive("rate-hz", self.rate_hz)?;
+        if !(self.rate_hz.is_finite() && (1.0..=1000.0).contains(&self.rate_hz)) {
+            return Err(NodeError::Flags(format!(
+                "--rate-hz {} must be within 1..=1000",
+                self.rate_hz
+            )));
+        }
         if let Some(d) = self.duration_s
             && !(d.is_finite() && (0.0..=1e9).contains(&d))
         {
@@ -192,11 +197,12 @@ pub async fn run(
             sample = vr.recv() => {
                 let sample = sample?;
                 report.samples += 1;
-                teleop.on_controller(&sample.msg, now_ns());
+                // Timed by arrival, not by when the loop got to it: a backlog is not fresh.
+                teleop.on_controller(&sample.msg, sample.raw.received_ns);
             }
             state = states.recv() => {
                 let state = state?;
-                teleop.on_robot_state(&state.msg, now_ns());
+                teleop.on_robot_state(&state.msg, state.raw.received_ns);
             }
             _ = ticker.tick() => {
                 ticks += 1;

@@ -38,7 +38,8 @@ pub struct SafetyConfig {
     /// Off only for bench tests of a bare robot; every service starts with it on.
     pub enabled: bool,
     pub workspace: Workspace,
-    /// Largest position change per tick, metres (30 Hz: 0.03 m is 0.9 m/s).
+    /// Largest position change per tick, metres (at 30 Hz, 0.03 m is 0.9 m/s; scale it with
+    /// the command rate).
     pub max_step_m: f64,
     /// Largest orientation change per tick, radians.
     pub max_step_rad: f64,
@@ -176,6 +177,13 @@ impl SafetyFilter {
         }
         if limited.step {
             self.counters.step_clamps += 1;
+            // A step toward a clamped target can cut through a non-convex workspace (the
+            // hollow cylinder's inner radius): clamp the stepped point too.
+            let p = clamp_to_workspace(&self.config.workspace, &out.translation.vector);
+            if p != out.translation.vector {
+                limited.workspace = true;
+                out.translation = Translation3::from(p);
+            }
         }
         (out, limited)
     }

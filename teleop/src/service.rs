@@ -13,7 +13,7 @@
 //!   2 s discards the last episode.
 //! - **Safety** ([`crate::safety`]): rejected samples, tracking jumps (freeze until the next
 //!   clutch), stale input (disengage), no fresh robot state (refuse to engage), workspace and
-//!   step limits on every command.
+//!   step limits on every command (a `Clamped` event starts each streak of clamped commands).
 
 use std::collections::BTreeMap;
 
@@ -67,7 +67,12 @@ pub struct Teleop {
     calibration: Option<Calibration>,
     calibration_start: Option<[f64; 3]>,
     last_sample: Option<(VrControllerState, u64)>,
+    /// Receive time of the newest sample with a tracked, valid pose: what staleness measures,
+    /// so lost tracking under a held grip still disengages.
+    last_accepted_ns: Option<u64>,
     last_hand: Option<Isometry3<f64>>,
+    /// Whether the last command was clamped: `Clamped` events mark the start of a streak.
+    clamping: bool,
     robot: Option<(Isometry3<f64>, u64)>,
     clutch: Option<Clutch>,
     frozen: bool,
@@ -100,7 +105,9 @@ impl Teleop {
             calibration,
             calibration_start: None,
             last_sample: None,
+            last_accepted_ns: None,
             last_hand: None,
+            clamping: false,
             robot: None,
             clutch: None,
             frozen: false,
@@ -175,9 +182,10 @@ impl Teleop {
             .last_sample
             .replace((sample.clone(), now_ns))
             .map(|(s, _)| s);
+        // The first sample has no edges: a grip already held at start does not engage.
         let (grip_was, menu_was) = previous
             .as_ref()
-            .map_or((false, false), |p| (p.grip, p.menu));
+            .map_or((sample.grip, sample.menu), |p| (p.grip, p.menu));
         let hand = if sample.tracking_valid {
             self.filter
                 .check_pose(&sample.tracking_from_controller)
@@ -185,6 +193,9 @@ impl Teleop {
         } else {
             None
         };
+        if hand.is_some() {
+            self.last_accepted_ns = Some(now_ns);
+        }
 
         // Trigger with hysteresis.
         if sample.trigger >= self.config.trigger_close {
@@ -363,9 +374,9 @@ impl Teleop {
         if self.state != TeleopState::Engaged {
             return None;
         }
-        let age_ms = self.last_sample.as_ref().map_or(f64::INFINITY, |(_, t)| {
-            now_ns.saturating_sub(*t) as f64 / 1e6
-        });
+        let age_ms = self
+            .last_accepted_ns
+            .map_or(f64::INFINITY, |t| now_ns.saturating_sub(t) as f64 / 1e6);
         if self.filter.is_stale(age_ms) {
             self.message = Some(format!("controller input stale ({age_ms:.0} ms): released"));
             self.release(now_ns, "stale input");
@@ -374,7 +385,8 @@ impl Teleop {
         let target = self.target?;
         let previous = self.last_sent.unwrap_or(target);
         let (limited, how) = self.filter.limit(&previous, &target);
-        if how.workspace || how.step {
+        let clamped = how.workspace || how.step;
+        if clamped && !self.clamping {
             let mut which = Vec::new();
             if how.workspace {
                 which.push("workspace");
@@ -388,6 +400,7 @@ impl Teleop {
                 &[("limit", which.join(","))],
             );
         }
+        self.clamping = clamped;
         self.last_sent = Some(limited);
         self.cmd_seq += 1;
         Some(EeCommand {

@@ -113,6 +113,8 @@ fn calibrated(yaw: f64) -> (Teleop, u64, UnitQuaternion<f64>) {
         Translation3::new(0.3, 1.1, -0.2),
         UnitQuaternion::identity(),
     );
+    // The first sample only sets the button state: a press is an edge after it.
+    t.on_controller(&sample(0, &rest, false, false, 0.0), 0);
     let mut seq = 1;
     t.on_controller(&sample(seq, &rest, true, false, 0.0), seq * 11 * MS);
     seq += 1;
@@ -139,6 +141,7 @@ fn calibrated(yaw: f64) -> (Teleop, u64, UnitQuaternion<f64>) {
 fn a_short_calibration_move_is_refused_with_a_clear_status() {
     let mut t = Teleop::new(TeleopConfig::default(), None);
     let hand = Isometry3::translation(0.0, 1.0, 0.0);
+    t.on_controller(&sample(0, &hand, false, false, 0.0), 0);
     t.on_controller(&sample(1, &hand, true, false, 0.0), 11 * MS);
     t.on_controller(&sample(2, &hand, false, false, 0.0), 22 * MS);
     let near = Isometry3::translation(0.03, 1.0, 0.02);
@@ -214,6 +217,34 @@ fn the_clutch_maps_motion_and_reengaging_never_jumps() {
             TeleopEventKind::Engaged
         ]
     );
+}
+
+#[test]
+fn a_grip_already_held_at_start_is_not_a_press() {
+    let cal = Calibration::from_gesture("r1", [0.0; 3], [0.2, 0.0, 0.0], 1).unwrap();
+    let mut t = Teleop::new(TeleopConfig::default(), Some(cal));
+    t.on_robot_state(&robot_state([0.45, 0.0, 0.3]), 0);
+    let hand = Isometry3::translation(0.0, 1.0, 0.0);
+    t.on_controller(&sample(1, &hand, true, true, 0.0), MS);
+    assert_eq!(t.state(), TeleopState::Idle);
+    assert!(t.take_events().is_empty());
+}
+
+#[test]
+fn lost_tracking_under_a_held_grip_disengages() {
+    let (mut t, seq, _) = calibrated(0.0);
+    let now = seq * 11 * MS;
+    let hand = Isometry3::translation(0.0, 1.0, 0.0);
+    t.on_robot_state(&robot_state([0.45, 0.0, 0.3]), now);
+    t.on_controller(&sample(seq, &hand, true, false, 0.0), now);
+    assert_eq!(t.state(), TeleopState::Engaged);
+    let mut lost = sample(seq + 1, &hand, true, false, 0.0);
+    lost.tracking_valid = false;
+    for i in 1..=15 {
+        t.on_controller(&lost, now + i * 11 * MS);
+    }
+    assert!(t.tick(now + 15 * 11 * MS).is_none());
+    assert_eq!(t.state(), TeleopState::Idle);
 }
 
 #[test]
