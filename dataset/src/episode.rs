@@ -47,6 +47,12 @@ pub enum EpisodeError {
     Exists(PathBuf),
 }
 
+/// Maps an I/O error on `path` to [`EpisodeError::Io`].
+fn io_err(op: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> EpisodeError {
+    let path = path.to_owned();
+    move |source| EpisodeError::Io { op, path, source }
+}
+
 /// The MCAP message encoding of a Zenoh encoding string (`application/json;…` → `json`).
 pub fn message_encoding(encoding: &str) -> Option<&'static str> {
     let mime = encoding.split(';').next()?;
@@ -90,11 +96,7 @@ impl EpisodeWriter {
     /// Starts `raw/<id>.mcap.partial` in `layout` (folders are created).
     pub fn create(layout: &DatasetLayout, id: &EpisodeId) -> Result<Self, EpisodeError> {
         let raw = layout.raw_dir();
-        std::fs::create_dir_all(&raw).map_err(|source| EpisodeError::Io {
-            op: "creating",
-            path: raw.clone(),
-            source,
-        })?;
+        std::fs::create_dir_all(&raw).map_err(io_err("creating", &raw))?;
         let partial = layout.raw_partial(id);
         let finished = layout.raw(id);
         if finished.exists() {
@@ -104,11 +106,7 @@ impl EpisodeWriter {
             .write(true)
             .create_new(true)
             .open(&partial)
-            .map_err(|source| EpisodeError::Io {
-                op: "creating",
-                path: partial.clone(),
-                source,
-            })?;
+            .map_err(io_err("creating", &partial))?;
         // zstd at its fastest level: rendered and depth images shrink ~10×, and it costs about
         // a millisecond per tick of images. Single-threaded, so recording never competes
         // with the robot for cores.
@@ -232,10 +230,7 @@ impl EpisodeWriter {
             .map_err(self.mcap_err())?;
         self.writer.finish().map_err(self.mcap_err())?;
         let partial = self.partial.clone();
-        let io = |op: &'static str| {
-            let path = partial.clone();
-            move |source| EpisodeError::Io { op, path, source }
-        };
+        let io = |op| io_err(op, &partial);
         let file = self
             .writer
             .into_inner()
@@ -279,20 +274,12 @@ fn sync_dir(dir: Option<&Path>) {
 /// Moves a finished episode to `trash/` (recoverable), as a discard does.
 pub fn discard(layout: &DatasetLayout, id: &EpisodeId) -> Result<PathBuf, EpisodeError> {
     let trash = layout.trash_dir();
-    std::fs::create_dir_all(&trash).map_err(|source| EpisodeError::Io {
-        op: "creating",
-        path: trash.clone(),
-        source,
-    })?;
+    std::fs::create_dir_all(&trash).map_err(io_err("creating", &trash))?;
     let from = layout.raw(id);
     let to = trash.join(from.file_name().unwrap_or_default());
     if to.exists() {
         return Err(EpisodeError::Exists(to));
     }
-    std::fs::rename(&from, &to).map_err(|source| EpisodeError::Io {
-        op: "moving to trash",
-        path: from.clone(),
-        source,
-    })?;
+    std::fs::rename(&from, &to).map_err(io_err("moving to trash", &from))?;
     Ok(to)
 }

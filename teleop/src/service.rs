@@ -23,7 +23,7 @@ use taco_proto::{
     TeleopStatus, VrControllerState,
 };
 
-use crate::calibration::{Calibration, CalibrationError};
+use crate::calibration::Calibration;
 use crate::safety::{SafetyConfig, SafetyFilter};
 
 /// Teleop settings.
@@ -320,10 +320,6 @@ impl Teleop {
                     now_ns,
                     &[("calibration_id", id), ("yaw_rad", yaw)],
                 );
-            }
-            Err(e @ CalibrationError::TooShort { .. }) | Err(e @ CalibrationError::NonFinite) => {
-                self.message = Some(e.to_string());
-                self.set_state(TeleopState::Uncalibrated);
             }
             Err(e) => {
                 self.message = Some(e.to_string());
