@@ -7,6 +7,7 @@
 //! the service and never crashes it.
 
 mod config;
+pub mod node;
 mod pubsub;
 mod query;
 

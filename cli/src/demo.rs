@@ -191,18 +191,17 @@ struct SimReport {
     vr_samples: u64,
     states_seen: u64,
     tcp_travel_m: f64,
-    tasks_started: usize,
+    tasks_started: u64,
     late_ticks: u64,
     snapshots: Vec<PathBuf>,
     teleop_commands: u64,
-    teleop_events: usize,
+    teleop_events: u64,
     calibration_id: Option<String>,
 }
 
 /// The simulator node with the scripted operator driving it, observed over the bus.
 async fn sim_stage(out: &std::path::Path, seconds: f64) -> anyhow::Result<SimReport> {
     use taco_sim::node::{SimArgs, run};
-    use taco_sim::operator::OperatorEvent;
     let (sim_bus, observer) = Bus::loopback_pair()
         .await
         .context("opening two loopback sessions")?;
@@ -271,15 +270,11 @@ async fn sim_stage(out: &std::path::Path, seconds: f64) -> anyhow::Result<SimRep
         vr_samples: report.vr_samples,
         states_seen,
         tcp_travel_m: travel,
-        tasks_started: report
-            .operator_events
-            .iter()
-            .filter(|e| matches!(e, OperatorEvent::TaskStarted { .. }))
-            .count(),
+        tasks_started: report.operator_tasks_started,
         late_ticks: report.late_ticks,
         snapshots: report.snapshots,
         teleop_commands: teleop.commands,
-        teleop_events: teleop.events.len(),
+        teleop_events: teleop.events.values().sum(),
         calibration_id: teleop.calibration_id,
     })
 }

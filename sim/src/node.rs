@@ -71,19 +71,8 @@ impl Default for SimArgs {
 impl SimArgs {
     /// Checks the flags before anything is opened.
     pub fn validate(&self) -> Result<(), NodeError> {
-        if !(self.rate_hz.is_finite() && (1.0..=1000.0).contains(&self.rate_hz)) {
-            return Err(NodeError::Flags(format!(
-                "--rate-hz {} must be within 1..=1000",
-                self.rate_hz
-            )));
-        }
-        if let Some(d) = self.duration_s
-            && !(d.is_finite() && (0.0..=1e9).contains(&d))
-        {
-            return Err(NodeError::Flags(format!(
-                "--duration-s {d} must be a number of seconds within 0..=1e9"
-            )));
-        }
+        taco_bus::node::check_rate_hz(self.rate_hz).map_err(NodeError::Flags)?;
+        taco_bus::node::check_duration_s(self.duration_s).map_err(NodeError::Flags)?;
         if self.operator && self.rate_hz != 30.0 {
             return Err(NodeError::Flags(
                 "--operator samples the controller at 90 Hz, three per tick: it needs --rate-hz 30"
@@ -127,8 +116,9 @@ pub struct NodeReport {
     /// Ticks that started more than one period late (the machine could not keep up).
     pub late_ticks: u64,
     pub snapshots: Vec<PathBuf>,
-    /// Operator events, in order (with `--operator`).
-    pub operator_events: Vec<OperatorEvent>,
+    /// Tasks the operator set out to do (with `--operator`). A count, not a log: the node
+    /// may run for days; the events themselves go to the log as they happen.
+    pub operator_tasks_started: u64,
 }
 
 struct CameraPubs {
@@ -192,11 +182,6 @@ pub async fn run(
     let period = Duration::from_nanos(tick_ns / substeps);
     let mut interval = tokio::time::interval(period);
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let started = Instant::now();
-    let deadline = args
-        .duration_s
-        .and_then(|s| Duration::try_from_secs_f64(s).ok())
-        .and_then(|d| started.checked_add(d));
     tracing::info!(
         robot = keys.robot(),
         rate_hz = args.rate_hz,
@@ -213,18 +198,16 @@ pub async fn run(
     let mut last_log = Instant::now();
     let mut expected = Instant::now();
     let mut late = false;
-    tokio::pin!(shutdown);
+    let stop = taco_bus::node::until(shutdown, args.duration_s);
+    tokio::pin!(stop);
     loop {
         tokio::select! {
-            _ = &mut shutdown => break,
+            () = &mut stop => break,
             at = interval.tick() => {
                 // Skipped grid points mean the loop fell behind; counted once per physics tick.
                 late |= at.into_std() > expected + period;
                 expected = at.into_std() + period;
             }
-        }
-        if deadline.is_some_and(|d| Instant::now() >= d) {
-            break;
         }
         if let Some(op) = operator.as_mut() {
             let sample = op.step(now_ns(), &scene);
@@ -239,7 +222,9 @@ pub async fn run(
             }
             for e in sample.events {
                 tracing::info!(event = ?e, "operator");
-                report.operator_events.push(e);
+                if matches!(e, OperatorEvent::TaskStarted { .. }) {
+                    report.operator_tasks_started += 1;
+                }
             }
         }
         substep += 1;

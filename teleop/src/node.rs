@@ -4,6 +4,7 @@
 //! `teleop/event` on every event. A new calibration is saved to `--calibration-dir` and
 //! reloaded on restart.
 
+use std::collections::HashMap;
 use std::future::Future;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -78,8 +79,16 @@ pub struct TeleopReport {
     pub samples: u64,
     pub malformed_samples: u64,
     pub commands: u64,
-    pub events: Vec<TeleopEventKind>,
+    /// How many events of each kind were sent (a count: the node may run for days).
+    pub events: HashMap<TeleopEventKind, u64>,
     pub calibration_id: Option<String>,
+}
+
+impl TeleopReport {
+    /// Whether at least one event of `kind` was sent.
+    pub fn sent(&self, kind: TeleopEventKind) -> bool {
+        self.events.get(&kind).is_some_and(|n| *n > 0)
+    }
 }
 
 impl TeleopArgs {
@@ -94,19 +103,8 @@ impl TeleopArgs {
                 )))
             }
         };
-        if !(self.rate_hz.is_finite() && (1.0..=1000.0).contains(&self.rate_hz)) {
-            return Err(NodeError::Flags(format!(
-                "--rate-hz {} must be within 1..=1000",
-                self.rate_hz
-            )));
-        }
-        if let Some(d) = self.duration_s
-            && !(d.is_finite() && (0.0..=1e9).contains(&d))
-        {
-            return Err(NodeError::Flags(format!(
-                "--duration-s {d} must be within 0..=1e9"
-            )));
-        }
+        taco_bus::node::check_rate_hz(self.rate_hz).map_err(NodeError::Flags)?;
+        taco_bus::node::check_duration_s(self.duration_s).map_err(NodeError::Flags)?;
         let workspace = match self.workspace.as_str() {
             "box" => SafetyConfig::default().workspace,
             "cylinder" => Workspace::Cylinder {
@@ -171,18 +169,8 @@ pub async fn run(
     let mut ticker = tokio::time::interval(period);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let status_every = (args.rate_hz / 10.0).round().max(1.0) as u64;
-    let deadline = args
-        .duration_s
-        .and_then(|s| Duration::try_from_secs_f64(s).ok())
-        .and_then(|d| tokio::time::Instant::now().checked_add(d));
-    let sleep_until = async move {
-        match deadline {
-            Some(d) => tokio::time::sleep_until(d).await,
-            None => std::future::pending().await,
-        }
-    };
-    tokio::pin!(shutdown);
-    tokio::pin!(sleep_until);
+    let stop = taco_bus::node::until(shutdown, args.duration_s);
+    tokio::pin!(stop);
     let mut report = TeleopReport::default();
     let mut ticks: u64 = 0;
     tracing::info!(
@@ -192,8 +180,7 @@ pub async fn run(
     );
     loop {
         tokio::select! {
-            _ = &mut shutdown => break,
-            _ = &mut sleep_until => break,
+            () = &mut stop => break,
             sample = vr.recv() => {
                 let sample = sample?;
                 report.samples += 1;
@@ -228,7 +215,7 @@ pub async fn run(
                 }
             }
             tracing::info!(kind = ?event.kind, detail = ?event.detail, "teleop event");
-            report.events.push(event.kind);
+            *report.events.entry(event.kind).or_default() += 1;
             event_pub.put(&event).await?;
         }
     }

@@ -49,20 +49,16 @@ async fn the_operator_drives_the_sim_through_teleop() {
         .unwrap();
 
     assert!(
-        teleop.events.contains(&TeleopEventKind::Calibrated),
+        teleop.sent(TeleopEventKind::Calibrated),
         "{:?}",
         teleop.events
     );
     assert!(
-        teleop.events.contains(&TeleopEventKind::RecordStart),
+        teleop.sent(TeleopEventKind::RecordStart),
         "{:?}",
         teleop.events
     );
-    assert!(
-        teleop.events.contains(&TeleopEventKind::Engaged),
-        "{:?}",
-        teleop.events
-    );
+    assert!(teleop.sent(TeleopEventKind::Engaged), "{:?}", teleop.events);
     assert!(teleop.commands > 30, "{} commands", teleop.commands);
     assert!(sim.commands_accepted >= teleop.commands / 2, "{sim:?}");
     assert_eq!(sim.commands_rejected, 0);
