@@ -1,5 +1,6 @@
 //! Frame and angle conventions shared by every crate (DESIGN.md §5), written without a
-//! linear-algebra dependency so that `proto` stays pure data.
+//! linear-algebra dependency so that `proto` stays pure data (pose ↔ isometry conversions for
+//! the math crates are in [`crate::na`] behind the `nalgebra` feature).
 //!
 //! "euler xyz" is CALVIN's: `(roll, pitch, yaw)` with `R = Rz(yaw)·Ry(pitch)·Rx(roll)`, which is
 //! nalgebra's `from_euler_angles` / `euler_angles`. Euler angles appear only in datasets; the

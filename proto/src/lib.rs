@@ -19,6 +19,8 @@ pub mod conventions;
 mod error;
 pub mod examples;
 pub mod keys;
+#[cfg(feature = "nalgebra")]
+pub mod na;
 pub mod policy;
 pub mod robot;
 pub mod scene;

@@ -13,7 +13,7 @@
 //! is off by more than a tolerance are rejected, a target outside the reachable box is clamped
 //! onto it; each case is counted. Nothing a payload contains can make this code panic.
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use taco_proto::{EeCommand, Pose};
 
 /// Fully open gripper, metres.
@@ -94,30 +94,7 @@ fn braking_speed(distance: f64, accel: f64, dt: f64) -> f64 {
     step * k
 }
 
-/// The isometry of a wire pose (the quaternion is normalised).
-pub fn isometry(pose: &Pose) -> Isometry3<f64> {
-    let [x, y, z] = pose.pos_m;
-    let [qx, qy, qz, qw] = pose.quat_xyzw;
-    let q = nalgebra::Quaternion::new(qw, qx, qy, qz);
-    // Already unit to rounding: keep the bits, so a restored snapshot renders exactly as the
-    // original; otherwise normalise.
-    let q = if (q.norm() - 1.0).abs() < 1e-12 {
-        UnitQuaternion::new_unchecked(q)
-    } else {
-        UnitQuaternion::from_quaternion(q)
-    };
-    Isometry3::from_parts(Translation3::new(x, y, z), q)
-}
-
-/// The wire form of an isometry.
-pub fn to_pose(iso: &Isometry3<f64>) -> Pose {
-    let t = iso.translation.vector;
-    let q = iso.rotation.quaternion();
-    Pose {
-        pos_m: [t.x, t.y, t.z],
-        quat_xyzw: [q.i, q.j, q.k, q.w],
-    }
-}
+pub use taco_proto::na::{isometry, pose as to_pose};
 
 impl Arm {
     /// An arm at rest at `home`, gripper open, holding `home` as its target.

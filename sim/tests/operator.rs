@@ -4,22 +4,13 @@
 
 use std::collections::BTreeSet;
 
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-use taco_proto::{Pose, WireMessage};
+use nalgebra::Isometry3;
+use taco_proto::WireMessage;
 use taco_sim::operator::{Operator, OperatorConfig, OperatorEvent, VR_PERIOD_NS};
 use taco_sim::oracle::{Facts, completed};
 use taco_sim::scene::Scene;
 
 const TICK_NS: u64 = 3 * VR_PERIOD_NS;
-
-fn iso(p: &Pose) -> Isometry3<f64> {
-    let [x, y, z] = p.pos_m;
-    let [qx, qy, qz, qw] = p.quat_xyzw;
-    Isometry3::from_parts(
-        Translation3::new(x, y, z),
-        UnitQuaternion::from_quaternion(Quaternion::new(qw, qx, qy, qz)),
-    )
-}
 
 struct Run {
     tasks: BTreeSet<String>,
@@ -71,7 +62,7 @@ fn run(seed: u64, minutes: f64) -> Run {
                 &sample.vr.encode().expect("valid sample"),
             );
             // Teleop's mapping, from the VR stream alone plus the measured TCP at each press.
-            let hand = iso(&sample.vr.tracking_from_controller);
+            let hand = taco_proto::na::isometry(&sample.vr.tracking_from_controller);
             if sample.vr.grip && !grip_was {
                 latch = Some((hand, *scene.base_from_tcp()));
             }
@@ -83,7 +74,7 @@ fn run(seed: u64, minutes: f64) -> Run {
                     * (hand.rotation * hand0.rotation.inverse())
                     * tracking_from_base.rotation
                     * tcp0.rotation;
-                let target = iso(&cmd.base_from_tcp);
+                let target = taco_proto::na::isometry(&cmd.base_from_tcp);
                 let e = (target.translation.vector - p).norm();
                 out.max_map_error_m = out.max_map_error_m.max(e);
                 out.max_map_error_rad = out.max_map_error_rad.max(target.rotation.angle_to(&r));

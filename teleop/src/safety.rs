@@ -12,7 +12,7 @@
 //!
 //! Every intervention is counted in [`SafetyCounters`]; nothing here knows the bus or a clock.
 
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Translation3, Vector3};
 use taco_proto::{Pose, SafetyCounters};
 
 /// Where targets may go, robot base frame, metres.
@@ -202,12 +202,7 @@ fn check(pose: &Pose, tolerance: f64) -> Result<Isometry3<f64>, InputRejected> {
     if (norm - 1.0).abs() > tolerance {
         return Err(InputRejected::NonUnitQuaternion { norm, tolerance });
     }
-    let [x, y, z] = pose.pos_m;
-    let [qx, qy, qz, qw] = pose.quat_xyzw;
-    Ok(Isometry3::from_parts(
-        Translation3::new(x, y, z),
-        UnitQuaternion::from_quaternion(Quaternion::new(qw, qx, qy, qz)),
-    ))
+    Ok(taco_proto::na::isometry(pose))
 }
 
 fn clamp_to_workspace(w: &Workspace, p: &Vector3<f64>) -> Vector3<f64> {

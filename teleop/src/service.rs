@@ -17,10 +17,10 @@
 
 use std::collections::BTreeMap;
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Translation3};
 use taco_proto::{
-    CommandSource, EeCommand, Pose, RobotState, TeleopEvent, TeleopEventKind, TeleopState,
-    TeleopStatus, VrControllerState,
+    CommandSource, EeCommand, RobotState, TeleopEvent, TeleopEventKind, TeleopState, TeleopStatus,
+    VrControllerState,
 };
 
 use crate::calibration::Calibration;
@@ -402,7 +402,7 @@ impl Teleop {
         Some(EeCommand {
             stamp_ns: now_ns,
             seq: self.cmd_seq,
-            base_from_tcp: pose(&limited),
+            base_from_tcp: taco_proto::na::pose(&limited),
             gripper_action: self.gripper_action,
             source: CommandSource::Teleop,
         })
@@ -430,14 +430,5 @@ impl Teleop {
                 .map(|(_, t)| now_ns.saturating_sub(*t) as f64 / 1e6),
             message: self.message.clone(),
         }
-    }
-}
-
-fn pose(iso: &Isometry3<f64>) -> Pose {
-    let t = iso.translation.vector;
-    let q: &UnitQuaternion<f64> = &iso.rotation;
-    Pose {
-        pos_m: [t.x, t.y, t.z],
-        quat_xyzw: [q.i, q.j, q.k, q.w],
     }
 }

@@ -18,15 +18,6 @@ fn tracking_from_base(yaw: f64) -> UnitQuaternion<f64> {
         * UnitQuaternion::from_rotation_matrix(&axes)
 }
 
-fn pose(iso: &Isometry3<f64>) -> Pose {
-    let t = iso.translation.vector;
-    let q = iso.rotation;
-    Pose {
-        pos_m: [t.x, t.y, t.z],
-        quat_xyzw: [q.i, q.j, q.k, q.w],
-    }
-}
-
 fn sample(
     seq: u64,
     hand: &Isometry3<f64>,
@@ -37,7 +28,7 @@ fn sample(
     VrControllerState {
         stamp_ns: seq * 11 * MS,
         seq,
-        tracking_from_controller: pose(hand),
+        tracking_from_controller: taco_proto::na::pose(hand),
         tracking_valid: true,
         grip,
         menu,

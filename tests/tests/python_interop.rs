@@ -11,12 +11,7 @@ use taco_proto::{RobotState, VrControllerState, examples};
 
 #[tokio::test(flavor = "multi_thread")]
 async fn python_bridge_round_trip() {
-    let python = taco_tests::python();
-    assert!(
-        python.exists(),
-        "{} is missing: run `make setup`",
-        python.display()
-    );
+    let python = taco_tests::require_python();
     let port = taco_tests::free_port();
     let bus = Bus::open(&BusArgs::loopback(Some(port), &[]))
         .await
