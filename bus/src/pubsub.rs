@@ -56,6 +56,27 @@ impl<M: WireMessage> Publisher<M> {
             .map_err(|e| zenoh_err("put", &self.key, e))
     }
 
+    /// [`Publisher::put`] for code that cannot await: a Zenoh callback, a plain thread. Zenoh
+    /// does the put synchronously (it does not block on the network with this QoS's
+    /// congestion control `Drop`; with `Block` it may wait for room).
+    pub fn put_now(&self, msg: &M) -> Result<()> {
+        use zenoh::Wait as _;
+        let bytes = msg.encode()?;
+        self.inner
+            .put(bytes)
+            .wait()
+            .map_err(|e| zenoh_err("put", &self.key, e))
+    }
+
+    /// [`Publisher::put_encoded`] for code that cannot await.
+    pub fn put_encoded_now(&self, bytes: Vec<u8>) -> Result<()> {
+        use zenoh::Wait as _;
+        self.inner
+            .put(bytes)
+            .wait()
+            .map_err(|e| zenoh_err("put", &self.key, e))
+    }
+
     /// Waits until at least one subscriber matches this publisher, or `timeout` passes.
     /// Returns whether one matched. Lets a producer avoid publishing into the void at start-up.
     pub async fn wait_for_subscribers(&self, timeout: std::time::Duration) -> Result<bool> {
@@ -133,7 +154,8 @@ pub struct RawSample {
     pub key: String,
     pub encoding: String,
     pub payload: ZBytes,
-    /// Local wall clock when the sample reached this process, ns since the Unix epoch.
+    /// When the sample reached this process, by the process clock ([`taco_proto::now_ns`]:
+    /// Unix ns that never go backwards).
     pub received_ns: u64,
 }
 

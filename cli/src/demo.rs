@@ -210,13 +210,10 @@ async fn sim_stage(out: &std::path::Path, seconds: f64) -> anyhow::Result<SimRep
         .await?;
     // Operator → teleop → sim: the operator's controller samples reach the robot only
     // through teleop's calibration, clutch and safety filter.
-    let calibration_dir = out.join("calibration");
-    if calibration_dir.exists() {
-        std::fs::remove_dir_all(&calibration_dir)
-            .with_context(|| format!("clearing {}", calibration_dir.display()))?;
-    }
+    // The operator always calibrates first: a calibration saved by an earlier demo is ignored.
     let teleop_args = taco_teleop::node::TeleopArgs {
-        calibration_dir,
+        calibration_dir: out.join("calibration"),
+        recalibrate: true,
         duration_s: Some(seconds),
         ..taco_teleop::node::TeleopArgs::default()
     };

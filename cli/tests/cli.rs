@@ -138,8 +138,14 @@ fn bench_prints_one_json_object_with_ratios() {
     assert_eq!(v["results"].as_array().unwrap().len(), 4);
     assert!(v["config"]["faster_than_real_time"].as_f64().unwrap() > 1.0);
     let v = bench_json("teleop", "0.05");
-    assert_eq!(v["results"].as_array().unwrap().len(), 4);
-    assert!(v["config"]["loopback_us"]["p99"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["results"].as_array().unwrap().len(), 6);
+    // The far end ran as its own process and answered on every path.
+    for path in ["bare_echo", "mapping_in_callback", "node_path"] {
+        assert!(
+            v["config"]["two_process_us"][path]["p99"].as_f64().unwrap() > 0.0,
+            "{path}"
+        );
+    }
     let bad = taco().args(["bench", "nonexistent"]).output().unwrap();
     assert!(!bad.status.success());
 }

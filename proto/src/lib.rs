@@ -47,11 +47,43 @@ pub use teleop::{
 };
 pub use wire::{Format, Qos, Schema, WireMessage, decode};
 
-/// The current wall clock as ns since the Unix epoch, the unit of every `stamp_ns`.
-/// A clock before 1970 reads as 0 rather than failing.
+/// The process clock as ns since the Unix epoch, the unit of every `stamp_ns`: the wall clock
+/// read once, at the first call, and advanced from then on by the monotonic clock. Stamps of
+/// one process therefore never go backwards and every timer built on them (staleness, holds,
+/// rates) survives a stepped wall clock (an NTP jump, a manual `date`); NTP's rate corrections
+/// still apply, since Linux slews the monotonic clock with them. A step is followed only at
+/// the next process start. A clock before 1970 reads as 0 rather than failing.
 pub fn now_ns() -> u64 {
+    static ANCHOR: std::sync::OnceLock<(std::time::Instant, u64)> = std::sync::OnceLock::new();
+    let (instant, wall_ns) = ANCHOR.get_or_init(|| (std::time::Instant::now(), wall_clock_ns()));
+    let elapsed_ns = u64::try_from(instant.elapsed().as_nanos()).unwrap_or(u64::MAX);
+    wall_ns.saturating_add(elapsed_ns)
+}
+
+/// The system wall clock as ns since the Unix epoch (steps with it); [`now_ns`] is what stamps.
+pub fn wall_clock_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
         .unwrap_or(0)
+}
+
+#[cfg(test)]
+mod clock_tests {
+    use super::*;
+
+    #[test]
+    fn the_process_clock_never_goes_back_and_tracks_the_wall_clock() {
+        let mut last = now_ns();
+        for _ in 0..10_000 {
+            let t = now_ns();
+            assert!(t >= last, "{t} < {last}");
+            last = t;
+        }
+        // Anchored on the wall clock: within a second of it on a machine whose clock is not
+        // being stepped during the test.
+        let skew_ns = now_ns().abs_diff(wall_clock_ns());
+        assert!(skew_ns < 1_000_000_000, "skew {skew_ns} ns");
+        assert!(now_ns() > 1_700_000_000_000_000_000, "not Unix ns");
+    }
 }

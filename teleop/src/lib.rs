@@ -7,8 +7,7 @@
 //! - [`service`]: the state machine (calibrate, clutch, gripper, menu), with no bus or clock.
 //! - [`node`]: `taco teleop`, the service on the bus (the crate's only bus code).
 //!
-//! In progress (issue 4): the Python reference publisher, the benchmark and the demo stage
-//! are not built yet.
+//! The reference VR bridge (Python, outside the Rust build) is `bridges/python/`.
 
 pub mod calibration;
 pub mod node;
@@ -16,5 +15,5 @@ pub mod safety;
 pub mod service;
 
 pub use calibration::{Calibration, CalibrationError};
-pub use safety::{SafetyConfig, SafetyFilter, Workspace};
+pub use safety::{SafetyConfig, SafetyConfigError, SafetyFilter, Workspace};
 pub use service::{Teleop, TeleopConfig};

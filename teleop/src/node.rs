@@ -15,7 +15,7 @@ use taco_proto::{
 };
 
 use crate::calibration::{Calibration, CalibrationError};
-use crate::safety::{SafetyConfig, Workspace};
+use crate::safety::{SafetyConfig, SafetyConfigError, Workspace};
 use crate::service::{Teleop, TeleopConfig};
 
 /// Flags of `taco teleop` (the bus flags come separately).
@@ -27,6 +27,10 @@ pub struct TeleopArgs {
     /// Where calibrations are saved, one `<robot>.json` per robot.
     #[arg(long, default_value = "calibration")]
     pub calibration_dir: PathBuf,
+    /// Start uncalibrated even when a calibration is saved (after moving the VR base station
+    /// or the robot); a new calibration replaces the saved one.
+    #[arg(long)]
+    pub recalibrate: bool,
     /// Workspace shape: `box` (x 0.2–0.8, y ±0.45, z 0–0.6 m) or `cylinder` (robot_io's
     /// hollow cylinder: radius 0.3–0.8 m, z 0–0.6 m).
     #[arg(long, default_value = "box")]
@@ -53,6 +57,7 @@ impl Default for TeleopArgs {
         Self {
             rate_hz: 30.0,
             calibration_dir: PathBuf::from("calibration"),
+            recalibrate: false,
             workspace: "box".into(),
             max_step_m: 0.03,
             max_step_rad: 0.2,
@@ -71,6 +76,8 @@ pub enum NodeError {
     Calibration(#[from] CalibrationError),
     #[error("invalid flags: {0}")]
     Flags(String),
+    #[error("invalid flags: {0}")]
+    Safety(#[from] SafetyConfigError),
 }
 
 /// What the node did.
@@ -94,15 +101,6 @@ impl TeleopReport {
 impl TeleopArgs {
     /// The service settings these flags describe, or why they are invalid.
     pub fn config(&self, robot: &str) -> Result<TeleopConfig, NodeError> {
-        let positive = |name: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(v)
-            } else {
-                Err(NodeError::Flags(format!(
-                    "--{name} {v} must be a positive number"
-                )))
-            }
-        };
         taco_bus::node::check_rate_hz(self.rate_hz).map_err(NodeError::Flags)?;
         taco_bus::node::check_duration_s(self.duration_s).map_err(NodeError::Flags)?;
         let workspace = match self.workspace.as_str() {
@@ -119,19 +117,45 @@ impl TeleopArgs {
                 )));
             }
         };
-        Ok(TeleopConfig {
+        let config = TeleopConfig {
             robot: robot.to_owned(),
             safety: SafetyConfig {
                 enabled: true,
                 workspace,
-                max_step_m: positive("max-step-m", self.max_step_m)?,
-                max_step_rad: positive("max-step-rad", self.max_step_rad)?,
-                jump_m: positive("jump-m", self.jump_m)?,
-                stale_after_ms: positive("stale-ms", self.stale_ms)?,
+                max_step_m: self.max_step_m,
+                max_step_rad: self.max_step_rad,
+                jump_m: self.jump_m,
+                stale_after_ms: self.stale_ms,
                 quat_norm_tolerance: 1e-3,
             },
             ..TeleopConfig::default()
-        })
+        };
+        // Flags are checked before the bus is touched, with the same rules as the filter's.
+        config.safety.validate()?;
+        Ok(config)
+    }
+}
+
+impl TeleopArgs {
+    /// The calibration the node starts with: the one saved for `robot`, unless
+    /// `--recalibrate` is given or the file is unusable (logged; the service then starts
+    /// uncalibrated and a new calibration replaces the file).
+    pub fn starting_calibration(&self, robot: &str) -> Option<Calibration> {
+        match Calibration::load(&self.calibration_dir, robot) {
+            Ok(Some(c)) if self.recalibrate => {
+                tracing::info!(calibration_id = %c.id, "--recalibrate: not using the saved calibration");
+                None
+            }
+            Ok(Some(c)) => {
+                tracing::info!(calibration_id = %c.id, "loaded calibration");
+                Some(c)
+            }
+            Ok(None) => None,
+            Err(e) => {
+                tracing::warn!(error = %e, "ignoring the saved calibration");
+                None
+            }
+        }
     }
 }
 
@@ -143,17 +167,8 @@ pub async fn run(
 ) -> Result<TeleopReport, NodeError> {
     let keys = bus.keys().clone();
     let config = args.config(keys.robot())?;
-    let saved = match Calibration::load(&args.calibration_dir, keys.robot()) {
-        Ok(c) => c,
-        Err(e) => {
-            tracing::warn!(error = %e, "ignoring the saved calibration");
-            None
-        }
-    };
-    if let Some(c) = &saved {
-        tracing::info!(calibration_id = %c.id, "loaded calibration");
-    }
-    let mut teleop = Teleop::new(config, saved);
+    let saved = args.starting_calibration(keys.robot());
+    let mut teleop = Teleop::new(config, saved)?;
     let mut vr = bus
         .subscriber::<VrControllerState>(&keys.vr_controller(), Delivery::Queue(1024))
         .await?;

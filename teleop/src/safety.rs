@@ -68,6 +68,59 @@ impl Default for SafetyConfig {
     }
 }
 
+/// Why a [`SafetyConfig`] cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SafetyConfigError {
+    #[error("safety: {field} = {value} must be a finite number above 0")]
+    NotPositive { field: &'static str, value: f64 },
+    #[error("safety: workspace {what} is empty or not finite ({detail})")]
+    EmptyWorkspace { what: &'static str, detail: String },
+}
+
+impl SafetyConfig {
+    /// Every limit finite and positive and the workspace a non-empty region: a filter built on
+    /// anything else would clamp to nonsense (or, with a box whose min exceeds its max, panic).
+    pub fn validate(&self) -> Result<(), SafetyConfigError> {
+        for (field, value) in [
+            ("max_step_m", self.max_step_m),
+            ("max_step_rad", self.max_step_rad),
+            ("jump_m", self.jump_m),
+            ("stale_after_ms", self.stale_after_ms),
+            ("quat_norm_tolerance", self.quat_norm_tolerance),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(SafetyConfigError::NotPositive { field, value });
+            }
+        }
+        let ordered = |lo: f64, hi: f64| lo.is_finite() && hi.is_finite() && lo < hi;
+        match &self.workspace {
+            Workspace::Box { min_m, max_m } => {
+                if !(0..3).all(|i| ordered(min_m[i], max_m[i])) {
+                    return Err(SafetyConfigError::EmptyWorkspace {
+                        what: "box",
+                        detail: format!("min {min_m:?}, max {max_m:?}"),
+                    });
+                }
+            }
+            Workspace::Cylinder {
+                r_min_m,
+                r_max_m,
+                z_min_m,
+                z_max_m,
+            } => {
+                if !(*r_min_m >= 0.0 && ordered(*r_min_m, *r_max_m) && ordered(*z_min_m, *z_max_m))
+                {
+                    return Err(SafetyConfigError::EmptyWorkspace {
+                        what: "cylinder",
+                        detail: format!("r {r_min_m}..{r_max_m}, z {z_min_m}..{z_max_m}"),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Why an input pose was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum InputRejected {
@@ -92,11 +145,13 @@ pub struct SafetyFilter {
 }
 
 impl SafetyFilter {
-    pub fn new(config: SafetyConfig) -> Self {
-        Self {
+    /// A filter with zeroed counters, or why `config` cannot be used.
+    pub fn new(config: SafetyConfig) -> Result<Self, SafetyConfigError> {
+        config.validate()?;
+        Ok(Self {
             config,
             counters: SafetyCounters::default(),
-        }
+        })
     }
 
     pub fn config(&self) -> &SafetyConfig {

@@ -24,7 +24,7 @@ use taco_proto::{
 };
 
 use crate::calibration::Calibration;
-use crate::safety::{SafetyConfig, SafetyFilter};
+use crate::safety::{SafetyConfig, SafetyConfigError, SafetyFilter};
 
 /// Teleop settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -91,15 +91,19 @@ pub struct Teleop {
 }
 
 impl Teleop {
-    /// A service, calibrated if `calibration` is given (e.g. loaded from disk).
-    pub fn new(config: TeleopConfig, calibration: Option<Calibration>) -> Self {
+    /// A service, calibrated if `calibration` is given (e.g. loaded from disk), or why the
+    /// safety settings cannot be used.
+    pub fn new(
+        config: TeleopConfig,
+        calibration: Option<Calibration>,
+    ) -> Result<Self, SafetyConfigError> {
         let state = if calibration.is_some() {
             TeleopState::Idle
         } else {
             TeleopState::Uncalibrated
         };
-        Self {
-            filter: SafetyFilter::new(config.safety.clone()),
+        Ok(Self {
+            filter: SafetyFilter::new(config.safety.clone())?,
             config,
             state,
             calibration,
@@ -123,7 +127,7 @@ impl Teleop {
             status_seq: 0,
             cmd_seq: 0,
             changed: true,
-        }
+        })
     }
 
     pub fn state(&self) -> TeleopState {
@@ -232,12 +236,19 @@ impl Teleop {
                 } else {
                     TeleopEventKind::RecordStop
                 };
-                let id = self
-                    .calibration
-                    .as_ref()
-                    .map(|c| c.id.clone())
-                    .unwrap_or_default();
-                self.event(kind, now_ns, &[("calibration_id", id)]);
+                // The whole calibration rides on the event, so that every episode's recording
+                // holds the frame its commands were made in.
+                let detail = self.calibration.as_ref().map(|c| {
+                    [
+                        ("calibration_id", c.id.clone()),
+                        ("yaw_rad", format!("{}", c.yaw_rad)),
+                        (
+                            "base_from_tracking_xyzw",
+                            format!("{:?}", c.base_from_tracking_xyzw),
+                        ),
+                    ]
+                });
+                self.event(kind, now_ns, detail.as_ref().map_or(&[], |d| d.as_slice()));
             }
             self.menu_down_since = None;
             self.menu_consumed = false;

@@ -89,16 +89,26 @@ fn a_calibration_is_saved_per_robot_and_reloaded() {
     let cal = Calibration::from_gesture("r7", [0.0; 3], [0.2, 0.0, -0.1], 42).unwrap();
     let path = cal.save(dir.path()).unwrap();
     assert!(path.ends_with("r7.json"));
-    assert_eq!(Calibration::load(dir.path(), "r7").unwrap(), Some(cal));
+    assert_eq!(Calibration::load(dir.path(), "r7").unwrap(), Some(cal.clone()));
     assert_eq!(Calibration::load(dir.path(), "r8").unwrap(), None);
     std::fs::write(dir.path().join("r9.json"), b"{not json").unwrap();
     assert!(Calibration::load(dir.path(), "r9").is_err());
+
+    // What the node starts with: the saved one, none with --recalibrate, none when unusable.
+    let mut args = taco_teleop::node::TeleopArgs {
+        calibration_dir: dir.path().to_owned(),
+        ..Default::default()
+    };
+    assert_eq!(args.starting_calibration("r7"), Some(cal));
+    assert_eq!(args.starting_calibration("r9"), None);
+    args.recalibrate = true;
+    assert_eq!(args.starting_calibration("r7"), None);
 }
 
 /// A teleop calibrated by the gesture with the given VR heading; returns it and the next seq.
 fn calibrated(yaw: f64) -> (Teleop, u64, UnitQuaternion<f64>) {
     let t_b = tracking_from_base(yaw);
-    let mut t = Teleop::new(TeleopConfig::default(), None);
+    let mut t = Teleop::new(TeleopConfig::default(), None).expect("default safety config");
     assert_eq!(t.state(), TeleopState::Uncalibrated);
     let rest = Isometry3::from_parts(
         Translation3::new(0.3, 1.1, -0.2),
@@ -130,7 +140,7 @@ fn calibrated(yaw: f64) -> (Teleop, u64, UnitQuaternion<f64>) {
 
 #[test]
 fn a_short_calibration_move_is_refused_with_a_clear_status() {
-    let mut t = Teleop::new(TeleopConfig::default(), None);
+    let mut t = Teleop::new(TeleopConfig::default(), None).expect("default safety config");
     let hand = Isometry3::translation(0.0, 1.0, 0.0);
     t.on_controller(&sample(0, &hand, false, false, 0.0), 0);
     t.on_controller(&sample(1, &hand, true, false, 0.0), 11 * MS);
@@ -213,7 +223,7 @@ fn the_clutch_maps_motion_and_reengaging_never_jumps() {
 #[test]
 fn a_grip_already_held_at_start_is_not_a_press() {
     let cal = Calibration::from_gesture("r1", [0.0; 3], [0.2, 0.0, 0.0], 1).unwrap();
-    let mut t = Teleop::new(TeleopConfig::default(), Some(cal));
+    let mut t = Teleop::new(TeleopConfig::default(), Some(cal)).expect("default safety config");
     t.on_robot_state(&robot_state([0.45, 0.0, 0.3]), 0);
     let hand = Isometry3::translation(0.0, 1.0, 0.0);
     t.on_controller(&sample(1, &hand, true, true, 0.0), MS);
@@ -268,10 +278,20 @@ fn trigger_hysteresis_and_menu_press_and_hold() {
     }
     grip(&mut t, 0.0, false, 10);
     assert!(t.recording());
-    let kinds: Vec<_> = t.take_events().iter().map(|e| e.kind).collect();
+    let events = t.take_events();
+    let kinds: Vec<_> = events.iter().map(|e| e.kind).collect();
     assert_eq!(
         kinds,
         [TeleopEventKind::RecordStart, TeleopEventKind::DiscardLast]
+    );
+    // record_start carries the whole calibration, so each episode records its frame.
+    let cal = t.calibration().unwrap();
+    let start = &events[0].detail;
+    assert_eq!(start["calibration_id"], cal.id);
+    assert_eq!(start["yaw_rad"].parse::<f64>().unwrap(), cal.yaw_rad);
+    assert_eq!(
+        start["base_from_tracking_xyzw"],
+        format!("{:?}", cal.base_from_tracking_xyzw)
     );
 }
 
@@ -370,4 +390,55 @@ fn every_safety_rule_triggers_and_counts() {
     let status = t.status(now);
     assert_eq!(status.counters.stale_inputs, 1);
     let _ = seq;
+}
+
+#[test]
+fn unusable_safety_settings_are_refused_before_anything_runs() {
+    use taco_teleop::{SafetyConfig, SafetyConfigError, SafetyFilter, Workspace};
+    assert!(SafetyFilter::new(SafetyConfig::default()).is_ok());
+    let with = |f: &dyn Fn(&mut SafetyConfig)| {
+        let mut c = SafetyConfig::default();
+        f(&mut c);
+        SafetyFilter::new(c).unwrap_err()
+    };
+    assert_eq!(
+        with(&|c| c.max_step_m = 0.0),
+        SafetyConfigError::NotPositive {
+            field: "max_step_m",
+            value: 0.0
+        }
+    );
+    assert!(matches!(
+        with(&|c| c.stale_after_ms = f64::NAN),
+        SafetyConfigError::NotPositive {
+            field: "stale_after_ms",
+            ..
+        }
+    ));
+    // A box whose min exceeds its max would make `clamp` panic mid-session.
+    let inverted = with(&|c| {
+        c.workspace = Workspace::Box {
+            min_m: [0.8, -0.45, 0.0],
+            max_m: [0.2, 0.45, 0.6],
+        }
+    });
+    assert!(inverted.to_string().contains("box"), "{inverted}");
+    assert!(matches!(
+        with(&|c| {
+            c.workspace = Workspace::Cylinder {
+                r_min_m: 0.5,
+                r_max_m: 0.3,
+                z_min_m: 0.0,
+                z_max_m: 0.6,
+            }
+        }),
+        SafetyConfigError::EmptyWorkspace {
+            what: "cylinder",
+            ..
+        }
+    ));
+    // The service refuses them too: nothing is built on an unusable filter.
+    let mut config = TeleopConfig::default();
+    config.safety.jump_m = -1.0;
+    assert!(Teleop::new(config, None).is_err());
 }

@@ -21,7 +21,7 @@ fn the_operator_through_teleop_completes_its_tasks() {
         },
         &scene,
     );
-    let mut teleop = Teleop::new(TeleopConfig::default(), None);
+    let mut teleop = Teleop::new(TeleopConfig::default(), None).expect("default safety config");
     let ticks = 10 * 60 * 30;
     let mut tasks = BTreeSet::new();
     let mut intents = 0;

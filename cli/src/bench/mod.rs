@@ -10,6 +10,8 @@ use serde_json::{Value, json};
 use taco_bus::{Bus, Delivery};
 use taco_proto::{RawImage, RobotState, WireMessage, examples};
 
+mod teleop;
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 enum Name {
     /// Encode/decode through proto (with validation) against bare serde_json / prost.
@@ -19,8 +21,8 @@ enum Name {
     /// One 30 Hz simulator tick: physics and each RGB-D camera, against a ray-casting
     /// reference renderer and the real-time budget.
     Sim,
-    /// Controller sample → EeCommand latency through the teleop mapping, in process and over
-    /// loopback Zenoh, against decode+encode alone and a bare Zenoh ping-pong.
+    /// Controller sample → EeCommand latency through the teleop mapping, in process and across
+    /// two processes on loopback, against decode+encode alone and a bare Zenoh ping-pong.
     Teleop,
 }
 
@@ -34,6 +36,9 @@ pub struct BenchArgs {
     /// Scale the iteration counts (1.0 = default).
     #[arg(long, default_value_t = 1.0)]
     scale: f64,
+    /// Internal: run as the far end of `bench teleop`, connecting to this loopback port.
+    #[arg(long, hide = true)]
+    responder: Option<u16>,
 }
 
 struct Case {
@@ -400,227 +405,21 @@ fn sim_cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
     ))
 }
 
-/// A teleop calibrated for an identity-heading VR frame and engaged at a fixed TCP.
-fn engaged_teleop() -> anyhow::Result<(taco_teleop::Teleop, taco_proto::VrControllerState)> {
-    use taco_teleop::{Calibration, Teleop, TeleopConfig};
-    let cal = Calibration::from_gesture("r1", [0.0, 1.0, 0.0], [0.0, 1.0, -0.2], 1)?;
-    let mut t = Teleop::new(TeleopConfig::default(), Some(cal));
-    let mut sample = examples::vr_controller();
-    sample.grip = false;
-    let now = taco_proto::now_ns();
-    t.on_robot_state(&examples::robot_state(), now);
-    t.on_controller(&sample, now);
-    sample.grip = true;
-    t.on_controller(&sample, now);
-    ensure!(
-        t.state() == taco_proto::TeleopState::Engaged,
-        "teleop did not engage"
-    );
-    Ok((t, sample))
-}
-
-fn latency_stats(mut ns: Vec<u64>) -> (f64, f64) {
-    ns.sort_unstable();
-    (
-        crate::demo::percentile(&ns, 0.5) as f64 / 1e3,
-        crate::demo::percentile(&ns, 0.99) as f64 / 1e3,
-    )
-}
-
-async fn teleop_cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
-    use taco_proto::{EeCommand, VrControllerState};
-    let n = ((2000.0 * scale) as usize).max(50);
-
-    // In process: wire bytes in, mapping, wire bytes out.
-    let (mut teleop, mut sample) = engaged_teleop()?;
-    let mut mapped = Vec::with_capacity(n);
-    let mut bare = Vec::with_capacity(n);
-    for i in 0..n {
-        sample.seq += 1;
-        sample.tracking_from_controller.pos_m[0] = 0.1 + 0.0005 * (i % 20) as f64;
-        let bytes = sample.encode()?;
-        let cmd_template = examples::ee_command();
-        let t = Instant::now();
-        let s = VrControllerState::decode(&bytes)?;
-        let now = taco_proto::now_ns();
-        teleop.on_robot_state(&examples::robot_state(), now);
-        teleop.on_controller(&s, now);
-        let cmd = teleop.tick(now).context("teleop sent no command")?;
-        black_box(cmd.encode()?);
-        mapped.push(t.elapsed().as_nanos() as u64);
-        let t = Instant::now();
-        black_box(VrControllerState::decode(&bytes)?);
-        black_box(cmd_template.encode()?);
-        bare.push(t.elapsed().as_nanos() as u64);
-    }
-    let (map_p50, map_p99) = latency_stats(mapped);
-    let (bare_p50, bare_p99) = latency_stats(bare);
-
-    // Over loopback: a responder session runs teleop on every sample and answers with the
-    // command; the baseline responder echoes the same bytes with raw Zenoh.
-    let (client, server) = Bus::loopback_pair().await?;
-    let keys = client.keys().clone();
-    let mut vr_in = server
-        .subscriber::<VrControllerState>(&keys.vr_controller(), Delivery::Queue(64))
-        .await?;
-    let cmd_out = server.publisher::<EeCommand>(&keys.robot_cmd()).await?;
-    let responder = tokio::spawn(async move {
-        let Ok((mut teleop, _)) = engaged_teleop() else {
-            return;
-        };
-        while let Ok(r) = vr_in.recv().await {
-            let now = taco_proto::now_ns();
-            teleop.on_robot_state(&examples::robot_state(), now);
-            teleop.on_controller(&r.msg, now);
-            if let Some(cmd) = teleop.tick(now)
-                && cmd_out.put(&cmd).await.is_err()
-            {
-                return;
-            }
-        }
-    });
-    let vr_pub = client
-        .publisher::<VrControllerState>(&keys.vr_controller())
-        .await?;
-    let mut cmd_in = client
-        .subscriber::<EeCommand>(&keys.robot_cmd(), Delivery::Queue(64))
-        .await?;
-    ensure!(
-        vr_pub.wait_for_subscribers(Duration::from_secs(10)).await?,
-        "the teleop responder never subscribed"
-    );
-    let mut over_bus = Vec::with_capacity(n);
-    let (_, mut s) = engaged_teleop()?;
-    for i in 0..n + 20 {
-        s.seq += 1;
-        s.tracking_from_controller.pos_m[0] = 0.1 + 0.0005 * (i % 20) as f64;
-        let t = Instant::now();
-        vr_pub.put(&s).await?;
-        tokio::time::timeout(Duration::from_secs(2), cmd_in.recv())
-            .await
-            .context("no command came back")??;
-        if i >= 20 {
-            over_bus.push(t.elapsed().as_nanos() as u64);
-        }
-    }
-    responder.abort();
-
-    // Bare Zenoh ping-pong of the same payload size.
-    let payload = s.encode()?;
-    let ping_key = format!("{}/bench/ping", keys.namespace());
-    let pong_key = format!("{}/bench/pong", keys.namespace());
-    let z = |e: taco_bus::zenoh::Error| anyhow::anyhow!("{e}");
-    let pong_pub = server
-        .session()
-        .declare_publisher(pong_key.clone())
-        .express(true)
-        .await
-        .map_err(z)?;
-    let _echo = server
-        .session()
-        .declare_subscriber(ping_key.clone())
-        .callback(move |sample| {
-            let _ = put_now(&pong_pub, sample.payload().to_bytes().to_vec());
-        })
-        .await
-        .map_err(z)?;
-    let pongs = client
-        .session()
-        .declare_subscriber(pong_key)
-        .await
-        .map_err(z)?;
-    let ping_pub = client
-        .session()
-        .declare_publisher(ping_key)
-        .express(true)
-        .await
-        .map_err(z)?;
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while !ping_pub.matching_status().await.map_err(z)?.matching() {
-        ensure!(Instant::now() < deadline, "ping subscriber never matched");
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    let mut ping = Vec::with_capacity(n);
-    for i in 0..n + 20 {
-        let t = Instant::now();
-        ping_pub.put(payload.clone()).await.map_err(z)?;
-        tokio::time::timeout(Duration::from_secs(2), pongs.recv_async())
-            .await
-            .context("no pong")?
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        if i >= 20 {
-            ping.push(t.elapsed().as_nanos() as u64);
-        }
-    }
-    let (bus_p50, bus_p99) = latency_stats(over_bus);
-    let (ping_p50, ping_p99) = latency_stats(ping);
-    client.close().await?;
-    server.close().await?;
-    Ok((
-        json!({
-            "samples": n, "payload_bytes": payload.len(),
-            "in_process_us": {"p50": map_p50, "p99": map_p99, "baseline_p50": bare_p50, "baseline_p99": bare_p99},
-            "loopback_us": {"p50": bus_p50, "p99": bus_p99, "baseline_p50": ping_p50, "baseline_p99": ping_p99},
-            "added_p99_us": bus_p99 - ping_p99,
-            "target_added_p99_us": 50.0,
-            "transport": "two Zenoh sessions in one process over tcp/127.0.0.1 (not two processes)",
-            "note": "the service sends at 30 Hz; here each sample is answered at once to time the path",
-        }),
-        vec![
-            Case {
-                name: "in process p50: decode, map, filter, encode",
-                unit: "us",
-                taco: map_p50,
-                baseline_name: "decode + encode alone",
-                baseline: bare_p50,
-                lower_is_better: true,
-            },
-            Case {
-                name: "in process p99",
-                unit: "us",
-                taco: map_p99,
-                baseline_name: "decode + encode alone",
-                baseline: bare_p99,
-                lower_is_better: true,
-            },
-            Case {
-                name: "loopback round trip p50 via teleop",
-                unit: "us",
-                taco: bus_p50,
-                baseline_name: "bare Zenoh ping-pong, same payload size",
-                baseline: ping_p50,
-                lower_is_better: true,
-            },
-            Case {
-                name: "loopback round trip p99 via teleop",
-                unit: "us",
-                taco: bus_p99,
-                baseline_name: "bare Zenoh ping-pong, same payload size",
-                baseline: ping_p99,
-                lower_is_better: true,
-            },
-        ],
-    ))
-}
-
-/// A raw Zenoh put from a callback, which cannot await: zenoh's `wait` does it synchronously.
-fn put_now(
-    publisher: &taco_bus::zenoh::pubsub::Publisher<'_>,
-    bytes: Vec<u8>,
-) -> taco_bus::zenoh::Result<()> {
-    use taco_bus::zenoh::Wait as _;
-    publisher.put(bytes).wait()
-}
-
 pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
     let (name, (config, cases)) = match args.name {
         Name::Proto => ("proto", proto_cases(args.scale)?),
         Name::Bus => ("bus", bus_cases(args.scale).await.context("bus benchmark")?),
         Name::Sim => ("sim", sim_cases(args.scale).context("sim benchmark")?),
-        Name::Teleop => (
-            "teleop",
-            teleop_cases(args.scale).await.context("teleop benchmark")?,
-        ),
+        Name::Teleop => match args.responder {
+            // The far end of the two-process measurement, started by the measuring process.
+            Some(port) => return teleop::respond(port).await,
+            None => (
+                "teleop",
+                teleop::cases(args.scale)
+                    .await
+                    .context("teleop benchmark")?,
+            ),
+        },
     };
     let mut table = format!(
         "bench {name} on {}\n",
