@@ -40,8 +40,8 @@ enum Command {
     Sim(Box<SimCommand>),
     /// VR controller to end-effector targets: calibration, clutch, safety filter.
     Teleop(Box<TeleopCommand>),
-    /// Record episodes to crash-safe MCAP files.
-    Collect(Pending),
+    /// Record episodes to crash-safe MCAP files (started and stopped by teleop's record events).
+    Collect(Box<CollectCommand>),
     /// Derive fixed-rate datasets with relative actions from raw episodes.
     Derive(Pending),
     /// Train LMP, TACO-RL or CQL+HER.
@@ -81,6 +81,14 @@ struct TeleopCommand {
     bus: taco_bus::BusArgs,
     #[command(flatten)]
     teleop: taco_teleop::node::TeleopArgs,
+}
+
+#[derive(Debug, clap::Args)]
+struct CollectCommand {
+    #[command(flatten)]
+    bus: taco_bus::BusArgs,
+    #[command(flatten)]
+    collect: taco_collector::CollectArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -126,7 +134,7 @@ fn main() -> ExitCode {
             None => run_async(|| sim(*cmd)),
         },
         Command::Teleop(cmd) => run_async(|| teleop(*cmd)),
-        Command::Collect(_) => return not_built("collect", "the collector (collector/)", 5),
+        Command::Collect(cmd) => run_async(|| collect(*cmd)),
         Command::Derive(_) => return not_built("derive", "dataset derivation (collector/)", 5),
         Command::Train(_) => return not_built("train", "training (trainer/)", 6),
         Command::Serve(_) => return not_built("serve", "the policy server (policy-server/)", 7),
@@ -203,6 +211,20 @@ async fn teleop(cmd: TeleopCommand) -> anyhow::Result<()> {
     cmd.teleop.config(&cmd.bus.robot)?;
     let bus = open_bus(&cmd.bus).await?;
     taco_teleop::node::run(&bus, &cmd.teleop, ctrl_c()).await?;
+    bus.close().await?;
+    Ok(())
+}
+
+async fn collect(cmd: CollectCommand) -> anyhow::Result<()> {
+    cmd.collect.validate()?;
+    let bus = open_bus(&cmd.bus).await?;
+    let report = taco_collector::node::run(&bus, &cmd.collect, ctrl_c()).await?;
+    for id in &report.salvaged {
+        println!("salvaged {id}");
+    }
+    for id in &report.finalized {
+        println!("finalized {id}");
+    }
     bus.close().await?;
     Ok(())
 }

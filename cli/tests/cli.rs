@@ -25,7 +25,7 @@ fn help_lists_every_subcommand() {
 
 #[test]
 fn subcommands_not_built_yet_say_so_and_fail() {
-    for sub in ["collect", "derive", "train", "serve", "eval", "web"] {
+    for sub in ["derive", "train", "serve", "eval", "web"] {
         let out = taco().args([sub, "--some-flag", "x"]).output().unwrap();
         assert_eq!(out.status.code(), Some(3), "taco {sub}");
         let err = String::from_utf8(out.stderr).unwrap();
@@ -52,6 +52,17 @@ fn sim_refuses_bad_flags_with_a_clear_error() {
         Some(2),
         "clap: --operator-commands requires --operator"
     );
+}
+
+#[test]
+fn collect_refuses_bad_flags_with_a_clear_error() {
+    let out = taco()
+        .args(["collect", "--flush-ms", "5000", "--duration-s", "1"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("--flush-ms"), "{err}");
 }
 
 #[test]

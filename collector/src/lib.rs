@@ -1,5 +1,15 @@
-//! Crash-safe MCAP recording, cadence statistics, 30 to 15 Hz derivation and the dataset service.
+//! Live recording: crash-safe MCAP episodes with honest cadence (issue 5).
 //!
-//! Not built yet: this crate is a placeholder in the workspace so that the crate map and the
-//! dependency rules hold from the start. Its work is issue 5; `taco` reports the
-//! subcommand as not available until then.
+//! - [`recorder`]: samples in, one MCAP per episode out, on a writer thread behind a bounded
+//!   queue (capture never waits for the disk), flushed and synced at least once a second,
+//!   with the cadence report and the sidecar on stop. No bus here: tests drive it directly.
+//! - [`node`]: `taco collect`, the recorder on the bus (record events from teleop, salvage of
+//!   a crash's `.partial` files at start, status and episode events).
+//!
+//! Rate derivation (`taco derive`) and the dataset service (`taco dataset`) are not built yet.
+
+pub mod node;
+pub mod recorder;
+
+pub use node::{CollectArgs, CollectReport};
+pub use recorder::{Finished, Recorder, RecorderConfig, RecorderError, RecorderStatus, Sample};

@@ -10,8 +10,8 @@
 //!
 //! A file is written as `raw/<id>.mcap.partial` and renamed to `raw/<id>.mcap` only once
 //! complete (summary written and synced), so a finished name always means a complete file.
-//! Used by the simulator's fast generator today; the live collector (issue 5) adds periodic
-//! flushing, salvage of `.partial` files after a crash, and sidecars on top of it.
+//! The collector flushes (and syncs) at least once a second, so a crash loses at most the
+//! last second; [`crate::salvage`] turns a `.partial` left by a crash into a valid episode.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -64,11 +64,30 @@ pub fn message_encoding(encoding: &str) -> Option<&'static str> {
     })
 }
 
+/// The MCAP writer settings of every episode file (raw, salvaged).
+pub fn write_options() -> mcap::WriteOptions {
+    // zstd at its fastest level: rendered and depth images shrink ~10×, and it costs about a
+    // millisecond per tick of images. Single-threaded, so recording never competes with the
+    // robot for cores.
+    mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_level(1)
+        .compression_threads(0)
+        .chunk_size(Some(CHUNK_BYTES))
+        .library(concat!("taco ", env!("CARGO_PKG_VERSION")))
+}
+
+/// The channel metadata key that keeps a channel's Zenoh encoding
+/// (`application/json;taco.RobotState`), so a file can be replayed onto the bus as it came.
+pub const ZENOH_ENCODING_KEY: &str = "zenoh_encoding";
+
 /// Writes one raw episode.
 pub struct EpisodeWriter {
     partial: PathBuf,
     finished: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
+    /// A second handle on the file, to sync what [`EpisodeWriter::flush`] handed to the OS.
+    sync: File,
     schemas: HashMap<&'static str, Schema>,
     schema_ids: HashMap<&'static str, u16>,
     channels: HashMap<(String, String), u16>,
@@ -107,15 +126,8 @@ impl EpisodeWriter {
             .create_new(true)
             .open(&partial)
             .map_err(io_err("creating", &partial))?;
-        // zstd at its fastest level: rendered and depth images shrink ~10×, and it costs about
-        // a millisecond per tick of images. Single-threaded, so recording never competes
-        // with the robot for cores.
-        let writer = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .compression_level(1)
-            .compression_threads(0)
-            .chunk_size(Some(CHUNK_BYTES))
-            .library(concat!("taco ", env!("CARGO_PKG_VERSION")))
+        let sync = file.try_clone().map_err(io_err("opening", &partial))?;
+        let writer = write_options()
             .create(BufWriter::new(file))
             .map_err(|source| EpisodeError::Mcap {
                 path: partial.clone(),
@@ -125,6 +137,7 @@ impl EpisodeWriter {
             partial,
             finished,
             writer,
+            sync,
             schemas: taco_proto::all_schemas().into_iter().collect(),
             schema_ids: HashMap::new(),
             channels: HashMap::new(),
@@ -163,7 +176,12 @@ impl EpisodeWriter {
         };
         let id = self
             .writer
-            .add_channel(schema_id, topic, msg_encoding, &BTreeMap::new())
+            .add_channel(
+                schema_id,
+                topic,
+                msg_encoding,
+                &BTreeMap::from([(ZENOH_ENCODING_KEY.to_owned(), encoding.to_owned())]),
+            )
             .map_err(self.mcap_err())?;
         self.channels
             .insert((topic.to_owned(), encoding.to_owned()), id);
@@ -214,6 +232,35 @@ impl EpisodeWriter {
 
     pub fn messages(&self) -> u64 {
         self.messages
+    }
+
+    /// Writes a metadata record now (e.g. `episode_start`, so that a salvage knows whose
+    /// episode it is).
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<(), EpisodeError> {
+        let record = mcap::records::Metadata {
+            name: name.to_owned(),
+            metadata,
+        };
+        self.writer.write_metadata(&record).map_err(self.mcap_err())
+    }
+
+    /// Makes everything written so far durable: closes the current chunk (a reader, and a
+    /// salvage after a crash, sees only whole chunks), flushes it to the OS and syncs the
+    /// file's data. The collector calls it at least once a second.
+    pub fn flush(&mut self) -> Result<(), EpisodeError> {
+        self.writer.flush().map_err(self.mcap_err())?;
+        self.sync
+            .sync_data()
+            .map_err(io_err("syncing", &self.partial))
+    }
+
+    /// The `.partial` path being written.
+    pub fn partial_path(&self) -> &Path {
+        &self.partial
     }
 
     /// Writes the `episode` metadata record and the summary, syncs, and renames the file to

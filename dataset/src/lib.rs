@@ -1,15 +1,21 @@
-//! Episode files of taco: ids, the layout of a dataset on disk, raw episode MCAP files;
-//! later sidecars, catalog and readers.
+//! Episode files of taco: ids, the layout of a dataset on disk (DESIGN.md §6), raw episode
+//! MCAP files, their sidecars, cadence reports and salvage after a crash.
 //!
-//! What exists so far: stable, time-sortable episode ids, the directory layout of
-//! DESIGN.md §6, and [`episode::EpisodeWriter`], which writes wire bytes verbatim into a raw
-//! MCAP episode (`.partial` until complete). Sidecars, salvage, readers and the catalog come
-//! with the collector (issue 5).
+//! - [`episode_id`]: stable, time-sortable episode ids; [`layout`]: where each file lives.
+//! - [`episode::EpisodeWriter`]: wire bytes verbatim into a raw MCAP (`.partial` until
+//!   complete, flushed and synced on demand).
+//! - [`salvage`]: a `.partial` left by a crash → a valid, `incomplete` episode.
+//! - [`cadence`]: achieved rates, drops, gaps and camera skew from message stamps.
+//! - [`sidecar`]: `meta/<id>.json`, written atomically.
 
+pub mod cadence;
 pub mod episode;
 pub mod episode_id;
 pub mod layout;
+pub mod salvage;
+pub mod sidecar;
 
 pub use episode::{EpisodeError, EpisodeWriter, FinishedEpisode};
 pub use episode_id::{EpisodeId, EpisodeIdError};
 pub use layout::DatasetLayout;
+pub use sidecar::{Sidecar, SidecarError};

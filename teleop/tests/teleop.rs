@@ -89,7 +89,10 @@ fn a_calibration_is_saved_per_robot_and_reloaded() {
     let cal = Calibration::from_gesture("r7", [0.0; 3], [0.2, 0.0, -0.1], 42).unwrap();
     let path = cal.save(dir.path()).unwrap();
     assert!(path.ends_with("r7.json"));
-    assert_eq!(Calibration::load(dir.path(), "r7").unwrap(), Some(cal.clone()));
+    assert_eq!(
+        Calibration::load(dir.path(), "r7").unwrap(),
+        Some(cal.clone())
+    );
     assert_eq!(Calibration::load(dir.path(), "r8").unwrap(), None);
     std::fs::write(dir.path().join("r9.json"), b"{not json").unwrap();
     assert!(Calibration::load(dir.path(), "r9").is_err());

@@ -178,7 +178,10 @@ impl Path {
             .with_context(|| format!("{}: no reply within {timeout:?}", self.name))??;
         let ns = t.elapsed().as_nanos() as u64;
         if self.name == "echo" {
-            ensure!(*reply.payload.to_bytes() == *bytes, "echo: the reply differs");
+            ensure!(
+                *reply.payload.to_bytes() == *bytes,
+                "echo: the reply differs"
+            );
         } else {
             EeCommand::decode(&reply.payload.to_bytes())
                 .with_context(|| format!("{}: the reply is not an EeCommand", self.name))?;
@@ -192,7 +195,9 @@ impl Path {
         loop {
             match self.round_trip(bytes, Duration::from_millis(200)).await {
                 Ok(_) => break,
-                Err(e) if Instant::now() > deadline => return Err(e.context("the responder never answered")),
+                Err(e) if Instant::now() > deadline => {
+                    return Err(e.context("the responder never answered"));
+                }
                 Err(_) => {}
             }
         }
