@@ -479,7 +479,7 @@ impl WriterThread {
                 start_ns,
                 metadata,
                 latched,
-            } => self.start(id, start_ns, metadata, latched),
+            } => self.start(id, start_ns, metadata, &latched),
             Job::Message(m) => {
                 self.shared
                     .with(|s| s.queue_depth = s.queue_depth.saturating_sub(1));
@@ -499,7 +499,7 @@ impl WriterThread {
         id: EpisodeId,
         start_ns: u64,
         metadata: BTreeMap<String, String>,
-        latched: Vec<Message>,
+        latched: &[Message],
     ) {
         let dropped_at_start = self.shared.with(|s| s.dropped.clone());
         let opened = EpisodeWriter::create(&self.config.layout, &id).and_then(|mut w| {
@@ -521,7 +521,7 @@ impl WriterThread {
                 if let Some(a) = &mut self.active {
                     a.writer = Some(w);
                 }
-                for m in &latched {
+                for m in latched {
                     // Not observed for cadence: they belong to before the episode.
                     self.write_raw(m);
                 }

@@ -2,6 +2,8 @@
 //! cadence and sidecar; discard to trash; salvage of a file whose writer died mid-episode;
 //! an unusable dataset root reported, not panicked on.
 
+#![allow(clippy::unwrap_used)] // a test fails loudly by design
+
 use std::collections::BTreeMap;
 use std::time::Duration;
 

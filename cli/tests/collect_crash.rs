@@ -1,0 +1,226 @@
+//! `taco collect` as its own process over real Zenoh: one episode recorded and finalized, a
+//! second one cut by kill -9 mid-recording, then the next start salvages it into a valid
+//! episode marked incomplete — read back by the Python `mcap` package — while the first
+//! episode's file is left byte-for-byte untouched.
+
+#![allow(clippy::unwrap_used)] // a test fails loudly by design
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use taco_bus::{Bus, BusArgs, Delivery};
+use taco_proto::{
+    EpisodeEvent, EpisodeEventKind, RawImage, RobotState, TeleopEvent, TeleopEventKind, Timestamp,
+    examples, now_ns,
+};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .unwrap()
+}
+
+fn collector(root: &Path, port: u16, extra: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_taco"))
+        .args([
+            "collect",
+            "--dataset",
+            "play",
+            "--flush-ms",
+            "200",
+            "--root",
+        ])
+        .arg(root)
+        .args(["--zenoh-listen", &format!("tcp/127.0.0.1:{port}")])
+        .args(extra)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+async fn connect(port: u16) -> Bus {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "taco collect never listened");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    Bus::open(&BusArgs::loopback(None, &[port])).await.unwrap()
+}
+
+fn teleop_event(kind: TeleopEventKind, seq: u64) -> TeleopEvent {
+    TeleopEvent {
+        kind,
+        seq,
+        stamp_ns: now_ns(),
+        ..examples::teleop_event()
+    }
+}
+
+/// Streams robot state and a static camera at 30 Hz for `seconds`.
+async fn stream(bus: &Bus, seconds: f64, seq0: u64) {
+    let keys = bus.keys().clone();
+    let state_pub = bus
+        .publisher::<RobotState>(&keys.robot_state())
+        .await
+        .unwrap();
+    let rgb_pub = bus
+        .publisher::<RawImage>(&keys.camera_rgb("static").unwrap())
+        .await
+        .unwrap();
+    let mut tick = tokio::time::interval(Duration::from_nanos(1_000_000_000 / 30));
+    for i in 0..(seconds * 30.0) as u64 {
+        tick.tick().await;
+        let stamp = now_ns();
+        let mut s = examples::robot_state();
+        s.seq = seq0 + i;
+        s.stamp_ns = stamp;
+        state_pub.put(&s).await.unwrap();
+        let mut img = examples::raw_rgb(64, 48);
+        img.timestamp = Some(Timestamp::new(
+            (stamp / 1_000_000_000) as u32,
+            (stamp % 1_000_000_000) as u32,
+        ));
+        rgb_pub.put(&img).await.unwrap();
+    }
+}
+
+fn python() -> PathBuf {
+    std::env::var_os("TACO_PYTHON")
+        .map(PathBuf::from)
+        .or_else(|| option_env!("TACO_PYTHON").map(PathBuf::from))
+        .unwrap_or_else(|| {
+            PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python"))
+        })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_collector_loses_only_its_last_second_and_nothing_else() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let mut child = collector(dir.path(), port, &[]);
+    let bus = connect(port).await;
+    let keys = bus.keys().clone();
+    let mut episodes = bus
+        .subscriber::<EpisodeEvent>(&keys.collector_episode(), Delivery::Queue(16))
+        .await
+        .unwrap();
+    let events = bus
+        .publisher::<TeleopEvent>(&keys.teleop_event())
+        .await
+        .unwrap();
+    assert!(
+        events
+            .wait_for_subscribers(Duration::from_secs(20))
+            .await
+            .unwrap(),
+        "the collector never subscribed"
+    );
+    let next_episode_event = async |episodes: &mut taco_bus::Subscriber<EpisodeEvent>| {
+        tokio::time::timeout(Duration::from_secs(10), episodes.recv())
+            .await
+            .expect("no episode event")
+            .unwrap()
+            .msg
+    };
+
+    // Episode 1: recorded and finalized.
+    events
+        .put(&teleop_event(TeleopEventKind::RecordStart, 1))
+        .await
+        .unwrap();
+    let started = next_episode_event(&mut episodes).await;
+    assert_eq!(started.kind, EpisodeEventKind::Started);
+    stream(&bus, 1.0, 0).await;
+    events
+        .put(&teleop_event(TeleopEventKind::RecordStop, 2))
+        .await
+        .unwrap();
+    let finalized = next_episode_event(&mut episodes).await;
+    assert_eq!(finalized.kind, EpisodeEventKind::Finalized);
+    assert_eq!(finalized.episode_id, started.episode_id);
+    let first = dir
+        .path()
+        .join(format!("play/raw/{}.mcap", finalized.episode_id));
+    let first_bytes = std::fs::read(&first).unwrap();
+
+    // Episode 2: killed mid-recording.
+    events
+        .put(&teleop_event(TeleopEventKind::RecordStart, 3))
+        .await
+        .unwrap();
+    let second = next_episode_event(&mut episodes).await;
+    assert_eq!(second.kind, EpisodeEventKind::Started);
+    stream(&bus, 1.5, 100).await;
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let partial = dir
+        .path()
+        .join(format!("play/raw/{}.mcap.partial", second.episode_id));
+    assert!(partial.exists(), "the killed recording left no .partial");
+    bus.close().await.unwrap();
+
+    // The next start salvages it and exits after its --duration-s.
+    let restarted = collector(dir.path(), free_port(), &["--duration-s", "1"]);
+    let out = restarted.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains(&format!("salvaged {}", second.episode_id)),
+        "{stdout}"
+    );
+    let salvaged = dir
+        .path()
+        .join(format!("play/raw/{}.mcap", second.episode_id));
+    assert!(salvaged.exists() && !partial.exists());
+    assert!(
+        dir.path()
+            .join(format!("play/trash/{}.mcap.partial", second.episode_id))
+            .exists(),
+        "the original .partial is kept in trash"
+    );
+    let sidecar: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(
+            dir.path()
+                .join(format!("play/meta/{}.json", second.episode_id)),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(sidecar["incomplete"], true);
+    let recovered = sidecar["salvage"]["recovered_messages"].as_u64().unwrap();
+    // 1.5 s at 2 × 30 Hz was sent; flushed every 200 ms, so all but the last ~0.2 s is there.
+    assert!(recovered >= 60, "recovered only {recovered} messages");
+    assert_eq!(
+        std::fs::read(&first).unwrap(),
+        first_bytes,
+        "the finished episode was touched"
+    );
+
+    // Python's mcap package reads the salvaged file without any taco code.
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tests/python/read_episode.py"
+    );
+    let py = Command::new(python())
+        .arg(script)
+        .arg(&salvaged)
+        .output()
+        .unwrap();
+    assert!(
+        py.status.success(),
+        "python failed: {}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&py.stdout).unwrap();
+    assert_eq!(v["metadata"]["episode"]["incomplete"], "true");
+    let total: u64 = v["topics"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|t| t["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(total, recovered);
+}
