@@ -7,10 +7,33 @@ use std::process::Command;
 
 use serde_json::Value;
 
+/// The host target triple (`rustc -vV`): the dependency graph is checked for the platform we
+/// build on, which also keeps `cargo metadata --offline` from needing the sources of crates
+/// only other platforms use (a fresh checkout has not downloaded them).
+fn host_triple() -> String {
+    let rustc = std::env::var("RUSTC").unwrap_or_else(|_| "rustc".into());
+    let out = Command::new(rustc)
+        .arg("-vV")
+        .output()
+        .expect("running rustc -vV");
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .find_map(|l| l.strip_prefix("host: "))
+        .expect("rustc -vV names the host")
+        .to_owned()
+}
+
 fn metadata() -> Value {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let out = Command::new(cargo)
-        .args(["metadata", "--format-version", "1", "--offline"])
+        .args([
+            "metadata",
+            "--format-version",
+            "1",
+            "--offline",
+            "--filter-platform",
+        ])
+        .arg(host_triple())
         .current_dir(taco_tests::workspace_root())
         .output()
         .expect("running cargo metadata");
