@@ -60,12 +60,7 @@ impl<M: WireMessage> Publisher<M> {
     /// does the put synchronously (it does not block on the network with this QoS's
     /// congestion control `Drop`; with `Block` it may wait for room).
     pub fn put_now(&self, msg: &M) -> Result<()> {
-        use zenoh::Wait as _;
-        let bytes = msg.encode()?;
-        self.inner
-            .put(bytes)
-            .wait()
-            .map_err(|e| zenoh_err("put", &self.key, e))
+        self.put_encoded_now(msg.encode()?)
     }
 
     /// [`Publisher::put_encoded`] for code that cannot await.

@@ -118,7 +118,9 @@ async fn a_killed_collector_loses_only_its_last_second_and_nothing_else() {
             .unwrap(),
         "the collector never subscribed"
     );
-    let next_episode_event = async |episodes: &mut taco_bus::Subscriber<EpisodeEvent>| {
+    // Sends a teleop event as the VR menu would and returns the collector's answer.
+    let press = async |kind, seq, episodes: &mut taco_bus::Subscriber<EpisodeEvent>| {
+        events.put(&teleop_event(kind, seq)).await.unwrap();
         tokio::time::timeout(Duration::from_secs(10), episodes.recv())
             .await
             .expect("no episode event")
@@ -127,18 +129,10 @@ async fn a_killed_collector_loses_only_its_last_second_and_nothing_else() {
     };
 
     // Episode 1: recorded and finalized.
-    events
-        .put(&teleop_event(TeleopEventKind::RecordStart, 1))
-        .await
-        .unwrap();
-    let started = next_episode_event(&mut episodes).await;
+    let started = press(TeleopEventKind::RecordStart, 1, &mut episodes).await;
     assert_eq!(started.kind, EpisodeEventKind::Started);
     stream(&bus, 1.0, 0).await;
-    events
-        .put(&teleop_event(TeleopEventKind::RecordStop, 2))
-        .await
-        .unwrap();
-    let finalized = next_episode_event(&mut episodes).await;
+    let finalized = press(TeleopEventKind::RecordStop, 2, &mut episodes).await;
     assert_eq!(finalized.kind, EpisodeEventKind::Finalized);
     assert_eq!(finalized.episode_id, started.episode_id);
     let first = dir
@@ -147,11 +141,7 @@ async fn a_killed_collector_loses_only_its_last_second_and_nothing_else() {
     let first_bytes = std::fs::read(&first).unwrap();
 
     // Episode 2: killed mid-recording.
-    events
-        .put(&teleop_event(TeleopEventKind::RecordStart, 3))
-        .await
-        .unwrap();
-    let second = next_episode_event(&mut episodes).await;
+    let second = press(TeleopEventKind::RecordStart, 3, &mut episodes).await;
     assert_eq!(second.kind, EpisodeEventKind::Started);
     stream(&bus, 1.5, 100).await;
     child.kill().unwrap(); // SIGKILL

@@ -8,8 +8,7 @@ use std::future::Future;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use taco_bus::{Bus, BusError, Delivery};
-use taco_dataset::sidecar::{SIDECAR_VERSION, Sidecar};
+use taco_bus::{Bus, BusError, Delivery, Publisher};
 use taco_dataset::{DatasetLayout, salvage};
 use taco_proto::{
     CollectorStatus, EpisodeEvent, EpisodeEventKind, EpisodeSummary, TeleopEvent, TeleopEventKind,
@@ -92,67 +91,33 @@ pub struct CollectReport {
     pub worst_finalize_ms: f64,
 }
 
-/// Salvages every `.partial` of the dataset (a crash's leftovers) and writes their sidecars.
-pub fn salvage_all(layout: &DatasetLayout, dataset: &str) -> Vec<Result<EpisodeEvent, String>> {
+/// Salvages every `.partial` of the dataset (a crash's leftovers, sidecars included): the
+/// `salvaged` event of each, or why it failed (the file is then left in place).
+pub fn salvage_all(layout: &DatasetLayout) -> Vec<Result<EpisodeEvent, String>> {
     salvage::partials(layout)
         .into_iter()
         .map(|partial| {
             let s = salvage::salvage(layout, &partial, now_ns())
                 .map_err(|e| format!("salvaging {}: {e}", partial.display()))?;
-            let end_ns = s.last_log_ns.unwrap_or(0);
-            let start_ns = s
-                .start_metadata
-                .get("start_ns")
-                .and_then(|v| v.parse().ok())
-                .or(s.first_log_ns)
-                .unwrap_or(0);
-            let mut flags = vec!["incomplete".to_owned()];
-            flags.extend(s.cadence.flags.iter().cloned());
-            let duration_s = end_ns.saturating_sub(start_ns) as f64 / 1e9;
-            let sidecar = Sidecar {
-                version: SIDECAR_VERSION,
-                episode_id: s.id.to_string(),
-                dataset: dataset.to_owned(),
-                robot: s.id.robot().to_owned(),
-                operator: s.start_metadata.get("operator").cloned(),
-                calibration_id: s.start_metadata.get("calibration_id").cloned(),
-                source: s
-                    .start_metadata
-                    .get("source")
-                    .cloned()
-                    .unwrap_or_else(|| "collector".into()),
-                start_ns,
-                end_ns,
-                duration_s,
-                messages: s.info.recovered_messages,
-                bytes: s.bytes,
-                incomplete: true,
-                salvage: Some(s.info.clone()),
-                cadence: Some(s.cadence.clone()),
-                flags: flags.clone(),
-                ..Sidecar::default()
-            };
-            sidecar
-                .write(&layout.sidecar(&s.id))
-                .map_err(|e| format!("writing the sidecar of {}: {e}", s.id))?;
+            let info = s.sidecar.salvage.as_ref();
             tracing::warn!(
                 episode = %s.id,
-                recovered_messages = s.info.recovered_messages,
-                lost_tail_bytes = s.info.lost_tail_bytes,
+                recovered_messages = s.sidecar.messages,
+                lost_tail_bytes = info.map_or(0, |i| i.lost_tail_bytes),
                 "salvaged an episode left by a crash"
             );
             Ok(EpisodeEvent {
                 stamp_ns: now_ns(),
                 seq: 0,
                 kind: EpisodeEventKind::Salvaged,
-                dataset: dataset.to_owned(),
+                dataset: layout.name().to_owned(),
                 episode_id: s.id.to_string(),
                 summary: Some(EpisodeSummary {
-                    duration_s,
-                    message_count: s.info.recovered_messages,
-                    bytes: s.bytes,
+                    duration_s: s.sidecar.duration_s,
+                    message_count: s.sidecar.messages,
+                    bytes: s.sidecar.bytes,
                     incomplete: true,
-                    flags,
+                    flags: s.sidecar.flags,
                 }),
             })
         })
@@ -164,6 +129,148 @@ fn disk_free_bytes(path: &std::path::Path) -> Option<u64> {
     let probe = std::iter::successors(Some(path), |p| p.parent()).find(|p| p.exists())?;
     let st = rustix::fs::statvfs(probe).ok()?;
     Some(st.f_bavail.saturating_mul(st.f_frsize))
+}
+
+/// The node's state between samples: the recorder and what is announced.
+struct Collector {
+    recorder: Recorder,
+    episode_pub: Publisher<EpisodeEvent>,
+    dataset: String,
+    /// `teleop/event` of this robot: the samples that start, stop and discard episodes.
+    event_key: String,
+    event_seq: u64,
+    last_error: Option<String>,
+    report: CollectReport,
+}
+
+impl Collector {
+    async fn announce(
+        &mut self,
+        kind: EpisodeEventKind,
+        episode_id: String,
+        summary: Option<EpisodeSummary>,
+    ) -> Result<(), NodeError> {
+        self.event_seq += 1;
+        let event = EpisodeEvent {
+            stamp_ns: now_ns(),
+            seq: self.event_seq,
+            kind,
+            dataset: self.dataset.clone(),
+            episode_id,
+            summary,
+        };
+        Ok(self.episode_pub.put(&event).await?)
+    }
+
+    fn failed(&mut self, what: &str, e: &RecorderError) {
+        tracing::error!(error = %e, "{what}");
+        self.last_error = Some(e.to_string());
+    }
+
+    /// A sample from the bus: recorded, and acted on when it is a record event of teleop.
+    async fn on_sample(&mut self, sample: Sample) -> Result<(), NodeError> {
+        let event = (sample.topic == self.event_key)
+            .then(|| TeleopEvent::decode(&sample.payload).ok())
+            .flatten();
+        let received_ns = sample.received_ns;
+        match event.map(|e| (e.kind, e.detail)) {
+            Some((TeleopEventKind::RecordStart, detail)) => {
+                // The event (with the calibration) opens the episode and is its first message.
+                match self.recorder.start(received_ns, detail) {
+                    Ok(id) => {
+                        tracing::info!(episode = %id, "recording");
+                        self.recorder.offer(sample);
+                        self.announce(EpisodeEventKind::Started, id.to_string(), None)
+                            .await?;
+                    }
+                    Err(e) => {
+                        tracing::warn!(error = %e, "record_start ignored");
+                        self.recorder.offer(sample);
+                    }
+                }
+            }
+            Some((TeleopEventKind::RecordStop, _)) => {
+                // The stop event is the episode's last message.
+                self.recorder.offer(sample);
+                let rx = match self.recorder.stop(received_ns) {
+                    Ok(rx) => rx,
+                    Err(e) => {
+                        tracing::warn!(error = %e, "record_stop ignored");
+                        return Ok(());
+                    }
+                };
+                match rx.await.unwrap_or(Err(RecorderError::WriterGone)) {
+                    Ok(f) => {
+                        tracing::info!(episode = %f.id, messages = f.messages, bytes = f.bytes, finalize_ms = f.finalize_ms, flags = f.flags.len(), "episode finalized");
+                        self.report.worst_finalize_ms =
+                            self.report.worst_finalize_ms.max(f.finalize_ms);
+                        self.report.finalized.push(f.id.to_string());
+                        let summary = EpisodeSummary {
+                            duration_s: f.duration_s,
+                            message_count: f.messages,
+                            bytes: f.bytes,
+                            incomplete: false,
+                            flags: f.flags,
+                        };
+                        self.announce(EpisodeEventKind::Finalized, f.id.to_string(), Some(summary))
+                            .await?;
+                    }
+                    Err(e) => {
+                        self.failed("episode not finalized", &e);
+                        self.report.failed.push(e.to_string());
+                    }
+                }
+            }
+            Some((TeleopEventKind::DiscardLast, _)) => {
+                self.recorder.offer(sample);
+                let (id, rx) = match self.recorder.discard_last(received_ns) {
+                    Ok(d) => d,
+                    Err(e) => {
+                        tracing::warn!(error = %e, "discard_last ignored");
+                        return Ok(());
+                    }
+                };
+                match rx.await.unwrap_or(Err(RecorderError::WriterGone)) {
+                    Ok(to) => {
+                        tracing::info!(episode = %id, to = %to.display(), "episode discarded (recoverable)");
+                        self.report.discarded.push(id.to_string());
+                        self.announce(EpisodeEventKind::Discarded, id.to_string(), None)
+                            .await?;
+                    }
+                    Err(e) => self.failed("discard failed", &e),
+                }
+            }
+            _ => self.recorder.offer(sample),
+        }
+        Ok(())
+    }
+
+    fn status(
+        &self,
+        seq: u64,
+        subscriber_overflow: u64,
+        root: &std::path::Path,
+    ) -> CollectorStatus {
+        let s = self.recorder.status();
+        let mut dropped = s.dropped;
+        for (k, v) in s.malformed {
+            dropped.insert(format!("malformed:{k}"), v);
+        }
+        if subscriber_overflow > 0 {
+            dropped.insert("subscriber queue".into(), subscriber_overflow);
+        }
+        CollectorStatus {
+            stamp_ns: now_ns(),
+            seq,
+            recording: s.recording.is_some(),
+            dataset: self.dataset.clone(),
+            episode_id: s.recording,
+            queue_depths: BTreeMap::from([("writer".to_owned(), s.queue_depth)]),
+            dropped,
+            disk_free_bytes: disk_free_bytes(root),
+            last_error: s.last_error.or_else(|| self.last_error.clone()),
+        }
+    }
 }
 
 /// Runs the node until `shutdown` resolves or `--duration-s` passes.
@@ -181,58 +288,46 @@ pub async fn run(
         .publisher::<EpisodeEvent>(&keys.collector_episode())
         .await?;
     let _alive = bus.alive("collector", keys.robot()).await?;
-    let mut report = CollectReport::default();
-    let mut event_seq = 0u64;
-    let mut last_error: Option<String> = None;
-
-    for result in salvage_all(&layout, &args.dataset) {
+    let salvaged = salvage_all(&layout);
+    let mut node = Collector {
+        recorder: Recorder::new(RecorderConfig {
+            layout,
+            robot: keys.robot().to_owned(),
+            operator: args.operator.clone(),
+            source: "collector".into(),
+            queue_capacity: args.queue,
+            flush_interval: Duration::from_millis(args.flush_ms),
+        }),
+        episode_pub,
+        dataset: args.dataset.clone(),
+        event_key: keys.teleop_event(),
+        event_seq: 0,
+        last_error: None,
+        report: CollectReport::default(),
+    };
+    for result in salvaged {
         match result {
-            Ok(mut ev) => {
-                event_seq += 1;
-                ev.seq = event_seq;
-                report.salvaged.push(ev.episode_id.clone());
-                episode_pub.put(&ev).await?;
+            Ok(ev) => {
+                node.report.salvaged.push(ev.episode_id.clone());
+                node.announce(ev.kind, ev.episode_id, ev.summary).await?;
             }
             Err(e) => {
                 tracing::error!(error = %e, "salvage failed; the .partial is left in place");
-                last_error = Some(e);
+                node.last_error = Some(e);
             }
         }
     }
 
-    let mut recorder = Recorder::new(RecorderConfig {
-        layout: layout.clone(),
-        dataset: args.dataset.clone(),
-        robot: keys.robot().to_owned(),
-        operator: args.operator.clone(),
-        source: "collector".into(),
-        queue_capacity: args.queue,
-        flush_interval: Duration::from_millis(args.flush_ms),
-    });
     let mut samples = bus
         .raw_subscriber(&keys.robot_all(), Delivery::Queue(args.queue))
         .await?;
     let own = [keys.collector_status(), keys.collector_episode()];
-    let event_key = keys.teleop_event();
     let mut ticker = tokio::time::interval(Duration::from_secs(1));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let stop = taco_bus::node::until(shutdown, args.duration_s);
     tokio::pin!(stop);
     let mut status_seq = 0u64;
     tracing::info!(dataset = %args.dataset, root = %args.root.display(), "collector running");
-
-    let episode_event = |kind, id: &str, summary, seq: &mut u64| {
-        *seq += 1;
-        EpisodeEvent {
-            stamp_ns: now_ns(),
-            seq: *seq,
-            kind,
-            dataset: args.dataset.clone(),
-            episode_id: id.to_owned(),
-            summary,
-        }
-    };
-
     loop {
         tokio::select! {
             () = &mut stop => break,
@@ -241,124 +336,36 @@ pub async fn run(
                 if own.contains(&raw.key) {
                     continue;
                 }
-                report.samples += 1;
-                let teleop_event = (raw.key == event_key)
-                    .then(|| TeleopEvent::decode(&raw.payload.to_bytes()).ok())
-                    .flatten();
-                let sample = Sample {
-                    topic: raw.key.clone(),
-                    encoding: raw.encoding.clone(),
+                node.report.samples += 1;
+                node.on_sample(Sample {
                     payload: raw.payload.to_bytes().into_owned(),
+                    topic: raw.key,
+                    encoding: raw.encoding,
                     received_ns: raw.received_ns,
-                };
-                let Some(ev) = teleop_event else {
-                    recorder.offer(sample);
-                    continue;
-                };
-                match ev.kind {
-                    TeleopEventKind::RecordStart => {
-                        let metadata: BTreeMap<String, String> = ev.detail.clone();
-                        match recorder.start(raw.received_ns, metadata) {
-                            Ok(id) => {
-                                tracing::info!(episode = %id, "recording");
-                                recorder.offer(sample);
-                                let e = episode_event(EpisodeEventKind::Started, &id.to_string(), None, &mut event_seq);
-                                episode_pub.put(&e).await?;
-                            }
-                            Err(e) => {
-                                tracing::warn!(error = %e, "record_start ignored");
-                                recorder.offer(sample);
-                            }
-                        }
-                    }
-                    TeleopEventKind::RecordStop => {
-                        // The stop event is the episode's last message.
-                        recorder.offer(sample);
-                        match recorder.stop(raw.received_ns) {
-                            Ok(rx) => {
-                                let result = rx.await.unwrap_or(Err(RecorderError::WriterGone));
-                                match result {
-                                    Ok(f) => {
-                                        tracing::info!(episode = %f.id, messages = f.messages, bytes = f.bytes, finalize_ms = f.finalize_ms, flags = f.flags.len(), "episode finalized");
-                                        report.worst_finalize_ms = report.worst_finalize_ms.max(f.finalize_ms);
-                                        report.finalized.push(f.id.to_string());
-                                        let summary = EpisodeSummary {
-                                            duration_s: f.duration_s,
-                                            message_count: f.messages,
-                                            bytes: f.bytes,
-                                            incomplete: false,
-                                            flags: f.flags.clone(),
-                                        };
-                                        let e = episode_event(EpisodeEventKind::Finalized, &f.id.to_string(), Some(summary), &mut event_seq);
-                                        episode_pub.put(&e).await?;
-                                    }
-                                    Err(e) => {
-                                        tracing::error!(error = %e, "episode not finalized");
-                                        report.failed.push(e.to_string());
-                                        last_error = Some(e.to_string());
-                                    }
-                                }
-                            }
-                            Err(e) => tracing::warn!(error = %e, "record_stop ignored"),
-                        }
-                    }
-                    TeleopEventKind::DiscardLast => {
-                        recorder.offer(sample);
-                        match recorder.discard_last(raw.received_ns) {
-                            Ok((id, rx)) => match rx.await.unwrap_or(Err(RecorderError::WriterGone)) {
-                                Ok(to) => {
-                                    tracing::info!(episode = %id, to = %to.display(), "episode discarded (recoverable)");
-                                    report.discarded.push(id.to_string());
-                                    let e = episode_event(EpisodeEventKind::Discarded, &id.to_string(), None, &mut event_seq);
-                                    episode_pub.put(&e).await?;
-                                }
-                                Err(e) => {
-                                    tracing::error!(error = %e, "discard failed");
-                                    last_error = Some(e.to_string());
-                                }
-                            },
-                            Err(e) => tracing::warn!(error = %e, "discard_last ignored"),
-                        }
-                    }
-                    _ => recorder.offer(sample),
-                }
+                })
+                .await?;
             }
             _ = ticker.tick() => {
-                let s = recorder.status();
                 status_seq += 1;
-                let mut dropped = s.dropped.clone();
-                for (k, v) in &s.malformed {
-                    dropped.insert(format!("malformed:{k}"), *v);
-                }
-                let sub = samples.stats();
-                if sub.overflowed > 0 {
-                    dropped.insert("subscriber queue".into(), sub.overflowed);
-                }
-                let status = CollectorStatus {
-                    stamp_ns: now_ns(),
-                    seq: status_seq,
-                    recording: s.recording.is_some(),
-                    dataset: args.dataset.clone(),
-                    episode_id: s.recording.clone().or_else(|| recorder.recording().map(ToString::to_string)),
-                    queue_depths: BTreeMap::from([("writer".to_owned(), s.queue_depth)]),
-                    dropped,
-                    disk_free_bytes: disk_free_bytes(&args.root),
-                    last_error: s.last_error.clone().or_else(|| last_error.clone()),
-                };
+                let status = node.status(status_seq, samples.stats().overflowed, &args.root);
                 status_pub.put(&status).await?;
             }
         }
     }
+    let Collector {
+        recorder,
+        mut report,
+        ..
+    } = node;
     let end_ns = now_ns();
     let result = tokio::task::spawn_blocking(move || recorder.shutdown(end_ns))
         .await
         .ok()
         .flatten();
-    if let Some(result) = result {
-        match result {
-            Ok(f) => report.finalized.push(f.id.to_string()),
-            Err(e) => report.failed.push(e.to_string()),
-        }
+    match result {
+        Some(Ok(f)) => report.finalized.push(f.id.to_string()),
+        Some(Err(e)) => report.failed.push(e.to_string()),
+        None => {}
     }
     tracing::info!(
         finalized = report.finalized.len(),

@@ -15,14 +15,15 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use serde::Deserialize;
-use taco_dataset::cadence::{Cadence, CadenceTracker};
+use taco_dataset::cadence::{CADENCE_RECORD, Cadence, CadenceTracker};
 use taco_dataset::episode::{self, EpisodeWriter};
-use taco_dataset::sidecar::{SIDECAR_VERSION, Sidecar};
+use taco_dataset::sidecar::Sidecar;
 use taco_dataset::{DatasetLayout, EpisodeError, EpisodeId};
 use taco_proto::{AnyMessage, DecodeError};
 use tokio::sync::oneshot;
@@ -31,7 +32,6 @@ use tokio::sync::oneshot;
 #[derive(Debug, Clone)]
 pub struct RecorderConfig {
     pub layout: DatasetLayout,
-    pub dataset: String,
     pub robot: String,
     pub operator: Option<String>,
     /// `collector` for live recordings.
@@ -93,6 +93,7 @@ pub struct RecorderStatus {
     pub last_error: Option<String>,
 }
 
+#[derive(Clone)]
 struct Message {
     topic: String,
     encoding: String,
@@ -120,14 +121,26 @@ enum Job {
     },
 }
 
+/// What the live side and the writer thread share: counters bumped per sample are atomics,
+/// the rest (touched on events and drops) sits behind a lock.
 #[derive(Debug, Default)]
 struct Shared {
     status: Mutex<RecorderStatus>,
+    queue_depth: AtomicU64,
+    written: AtomicU64,
 }
 
 impl Shared {
     fn with<R>(&self, f: impl FnOnce(&mut RecorderStatus) -> R) -> R {
         f(&mut self.status.lock().unwrap_or_else(PoisonError::into_inner))
+    }
+
+    fn snapshot(&self) -> RecorderStatus {
+        RecorderStatus {
+            queue_depth: self.queue_depth.load(Ordering::Relaxed),
+            written: self.written.load(Ordering::Relaxed),
+            ..self.with(|s| s.clone())
+        }
     }
 }
 
@@ -229,12 +242,8 @@ impl Recorder {
         }
     }
 
-    pub fn recording(&self) -> Option<&EpisodeId> {
-        self.recording.as_ref()
-    }
-
     pub fn status(&self) -> RecorderStatus {
-        self.shared.with(|s| s.clone())
+        self.shared.snapshot()
     }
 
     fn send(&self, job: Job) -> Result<(), RecorderError> {
@@ -259,7 +268,7 @@ impl Recorder {
         self.next_counter += 1;
         metadata.extend([
             ("episode_id".to_owned(), id.to_string()),
-            ("dataset".to_owned(), self.config.dataset.clone()),
+            ("dataset".to_owned(), self.config.layout.name().to_owned()),
             ("robot".to_owned(), self.config.robot.clone()),
             ("source".to_owned(), self.config.source.clone()),
             ("start_ns".to_owned(), now_ns.to_string()),
@@ -271,18 +280,7 @@ impl Recorder {
         if let Some(op) = &self.config.operator {
             metadata.insert("operator".into(), op.clone());
         }
-        let latched = self
-            .latched
-            .values()
-            .map(|m| Message {
-                topic: m.topic.clone(),
-                encoding: m.encoding.clone(),
-                payload: m.payload.clone(),
-                log_ns: m.log_ns,
-                publish_ns: m.publish_ns,
-                seq: m.seq,
-            })
-            .collect();
+        let latched = self.latched.values().cloned().collect();
         self.shared.with(|s| {
             s.recording = Some(id.to_string());
             s.last_error = None;
@@ -318,26 +316,21 @@ impl Recorder {
             payload: sample.payload,
         };
         if is_latched(&msg.topic) {
-            let copy = Message {
-                topic: msg.topic.clone(),
-                encoding: msg.encoding.clone(),
-                payload: msg.payload.clone(),
-                ..msg
-            };
-            self.latched.insert(copy.topic.clone(), copy);
+            self.latched.insert(msg.topic.clone(), msg.clone());
         }
         if self.recording.is_none() {
             return;
         }
         let Some(tx) = &self.tx else { return };
-        let topic = msg.topic.clone();
         match tx.try_send(Job::Message(msg)) {
-            Ok(()) => self.shared.with(|s| s.queue_depth += 1),
-            Err(TrySendError::Full(_)) => {
-                self.shared
-                    .with(|s| *s.dropped.entry(topic).or_default() += 1);
+            Ok(()) => {
+                self.shared.queue_depth.fetch_add(1, Ordering::Relaxed);
             }
-            Err(TrySendError::Disconnected(_)) => {}
+            Err(TrySendError::Full(Job::Message(m))) => {
+                self.shared
+                    .with(|s| *s.dropped.entry(m.topic).or_default() += 1);
+            }
+            Err(_) => {}
         }
     }
 
@@ -481,8 +474,7 @@ impl WriterThread {
                 latched,
             } => self.start(id, start_ns, metadata, &latched),
             Job::Message(m) => {
-                self.shared
-                    .with(|s| s.queue_depth = s.queue_depth.saturating_sub(1));
+                self.shared.queue_depth.fetch_sub(1, Ordering::Relaxed);
                 self.write(&m);
             }
             Job::Stop { end_ns, reply } => {
@@ -543,7 +535,7 @@ impl WriterThread {
             &m.payload,
         ) {
             Ok(()) => {
-                self.shared.with(|s| s.written += 1);
+                self.shared.written.fetch_add(1, Ordering::Relaxed);
                 true
             }
             Err(e) => {
@@ -588,7 +580,6 @@ impl WriterThread {
         for (topic, n) in &dropped {
             flags.push(format!("{topic}: {n} dropped by the recorder"));
         }
-        let cadence_json = serde_json::to_string(&cadence).unwrap_or_default();
         let mut metadata = a.metadata.clone();
         metadata.extend([
             ("end_ns".to_owned(), end_ns.to_string()),
@@ -598,11 +589,8 @@ impl WriterThread {
         ]);
         let messages = writer.messages();
         let finished = writer
-            .write_metadata(
-                "cadence",
-                BTreeMap::from([("json".to_owned(), cadence_json)]),
-            )
-            .and_then(|()| writer.finish(metadata.clone()))
+            .write_metadata(CADENCE_RECORD, cadence.to_metadata())
+            .and_then(|()| writer.finish(metadata))
             .map_err(|e| {
                 let reason = e.to_string();
                 self.shared
@@ -611,14 +599,6 @@ impl WriterThread {
             })?;
         let duration_s = end_ns.saturating_sub(a.start_ns) as f64 / 1e9;
         let sidecar = Sidecar {
-            version: SIDECAR_VERSION,
-            episode_id: a.id.to_string(),
-            dataset: self.config.dataset.clone(),
-            robot: self.config.robot.clone(),
-            operator: self.config.operator.clone(),
-            calibration_id: metadata.get("calibration_id").cloned(),
-            source: self.config.source.clone(),
-            start_ns: a.start_ns,
             end_ns,
             duration_s,
             messages,
@@ -626,10 +606,11 @@ impl WriterThread {
             dropped,
             cadence: Some(cadence.clone()),
             flags: flags.clone(),
-            ..Sidecar::default()
+            ..Sidecar::for_episode(&a.id, self.config.layout.name(), &a.metadata)
         };
         if let Err(e) = sidecar.write(&self.config.layout.sidecar(&a.id)) {
-            // The episode itself is complete; a missing sidecar is rebuilt from its metadata.
+            // The episode file is complete and carries the same facts in its metadata; the
+            // missing sidecar is reported, not retried.
             self.shared.with(|s| s.last_error = Some(e.to_string()));
         }
         Ok(Finished {
@@ -645,19 +626,6 @@ impl WriterThread {
     }
 
     fn discard(&mut self, id: &EpisodeId) -> Result<PathBuf, RecorderError> {
-        let to = episode::discard(&self.config.layout, id)
-            .map_err(|e| RecorderError::Storage(e.to_string()))?;
-        let sidecar = self.config.layout.sidecar(id);
-        if sidecar.exists() {
-            let dest = self
-                .config
-                .layout
-                .trash_dir()
-                .join(sidecar.file_name().unwrap_or_default());
-            std::fs::rename(&sidecar, &dest).map_err(|e| {
-                RecorderError::Storage(format!("moving {} to trash: {e}", sidecar.display()))
-            })?;
-        }
-        Ok(to)
+        episode::discard(&self.config.layout, id).map_err(|e| RecorderError::Storage(e.to_string()))
     }
 }

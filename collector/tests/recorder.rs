@@ -21,7 +21,6 @@ const GRIPPER: &str = "taco/r1/camera/gripper/rgb";
 fn config(root: &std::path::Path) -> RecorderConfig {
     RecorderConfig {
         layout: DatasetLayout::new(root, "play").unwrap(),
-        dataset: "play".into(),
         robot: "r1".into(),
         operator: Some("tester".into()),
         source: "collector".into(),
@@ -197,7 +196,8 @@ fn a_file_whose_writer_died_is_salvaged_up_to_its_last_flush() {
     assert_eq!(partials.len(), 1);
     let s = salvage::salvage(&layout, &partials[0], T0 + 1).unwrap();
     assert_eq!(s.id, id);
-    assert_eq!(s.info.recovered_messages, 120);
+    assert_eq!(s.sidecar.salvage.as_ref().unwrap().recovered_messages, 120);
+    assert!(s.sidecar.incomplete);
     assert!(s.path.exists());
     assert!(
         layout

@@ -61,9 +61,18 @@ pub struct Cadence {
     pub flags: Vec<String>,
 }
 
+/// Name of the MCAP metadata record that holds an episode's cadence report.
+pub const CADENCE_RECORD: &str = "cadence";
+
 impl Cadence {
     pub fn flagged(&self) -> bool {
         !self.flags.is_empty()
+    }
+
+    /// The report as the content of its MCAP metadata record: the JSON under the key `json`.
+    pub fn to_metadata(&self) -> BTreeMap<String, String> {
+        let json = serde_json::to_string(self).unwrap_or_default();
+        BTreeMap::from([("json".to_owned(), json)])
     }
 }
 
@@ -81,8 +90,11 @@ struct Track {
 #[derive(Debug, Clone, Default)]
 pub struct CadenceTracker {
     tracks: BTreeMap<String, Track>,
-    /// Topics whose stamps are kept for the skew (camera RGB streams).
-    skew_topics: Vec<String>,
+}
+
+/// Whether a topic is a camera's RGB stream, whose frames are paired for the skew.
+fn is_camera_rgb(topic: &str) -> bool {
+    topic.contains("/camera/") && topic.ends_with("/rgb")
 }
 
 /// The target rate of a topic of DESIGN.md §4, from its key (`taco/r1/robot/state` → 30 Hz).
@@ -107,15 +119,13 @@ impl CadenceTracker {
 
     /// One message of `topic` with its producer stamp and, when it has one, its sequence number.
     pub fn observe(&mut self, topic: &str, stamp_ns: u64, seq: Option<u64>) {
-        let track = self.tracks.entry(topic.to_owned()).or_insert_with(|| {
-            if topic.contains("/camera/") && topic.ends_with("/rgb") {
-                self.skew_topics.push(topic.to_owned());
-            }
-            Track {
+        let track = self
+            .tracks
+            .entry(topic.to_owned())
+            .or_insert_with(|| Track {
                 target_hz: default_target_hz(topic),
                 ..Track::default()
-            }
-        });
+            });
         track.messages += 1;
         if let Some(s) = seq {
             if let Some(last) = track.last_seq
@@ -129,11 +139,6 @@ impl CadenceTracker {
             track.non_increasing += 1;
         }
         track.stamps.push(stamp_ns);
-    }
-
-    /// Sets (or clears) the target rate of a topic, overriding [`default_target_hz`].
-    pub fn set_target_hz(&mut self, topic: &str, target_hz: Option<f64>) {
-        self.tracks.entry(topic.to_owned()).or_default().target_hz = target_hz;
     }
 
     /// The report for an episode recorded from `start_ns` to `end_ns`.
@@ -151,9 +156,14 @@ impl CadenceTracker {
             }
             cadence.channels.insert(topic.clone(), c);
         }
-        for (i, a) in self.skew_topics.iter().enumerate() {
-            for b in &self.skew_topics[i + 1..] {
-                if let Some(s) = skew(a, &self.tracks[a].stamps, b, &self.tracks[b].stamps) {
+        let cameras: Vec<(&String, &Track)> = self
+            .tracks
+            .iter()
+            .filter(|(topic, _)| is_camera_rgb(topic))
+            .collect();
+        for (i, (a, ta)) in cameras.iter().enumerate() {
+            for (b, tb) in &cameras[i + 1..] {
+                if let Some(s) = skew(a, &ta.stamps, b, &tb.stamps) {
                     cadence.camera_skew.push(s);
                 }
             }
@@ -170,29 +180,24 @@ fn channel_cadence(t: &Track, start_ns: u64, end_ns: u64, window_s: f64) -> Chan
     } else {
         0.0
     };
-    // Gaps inside the window, including from its start to the first message and from the last
-    // to its end: a camera that died mid-episode shows as one long gap.
-    let mut edges = Vec::with_capacity(sorted.len() + 2);
-    edges.push(start_ns.min(sorted.first().copied().unwrap_or(start_ns)));
-    edges.extend(&sorted);
-    edges.push(end_ns.max(sorted.last().copied().unwrap_or(end_ns)));
-    let mut worst_gap_ns = 0u64;
-    let mut missing_by_stamp = 0u64;
     let period_ns = t.target_hz.filter(|hz| *hz > 0.0).map(|hz| 1e9 / hz);
-    for (k, w) in edges.windows(2).enumerate() {
-        let gap = w[1].saturating_sub(w[0]);
-        worst_gap_ns = worst_gap_ns.max(gap);
-        // Between messages only: the edges of the window are not frames.
-        let between_messages = k > 0 && k + 1 < edges.len() - 1;
-        if let Some(p) = period_ns
-            && between_messages
-        {
-            let periods = (gap as f64 / p).round();
-            if periods >= 2.0 {
-                missing_by_stamp += periods as u64 - 1;
-            }
+    // Frames missing between messages: a gap of k periods is k − 1 frames.
+    let inner_gaps = sorted.windows(2).map(|w| w[1] - w[0]);
+    let missing_by_stamp = period_ns.map_or(0, |p| {
+        inner_gaps
+            .clone()
+            .map(|gap| ((gap as f64 / p).round() as u64).saturating_sub(1))
+            .sum()
+    });
+    // The worst gap also counts the window's start to the first message and the last to its
+    // end: a camera that died mid-episode shows as one long gap.
+    let edge_gaps = match (sorted.first(), sorted.last()) {
+        (Some(&first), Some(&last)) => {
+            [first.saturating_sub(start_ns), end_ns.saturating_sub(last)]
         }
-    }
+        _ => [end_ns.saturating_sub(start_ns), 0],
+    };
+    let worst_gap_ns = inner_gaps.chain(edge_gaps).max().unwrap_or(0);
     let mut flags = Vec::new();
     if let Some(target) = t.target_hz {
         if achieved_hz < MIN_RATE_FRACTION * target {

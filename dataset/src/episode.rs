@@ -48,7 +48,7 @@ pub enum EpisodeError {
 }
 
 /// Maps an I/O error on `path` to [`EpisodeError::Io`].
-fn io_err(op: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> EpisodeError {
+pub(crate) fn io_err(op: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> EpisodeError {
     let path = path.to_owned();
     move |source| EpisodeError::Io { op, path, source }
 }
@@ -258,55 +258,59 @@ impl EpisodeWriter {
             .map_err(io_err("syncing", &self.partial))
     }
 
-    /// The `.partial` path being written.
-    pub fn partial_path(&self) -> &Path {
-        &self.partial
-    }
-
     /// Writes the `episode` metadata record and the summary, syncs, and renames the file to
     /// its final name.
     pub fn finish(
         mut self,
         metadata: BTreeMap<String, String>,
     ) -> Result<FinishedEpisode, EpisodeError> {
-        self.writer
-            .write_metadata(&mcap::records::Metadata {
-                name: "episode".into(),
-                metadata,
-            })
-            .map_err(self.mcap_err())?;
-        self.writer.finish().map_err(self.mcap_err())?;
-        let partial = self.partial.clone();
-        let io = |op| io_err(op, &partial);
-        let file = self
-            .writer
-            .into_inner()
-            .into_inner()
-            .map_err(|e| e.into_error())
-            .map_err(io("flushing"))?;
-        file.sync_all().map_err(io("syncing"))?;
-        let bytes = file.metadata().map_err(io("reading the size of"))?.len();
-        drop(file);
-        // A hard link fails if the final name exists, so a finished episode is never
-        // replaced, even by one that started before it was written.
-        match std::fs::hard_link(&partial, &self.finished) {
-            Ok(()) => std::fs::remove_file(&partial).map_err(io("removing"))?,
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                return Err(EpisodeError::Exists(self.finished));
-            }
-            // Filesystems without hard links: check, then rename.
-            Err(_) if !self.finished.exists() => {
-                std::fs::rename(&partial, &self.finished).map_err(io("renaming"))?;
-            }
-            Err(_) => return Err(EpisodeError::Exists(self.finished)),
-        }
-        sync_dir(self.finished.parent());
+        self.write_metadata("episode", metadata)?;
+        let bytes = close(self.writer, &self.partial)?;
+        place(&self.partial, &self.finished)?;
         Ok(FinishedEpisode {
             path: self.finished,
             messages: self.messages,
             bytes,
         })
     }
+}
+
+/// Writes the summary and footer, flushes and syncs the file at `path`; returns its size.
+pub(crate) fn close(
+    mut writer: mcap::Writer<BufWriter<File>>,
+    path: &Path,
+) -> Result<u64, EpisodeError> {
+    writer.finish().map_err(|source| EpisodeError::Mcap {
+        path: path.to_owned(),
+        source,
+    })?;
+    let file = writer
+        .into_inner()
+        .into_inner()
+        .map_err(|e| e.into_error())
+        .map_err(io_err("flushing", path))?;
+    file.sync_all().map_err(io_err("syncing", path))?;
+    Ok(file
+        .metadata()
+        .map_err(io_err("reading the size of", path))?
+        .len())
+}
+
+/// Moves a complete file `from` to its final name `to`, never replacing `to`: a hard link
+/// fails if the name exists, so a finished episode is never overwritten, even by one that
+/// started before it was written. Then syncs the folder so the name survives a power cut.
+pub(crate) fn place(from: &Path, to: &Path) -> Result<(), EpisodeError> {
+    match std::fs::hard_link(from, to) {
+        Ok(()) => std::fs::remove_file(from).map_err(io_err("removing", from))?,
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            return Err(EpisodeError::Exists(to.to_owned()));
+        }
+        // Filesystems without hard links: check, then rename.
+        Err(_) if !to.exists() => std::fs::rename(from, to).map_err(io_err("renaming", from))?,
+        Err(_) => return Err(EpisodeError::Exists(to.to_owned())),
+    }
+    sync_dir(to.parent());
+    Ok(())
 }
 
 /// Makes a rename durable where the platform allows it; failure only weakens durability.
@@ -318,15 +322,25 @@ fn sync_dir(dir: Option<&Path>) {
     }
 }
 
-/// Moves a finished episode to `trash/` (recoverable), as a discard does.
-pub fn discard(layout: &DatasetLayout, id: &EpisodeId) -> Result<PathBuf, EpisodeError> {
+/// Moves `path` into `trash/` under its own name (recoverable; never over a file already there).
+pub(crate) fn move_to_trash(layout: &DatasetLayout, path: &Path) -> Result<PathBuf, EpisodeError> {
     let trash = layout.trash_dir();
     std::fs::create_dir_all(&trash).map_err(io_err("creating", &trash))?;
-    let from = layout.raw(id);
-    let to = trash.join(from.file_name().unwrap_or_default());
+    let to = trash.join(path.file_name().unwrap_or_default());
     if to.exists() {
         return Err(EpisodeError::Exists(to));
     }
-    std::fs::rename(&from, &to).map_err(io_err("moving to trash", &from))?;
+    std::fs::rename(path, &to).map_err(io_err("moving to trash", path))?;
+    Ok(to)
+}
+
+/// Moves a finished episode and its sidecar (when it has one) to `trash/` (recoverable), as a
+/// discard does. Returns where the episode file went.
+pub fn discard(layout: &DatasetLayout, id: &EpisodeId) -> Result<PathBuf, EpisodeError> {
+    let to = move_to_trash(layout, &layout.raw(id))?;
+    let sidecar = layout.sidecar(id);
+    if sidecar.exists() {
+        move_to_trash(layout, &sidecar)?;
+    }
     Ok(to)
 }

@@ -9,6 +9,7 @@ use crate::EpisodeId;
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct DatasetLayout {
     dir: PathBuf,
+    name: String,
 }
 
 impl DatasetLayout {
@@ -23,7 +24,13 @@ impl DatasetLayout {
         }
         Ok(Self {
             dir: root.join(dataset),
+            name: dataset.to_owned(),
         })
+    }
+
+    /// The dataset's name (the last folder of [`DatasetLayout::dir`]).
+    pub fn name(&self) -> &str {
+        &self.name
     }
 
     pub fn dir(&self) -> &Path {
@@ -87,6 +94,7 @@ mod tests {
             l.derived(15, &id),
             Path::new("/data/play/derived/15hz/20261213T235959Z-r1-0007.mcap")
         );
+        assert_eq!(l.name(), "play");
         assert!(DatasetLayout::new(Path::new("/data"), "..").is_err());
         assert!(DatasetLayout::new(Path::new("/data"), "a/b").is_err());
     }

@@ -3,9 +3,9 @@
 //! closes a chunk and syncs at least once a second, so that is all but the last second.
 //!
 //! The new file is written beside the original and linked into place like any finished
-//! episode; its `episode` metadata record says `incomplete = true`; the original `.partial` is
-//! moved to `trash/`, never deleted. Records are copied as they were (schemas, channels,
-//! messages with their times and sequence numbers, attachments, metadata).
+//! episode; its `episode` metadata record and its sidecar say `incomplete`; the original
+//! `.partial` is moved to `trash/`, never deleted. Records are copied as they were (schemas,
+//! channels, messages with their times and sequence numbers, attachments, metadata).
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -14,10 +14,10 @@ use std::path::{Path, PathBuf};
 
 use mcap::records::Record;
 
-use crate::cadence::{Cadence, CadenceTracker};
-use crate::episode::write_options;
-use crate::sidecar::SalvageInfo;
-use crate::{DatasetLayout, EpisodeId};
+use crate::cadence::{CADENCE_RECORD, Cadence, CadenceTracker};
+use crate::episode::{close, io_err, move_to_trash, place, write_options};
+use crate::sidecar::{SalvageInfo, Sidecar};
+use crate::{DatasetLayout, EpisodeError, EpisodeId};
 
 /// The MCAP magic that starts (and ends) a file.
 const MAGIC: &[u8] = b"\x89MCAP0\r\n";
@@ -25,12 +25,8 @@ const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 /// Why a `.partial` could not be salvaged (the file is then left where it is).
 #[derive(Debug, thiserror::Error)]
 pub enum SalvageError {
-    #[error("{op} {path}: {source}")]
-    Io {
-        op: &'static str,
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Episode(#[from] EpisodeError),
     #[error("{0} is not named <episode id>.mcap.partial")]
     NotPartial(PathBuf),
     #[error(transparent)]
@@ -39,16 +35,8 @@ pub enum SalvageError {
     NotMcap(PathBuf),
     #[error("{0} is already finished; the leftover .partial was moved to trash")]
     AlreadyFinished(PathBuf),
-    #[error("MCAP error writing {path}: {source}")]
-    Mcap {
-        path: PathBuf,
-        source: mcap::McapError,
-    },
-}
-
-fn io_err(op: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> SalvageError {
-    let path = path.to_owned();
-    move |source| SalvageError::Io { op, path, source }
+    #[error(transparent)]
+    Sidecar(#[from] crate::SidecarError),
 }
 
 /// What a salvage produced.
@@ -57,13 +45,8 @@ pub struct Salvaged {
     pub id: EpisodeId,
     /// The new, complete `raw/<id>.mcap`.
     pub path: PathBuf,
-    pub bytes: u64,
-    pub info: SalvageInfo,
-    /// The `episode_start` metadata the recorder wrote when it opened the file, if it got that far.
-    pub start_metadata: BTreeMap<String, String>,
-    pub first_log_ns: Option<u64>,
-    pub last_log_ns: Option<u64>,
-    pub cadence: Cadence,
+    /// Its sidecar, as written to `meta/<id>.json` (`incomplete`, with the salvage info).
+    pub sidecar: Sidecar,
 }
 
 /// The `.partial` files of a dataset, oldest id first.
@@ -105,26 +88,110 @@ fn complete_prefix(buf: &[u8]) -> usize {
     at.min(buf.len())
 }
 
-/// Moves `path` into `trash/` under its own name (never over an existing file).
-fn move_to_trash(layout: &DatasetLayout, path: &Path) -> Result<PathBuf, SalvageError> {
-    let trash = layout.trash_dir();
-    std::fs::create_dir_all(&trash).map_err(io_err("creating", &trash))?;
-    let name = path
-        .file_name()
-        .unwrap_or_default()
-        .to_string_lossy()
-        .into_owned();
-    let mut to = trash.join(&name);
-    let mut n = 1;
-    while to.exists() {
-        to = trash.join(format!("{name}.{n}"));
-        n += 1;
-    }
-    std::fs::rename(path, &to).map_err(io_err("moving to trash", path))?;
-    Ok(to)
+/// What the complete records of a `.partial` held, as copied.
+struct Copied {
+    start_metadata: BTreeMap<String, String>,
+    first_log_ns: Option<u64>,
+    last_log_ns: Option<u64>,
+    messages: u64,
+    tracker: CadenceTracker,
+    stopped_at: String,
 }
 
-/// Salvages `partial` into `raw/<id>.mcap` of `layout`; `now_ns` stamps the salvage.
+/// Copies every record of `records` (an MCAP without its end) into `out`, until the first
+/// that does not read.
+fn copy_records(
+    records: &[u8],
+    out: &mut mcap::Writer<BufWriter<File>>,
+    mcap_err: impl Fn(mcap::McapError) -> EpisodeError,
+) -> Result<Copied, EpisodeError> {
+    // Old ids → new ids; topics and whether the channel's messages carry a producer seq.
+    let mut schemas: HashMap<u16, u16> = HashMap::new();
+    let mut channels: HashMap<u16, (u16, String, bool)> = HashMap::new();
+    let mut c = Copied {
+        start_metadata: BTreeMap::new(),
+        first_log_ns: None,
+        last_log_ns: None,
+        messages: 0,
+        tracker: CadenceTracker::new(),
+        stopped_at: "end of the complete records".to_owned(),
+    };
+    let reader = mcap::read::ChunkFlattener::new_with_options(
+        records,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )
+    .map_err(&mcap_err)?;
+    for record in reader {
+        let record = match record {
+            Ok(r) => r,
+            Err(e) => {
+                c.stopped_at = e.to_string();
+                break;
+            }
+        };
+        match record {
+            Record::Schema { header, data } => {
+                let new = out
+                    .add_schema(&header.name, &header.encoding, &data)
+                    .map_err(&mcap_err)?;
+                schemas.insert(header.id, new);
+            }
+            Record::Channel(ch) => {
+                // A channel without a known schema id keeps schema 0 (no schema).
+                let schema = schemas.get(&ch.schema_id).copied().unwrap_or(0);
+                let new = out
+                    .add_channel(schema, &ch.topic, &ch.message_encoding, &ch.metadata)
+                    .map_err(&mcap_err)?;
+                channels.insert(ch.id, (new, ch.topic, ch.message_encoding == "json"));
+            }
+            Record::Message { header, data } => {
+                let Some((new, topic, has_seq)) = channels.get(&header.channel_id) else {
+                    continue;
+                };
+                let h = mcap::records::MessageHeader {
+                    channel_id: *new,
+                    ..header
+                };
+                out.write_to_known_channel(&h, &data).map_err(&mcap_err)?;
+                c.tracker.observe(
+                    topic,
+                    header.publish_time,
+                    has_seq.then_some(u64::from(header.sequence)),
+                );
+                c.first_log_ns = Some(
+                    c.first_log_ns
+                        .map_or(header.log_time, |f| f.min(header.log_time)),
+                );
+                c.last_log_ns = Some(
+                    c.last_log_ns
+                        .map_or(header.log_time, |l| l.max(header.log_time)),
+                );
+                c.messages += 1;
+            }
+            Record::Attachment { header, data, .. } => {
+                out.attach(&mcap::Attachment {
+                    log_time: header.log_time,
+                    create_time: header.create_time,
+                    name: header.name,
+                    media_type: header.media_type,
+                    data,
+                })
+                .map_err(&mcap_err)?;
+            }
+            Record::Metadata(m) => {
+                if m.name == "episode_start" {
+                    c.start_metadata.clone_from(&m.metadata);
+                }
+                out.write_metadata(&m).map_err(&mcap_err)?;
+            }
+            _ => {}
+        }
+    }
+    Ok(c)
+}
+
+/// Salvages `partial` into `raw/<id>.mcap` of `layout` and writes its sidecar; `now_ns`
+/// stamps the salvage.
 pub fn salvage(
     layout: &DatasetLayout,
     partial: &Path,
@@ -145,163 +212,83 @@ pub fn salvage(
 
     let tmp = layout.raw_dir().join(format!("{id}.mcap.salvage"));
     let file = File::create(&tmp).map_err(io_err("creating", &tmp))?;
-    let mcap_err = |source| SalvageError::Mcap {
+    let mcap_err = |source| EpisodeError::Mcap {
         path: tmp.clone(),
         source,
     };
     let mut out = write_options()
         .create(BufWriter::new(file))
         .map_err(mcap_err)?;
+    let copied = copy_records(&buf[..prefix], &mut out, mcap_err)?;
 
-    // Old ids → new ids; topics and whether the channel's messages carry a producer seq.
-    let mut schemas: HashMap<u16, u16> = HashMap::new();
-    let mut channels: HashMap<u16, (u16, String, bool)> = HashMap::new();
-    let mut tracker = CadenceTracker::new();
-    let mut start_metadata = BTreeMap::new();
-    let (mut first_log, mut last_log) = (None::<u64>, None::<u64>);
-    let mut messages = 0u64;
-    let mut stopped_at = "end of the complete records".to_owned();
-    let reader = mcap::read::ChunkFlattener::new_with_options(
-        &buf[..prefix],
-        mcap::read::Options::IgnoreEndMagic.into(),
-    )
-    .map_err(mcap_err)?;
-    for record in reader {
-        let record = match record {
-            Ok(r) => r,
-            Err(e) => {
-                stopped_at = e.to_string();
-                break;
-            }
-        };
-        match record {
-            Record::Schema { header, data } => {
-                let new = out
-                    .add_schema(&header.name, &header.encoding, &data)
-                    .map_err(mcap_err)?;
-                schemas.insert(header.id, new);
-            }
-            Record::Channel(c) => {
-                // A channel without a known schema id keeps schema 0 (no schema).
-                let schema = schemas.get(&c.schema_id).copied().unwrap_or(0);
-                let new = out
-                    .add_channel(schema, &c.topic, &c.message_encoding, &c.metadata)
-                    .map_err(mcap_err)?;
-                channels.insert(c.id, (new, c.topic.clone(), c.message_encoding == "json"));
-            }
-            Record::Message { header, data } => {
-                let Some((new, topic, has_seq)) = channels.get(&header.channel_id) else {
-                    continue;
-                };
-                let h = mcap::records::MessageHeader {
-                    channel_id: *new,
-                    ..header
-                };
-                out.write_to_known_channel(&h, &data).map_err(mcap_err)?;
-                tracker.observe(
-                    topic,
-                    header.publish_time,
-                    has_seq.then_some(u64::from(header.sequence)),
-                );
-                first_log = Some(first_log.map_or(header.log_time, |f| f.min(header.log_time)));
-                last_log = Some(last_log.map_or(header.log_time, |l| l.max(header.log_time)));
-                messages += 1;
-            }
-            Record::Attachment { header, data, .. } => {
-                out.attach(&mcap::Attachment {
-                    log_time: header.log_time,
-                    create_time: header.create_time,
-                    name: header.name,
-                    media_type: header.media_type,
-                    data,
-                })
-                .map_err(mcap_err)?;
-            }
-            Record::Metadata(m) => {
-                if m.name == "episode_start" {
-                    start_metadata = m.metadata.clone();
-                }
-                out.write_metadata(&m).map_err(mcap_err)?;
-            }
-            _ => {}
-        }
-    }
-
-    let start_ns = start_metadata
+    let start_ns = copied
+        .start_metadata
         .get("start_ns")
         .and_then(|s| s.parse().ok())
-        .or(first_log)
+        .or(copied.first_log_ns)
         .unwrap_or(0);
-    let end_ns = last_log.unwrap_or(start_ns).max(start_ns);
-    let cadence = tracker.finish(start_ns, end_ns);
-    let trash_name = partial.file_name().unwrap_or_default().to_owned();
+    let end_ns = copied.last_log_ns.unwrap_or(start_ns).max(start_ns);
+    let cadence: Cadence = copied.tracker.finish(start_ns, end_ns);
     let info = SalvageInfo {
-        original: format!("trash/{}", trash_name.to_string_lossy()),
+        original: format!(
+            "trash/{}",
+            partial.file_name().unwrap_or_default().to_string_lossy()
+        ),
         original_bytes: buf.len() as u64,
         lost_tail_bytes: (buf.len() - prefix) as u64,
-        recovered_messages: messages,
+        recovered_messages: copied.messages,
         salvaged_ns: now_ns,
-        stopped_at,
+        stopped_at: copied.stopped_at,
     };
-    let mut episode = start_metadata.clone();
+    let mut episode = copied.start_metadata.clone();
     episode.extend([
         ("episode_id".to_owned(), id.to_string()),
         ("incomplete".to_owned(), "true".to_owned()),
         ("end_ns".to_owned(), end_ns.to_string()),
-        ("messages".to_owned(), messages.to_string()),
+        ("messages".to_owned(), copied.messages.to_string()),
         ("salvaged_ns".to_owned(), now_ns.to_string()),
         (
             "lost_tail_bytes".to_owned(),
             info.lost_tail_bytes.to_string(),
         ),
     ]);
-    out.write_metadata(&mcap::records::Metadata {
-        name: "episode".into(),
-        metadata: episode,
-    })
-    .map_err(mcap_err)?;
-    if let Ok(json) = serde_json::to_string(&cadence) {
+    for (name, metadata) in [
+        (CADENCE_RECORD, cadence.to_metadata()),
+        ("episode", episode),
+    ] {
         out.write_metadata(&mcap::records::Metadata {
-            name: "cadence".into(),
-            metadata: BTreeMap::from([("json".to_owned(), json)]),
+            name: name.to_owned(),
+            metadata,
         })
         .map_err(mcap_err)?;
     }
-    out.finish().map_err(mcap_err)?;
-    let file = out
-        .into_inner()
-        .into_inner()
-        .map_err(|e| e.into_error())
-        .map_err(io_err("flushing", &tmp))?;
-    file.sync_all().map_err(io_err("syncing", &tmp))?;
-    let bytes = file
-        .metadata()
-        .map_err(io_err("reading the size of", &tmp))?
-        .len();
-    drop(file);
+    let bytes = close(out, &tmp)?;
 
     // Into place without ever replacing a finished episode; then the original to trash.
-    if let Err(e) = std::fs::hard_link(&tmp, &target) {
+    if let Err(e) = place(&tmp, &target) {
         let _ = std::fs::remove_file(&tmp);
-        return Err(SalvageError::Io {
-            op: "linking the salvaged episode to",
-            path: target,
-            source: e,
-        });
+        return Err(e.into());
     }
-    std::fs::remove_file(&tmp).map_err(io_err("removing", &tmp))?;
     move_to_trash(layout, partial)?;
-    if let Ok(d) = File::open(layout.raw_dir()) {
-        let _ = d.sync_all();
-    }
+
+    let mut flags = vec!["incomplete".to_owned()];
+    flags.extend(cadence.flags.iter().cloned());
+    let sidecar = Sidecar {
+        start_ns,
+        end_ns,
+        duration_s: (end_ns - start_ns) as f64 / 1e9,
+        messages: copied.messages,
+        bytes,
+        incomplete: true,
+        salvage: Some(info),
+        cadence: Some(cadence),
+        flags,
+        ..Sidecar::for_episode(&id, layout.name(), &copied.start_metadata)
+    };
+    sidecar.write(&layout.sidecar(&id))?;
     Ok(Salvaged {
         id,
         path: target,
-        bytes,
-        info,
-        start_metadata,
-        first_log_ns: first_log,
-        last_log_ns: last_log,
-        cadence,
+        sidecar,
     })
 }

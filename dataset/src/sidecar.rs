@@ -95,6 +95,30 @@ pub enum SidecarError {
 }
 
 impl Sidecar {
+    /// The sidecar of a newly written episode of `dataset`, its provenance taken from the
+    /// episode's `episode_start` metadata (`operator`, `calibration_id`, `source`, `start_ns`);
+    /// curation fields empty.
+    pub fn for_episode(
+        id: &crate::EpisodeId,
+        dataset: &str,
+        start_metadata: &BTreeMap<String, String>,
+    ) -> Self {
+        Self {
+            version: SIDECAR_VERSION,
+            episode_id: id.to_string(),
+            dataset: dataset.to_owned(),
+            robot: id.robot().to_owned(),
+            operator: start_metadata.get("operator").cloned(),
+            calibration_id: start_metadata.get("calibration_id").cloned(),
+            source: start_metadata.get("source").cloned().unwrap_or_default(),
+            start_ns: start_metadata
+                .get("start_ns")
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0),
+            ..Self::default()
+        }
+    }
+
     /// Reads a sidecar; `None` when there is none.
     pub fn read(path: &Path) -> Result<Option<Self>, SidecarError> {
         let bytes = match std::fs::read(path) {

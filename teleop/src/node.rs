@@ -134,9 +134,7 @@ impl TeleopArgs {
         config.safety.validate()?;
         Ok(config)
     }
-}
 
-impl TeleopArgs {
     /// The calibration the node starts with: the one saved for `robot`, unless
     /// `--recalibrate` is given or the file is unusable (logged; the service then starts
     /// uncalibrated and a new calibration replaces the file).
