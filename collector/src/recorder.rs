@@ -390,14 +390,8 @@ impl Drop for Recorder {
     /// An episode still running is finalized (nobody waits for the result); never blocks on
     /// anything but the writer thread finishing its queue.
     fn drop(&mut self) {
-        if self.recording.take().is_some()
-            && let Some(tx) = &self.tx
-        {
-            let (reply, _) = oneshot::channel();
-            let _ = tx.send(Job::Stop {
-                end_ns: taco_proto::now_ns(),
-                reply,
-            });
+        if self.recording.is_some() {
+            drop(self.stop(taco_proto::now_ns()));
         }
         self.join_writer();
     }
