@@ -21,9 +21,9 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use serde::Deserialize;
-use taco_dataset::cadence::{CADENCE_RECORD, Cadence, CadenceTracker};
-use taco_dataset::episode::{self, EpisodeWriter};
-use taco_dataset::sidecar::Sidecar;
+use taco_dataset::cadence::Cadence;
+use taco_dataset::episode;
+use taco_dataset::recording::{self, EpisodeRecording, FinishError};
 use taco_dataset::{DatasetLayout, EpisodeError, EpisodeId};
 use taco_proto::{AnyMessage, DecodeError};
 use tokio::sync::oneshot;
@@ -258,7 +258,7 @@ impl Recorder {
     pub fn start(
         &mut self,
         now_ns: u64,
-        mut metadata: BTreeMap<String, String>,
+        metadata: BTreeMap<String, String>,
     ) -> Result<EpisodeId, RecorderError> {
         if let Some(id) = &self.recording {
             return Err(RecorderError::AlreadyRecording(id.to_string()));
@@ -266,20 +266,14 @@ impl Recorder {
         let id = EpisodeId::new(now_ns, &self.config.robot, self.next_counter)
             .map_err(|e| RecorderError::Storage(e.to_string()))?;
         self.next_counter += 1;
-        metadata.extend([
-            ("episode_id".to_owned(), id.to_string()),
-            ("dataset".to_owned(), self.config.layout.name().to_owned()),
-            ("robot".to_owned(), self.config.robot.clone()),
-            ("source".to_owned(), self.config.source.clone()),
-            ("start_ns".to_owned(), now_ns.to_string()),
-            (
-                "software".to_owned(),
-                concat!("taco ", env!("CARGO_PKG_VERSION")).to_owned(),
-            ),
-        ]);
-        if let Some(op) = &self.config.operator {
-            metadata.insert("operator".into(), op.clone());
-        }
+        let metadata = recording::start_metadata(
+            &self.config.layout,
+            &id,
+            &self.config.source,
+            now_ns,
+            self.config.operator.as_deref(),
+            metadata,
+        );
         let latched = self.latched.values().cloned().collect();
         self.shared.with(|s| {
             s.recording = Some(id.to_string());
@@ -398,11 +392,9 @@ impl Drop for Recorder {
 }
 
 struct Active {
+    /// `None` once a write failed (the `.partial` stays on disk for salvage).
+    recording: Option<EpisodeRecording>,
     id: EpisodeId,
-    writer: Option<EpisodeWriter>,
-    tracker: CadenceTracker,
-    start_ns: u64,
-    metadata: BTreeMap<String, String>,
     dropped_at_start: BTreeMap<String, u64>,
     error: Option<String>,
     last_flush: Instant,
@@ -435,8 +427,7 @@ impl WriterThread {
         if let Some(a) = &mut self.active {
             let reason = e.to_string();
             tracing::error!(episode = %a.id, error = %reason, "recording stopped");
-            // Dropping the writer leaves the .partial as it is on disk, for salvage.
-            a.writer = None;
+            a.recording = None;
             a.error = Some(reason.clone());
             let id = a.id.to_string();
             self.shared.with(|s| {
@@ -452,8 +443,8 @@ impl WriterThread {
             return;
         }
         a.last_flush = Instant::now();
-        if let Some(w) = &mut a.writer
-            && let Err(e) = w.flush()
+        if let Some(r) = &mut a.recording
+            && let Err(e) = r.flush()
         {
             self.fail(&e);
         }
@@ -469,7 +460,7 @@ impl WriterThread {
             } => self.start(id, start_ns, metadata, &latched),
             Job::Message(m) => {
                 self.shared.queue_depth.fetch_sub(1, Ordering::Relaxed);
-                self.write(&m);
+                self.write(&m, false);
             }
             Job::Stop { end_ns, reply } => {
                 let _ = reply.send(self.stop(end_ns));
@@ -488,62 +479,51 @@ impl WriterThread {
         latched: &[Message],
     ) {
         let dropped_at_start = self.shared.with(|s| s.dropped.clone());
-        let opened = EpisodeWriter::create(&self.config.layout, &id).and_then(|mut w| {
-            w.write_metadata("episode_start", metadata.clone())?;
-            Ok(w)
-        });
+        let opened = EpisodeRecording::start(&self.config.layout, id.clone(), start_ns, metadata);
         self.active = Some(Active {
+            recording: None,
             id,
-            writer: None,
-            tracker: CadenceTracker::new(),
-            start_ns,
-            metadata,
             dropped_at_start,
             error: None,
             last_flush: Instant::now(),
         });
         match opened {
-            Ok(w) => {
+            Ok(r) => {
                 if let Some(a) = &mut self.active {
-                    a.writer = Some(w);
+                    a.recording = Some(r);
                 }
                 for m in latched {
-                    // Not observed for cadence: they belong to before the episode.
-                    self.write_raw(m);
+                    // Not counted for cadence: they belong to before the episode.
+                    self.write(m, true);
                 }
             }
             Err(e) => self.fail(&e),
         }
     }
 
-    fn write_raw(&mut self, m: &Message) -> bool {
-        let Some(w) = self.active.as_mut().and_then(|a| a.writer.as_mut()) else {
-            return false;
+    fn write(&mut self, m: &Message, latched: bool) {
+        let Some(r) = self.active.as_mut().and_then(|a| a.recording.as_mut()) else {
+            return;
         };
-        match w.write(
+        let write = if latched {
+            EpisodeRecording::write_latched
+        } else {
+            EpisodeRecording::write
+        };
+        let written = write(
+            r,
             &m.topic,
             &m.encoding,
             m.log_ns,
             m.publish_ns,
-            m.seq.unwrap_or(0),
+            m.seq,
             &m.payload,
-        ) {
+        );
+        match written {
             Ok(()) => {
                 self.shared.written.fetch_add(1, Ordering::Relaxed);
-                true
             }
-            Err(e) => {
-                self.fail(&e);
-                false
-            }
-        }
-    }
-
-    fn write(&mut self, m: &Message) {
-        if self.write_raw(m)
-            && let Some(a) = &mut self.active
-        {
-            a.tracker.observe(&m.topic, m.publish_ns, m.seq);
+            Err(e) => self.fail(&e),
         }
     }
 
@@ -551,16 +531,16 @@ impl WriterThread {
         let t0 = Instant::now();
         let a = self.active.take().ok_or(RecorderError::NotRecording)?;
         self.shared.with(|s| s.recording = None);
-        let id_text = a.id.to_string();
         let failed = |reason: String| RecorderError::Failed {
-            id: id_text.clone(),
+            id: a.id.to_string(),
             reason,
         };
         if let Some(e) = a.error {
             return Err(failed(e));
         }
-        let mut writer = a.writer.ok_or_else(|| failed("no file was open".into()))?;
-        let cadence = a.tracker.finish(a.start_ns, end_ns.max(a.start_ns));
+        let rec = a
+            .recording
+            .ok_or_else(|| failed("no file was open".into()))?;
         let dropped: BTreeMap<String, u64> = self.shared.with(|s| {
             s.dropped
                 .iter()
@@ -570,51 +550,30 @@ impl WriterThread {
                 })
                 .collect()
         });
-        let mut flags = cadence.flags.clone();
-        for (topic, n) in &dropped {
-            flags.push(format!("{topic}: {n} dropped by the recorder"));
-        }
-        let mut metadata = a.metadata.clone();
-        metadata.extend([
-            ("end_ns".to_owned(), end_ns.to_string()),
-            ("messages".to_owned(), writer.messages().to_string()),
-            ("incomplete".to_owned(), "false".to_owned()),
-            ("flags".to_owned(), flags.join("; ")),
-        ]);
-        let messages = writer.messages();
-        let finished = writer
-            .write_metadata(CADENCE_RECORD, cadence.to_metadata())
-            .and_then(|()| writer.finish(metadata))
-            .map_err(|e| {
+        let episode = match rec.finish(end_ns, dropped, BTreeMap::new()) {
+            Ok(e) => e,
+            Err(FinishError::Sidecar { episode, source }) => {
+                // The episode file is complete and carries the same facts in its metadata;
+                // the missing sidecar is reported, not retried.
+                self.shared
+                    .with(|s| s.last_error = Some(source.to_string()));
+                *episode
+            }
+            Err(FinishError::Episode(e)) => {
                 let reason = e.to_string();
                 self.shared
                     .with(|s| s.last_error = Some(format!("finalizing {}: {reason}", a.id)));
-                failed(reason)
-            })?;
-        let duration_s = end_ns.saturating_sub(a.start_ns) as f64 / 1e9;
-        let sidecar = Sidecar {
-            end_ns,
-            duration_s,
-            messages,
-            bytes: finished.bytes,
-            dropped,
-            cadence: Some(cadence.clone()),
-            flags: flags.clone(),
-            ..Sidecar::for_episode(&a.id, self.config.layout.name(), &a.metadata)
+                return Err(failed(reason));
+            }
         };
-        if let Err(e) = sidecar.write(&self.config.layout.sidecar(&a.id)) {
-            // The episode file is complete and carries the same facts in its metadata; the
-            // missing sidecar is reported, not retried.
-            self.shared.with(|s| s.last_error = Some(e.to_string()));
-        }
         Ok(Finished {
-            id: a.id,
-            path: finished.path,
-            bytes: finished.bytes,
-            messages,
-            duration_s,
-            cadence,
-            flags,
+            id: episode.id,
+            path: episode.path,
+            bytes: episode.bytes,
+            messages: episode.messages,
+            duration_s: episode.duration_s,
+            cadence: episode.cadence,
+            flags: episode.flags,
             finalize_ms: t0.elapsed().as_secs_f64() * 1e3,
         })
     }

@@ -4,6 +4,8 @@
 //! - [`episode_id`]: stable, time-sortable episode ids; [`layout`]: where each file lives.
 //! - [`episode::EpisodeWriter`]: wire bytes verbatim into a raw MCAP (`.partial` until
 //!   complete, flushed and synced on demand).
+//! - [`recording::EpisodeRecording`]: one episode from its start record to its sidecar, shared
+//!   by the collector and the simulator's generator.
 //! - [`salvage`]: a `.partial` left by a crash → a valid, `incomplete` episode.
 //! - [`cadence`]: achieved rates, drops, gaps and camera skew from message stamps.
 //! - [`sidecar`]: `meta/<id>.json`, written atomically.
@@ -12,6 +14,7 @@ pub mod cadence;
 pub mod episode;
 pub mod episode_id;
 pub mod layout;
+pub mod recording;
 pub mod salvage;
 pub mod sidecar;
 

@@ -179,7 +179,7 @@ fn copy_records(
                 .map_err(&mcap_err)?;
             }
             Record::Metadata(m) => {
-                if m.name == "episode_start" {
+                if m.name == crate::recording::EPISODE_START_RECORD {
                     c.start_metadata.clone_from(&m.metadata);
                 }
                 out.write_metadata(&m).map_err(&mcap_err)?;

@@ -37,7 +37,8 @@ pub enum FastItem<'a> {
         key: &'a str,
         encoding: &'static str,
         stamp_ns: u64,
-        seq: u64,
+        /// The producer's sequence number; images (Foxglove messages) have none, as live.
+        seq: Option<u64>,
         payload: &'a [u8],
     },
     /// Something the operator did (episode boundaries among them).
@@ -97,14 +98,20 @@ pub fn run<E: std::error::Error + 'static>(
                 &vr_key,
                 VrControllerState::ENCODING,
                 stamp_ns,
-                sample.vr.seq,
+                Some(sample.vr.seq),
                 &vr,
             );
             emit(&mut sink, &mut report, item)?;
             // Commands at the robot's rate, like teleop: the last sample before each tick.
             if let Some(cmd) = sample.command.as_ref().filter(|_| k == 2) {
                 let bytes = cmd.encode()?;
-                let item = wire(&cmd_key, EeCommand::ENCODING, stamp_ns, cmd.seq, &bytes);
+                let item = wire(
+                    &cmd_key,
+                    EeCommand::ENCODING,
+                    stamp_ns,
+                    Some(cmd.seq),
+                    &bytes,
+                );
                 emit(&mut sink, &mut report, item)?;
                 scene.command(cmd)?;
             }
@@ -122,10 +129,9 @@ pub fn run<E: std::error::Error + 'static>(
             let key = msg.key(keys, &cams)?;
             let bytes = msg.encode()?;
             let seq = match msg {
-                Outgoing::State(m) => m.seq,
-                Outgoing::Scene(m) => m.seq,
-                // Images carry no sequence number of their own: the tick counts them.
-                _ => tick + 1,
+                Outgoing::State(m) => Some(m.seq),
+                Outgoing::Scene(m) => Some(m.seq),
+                _ => None,
             };
             emit(
                 &mut sink,
@@ -144,7 +150,7 @@ fn wire<'a>(
     key: &'a str,
     encoding: &'static str,
     stamp_ns: u64,
-    seq: u64,
+    seq: Option<u64>,
     payload: &'a [u8],
 ) -> FastItem<'a> {
     FastItem::Wire {

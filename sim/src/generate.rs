@@ -7,7 +7,8 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use taco_dataset::episode::{self, EpisodeError, EpisodeWriter, FinishedEpisode};
+use taco_dataset::episode::{self, EpisodeError};
+use taco_dataset::recording::{self, EpisodeRecording, FinishError, RecordedEpisode};
 use taco_dataset::{DatasetLayout, EpisodeId};
 use taco_proto::{KeyError, Keys};
 
@@ -44,7 +45,9 @@ pub enum GenerateError {
     #[error(transparent)]
     Episode(#[from] EpisodeError),
     #[error(transparent)]
-    Fast(#[from] FastError<EpisodeError>),
+    Finish(#[from] FinishError),
+    #[error(transparent)]
+    Fast(#[from] FastError<FinishError>),
     #[error(transparent)]
     Key(#[from] KeyError),
     #[error("invalid flags: {0}")]
@@ -54,18 +57,12 @@ pub enum GenerateError {
 /// What a run produced.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct GenerateReport {
-    pub episodes: Vec<FinishedEpisode>,
+    pub episodes: Vec<RecordedEpisode>,
     pub discarded: Vec<PathBuf>,
     pub ticks: u64,
     pub sim_s: f64,
     pub wall_s: f64,
     pub tasks_started: u64,
-}
-
-struct Recording {
-    id: EpisodeId,
-    writer: EpisodeWriter,
-    start_ns: u64,
 }
 
 /// Runs the generator; `progress(ticks_done, ticks_total)` after each tick.
@@ -111,12 +108,12 @@ pub fn generate(
     };
     let attachments = attachments(args, &operator);
     let mut report = GenerateReport::default();
-    let mut current: Option<Recording> = None;
+    let mut current: Option<EpisodeRecording> = None;
     let mut last_finished: Option<EpisodeId> = None;
     let mut counter: u32 = 0;
     let wall = Instant::now();
 
-    let sink = |item: FastItem<'_>| -> Result<(), EpisodeError> {
+    let sink = |item: FastItem<'_>| -> Result<(), FinishError> {
         match item {
             FastItem::Wire {
                 key,
@@ -126,8 +123,8 @@ pub fn generate(
                 payload,
             } => {
                 if let Some(rec) = current.as_mut() {
-                    rec.writer
-                        .write(key, encoding, stamp_ns, stamp_ns, seq, payload)?;
+                    // The simulated clock is both the producer's and the "receiver's".
+                    rec.write(key, encoding, stamp_ns, stamp_ns, seq, payload)?;
                 }
             }
             FastItem::Operator { event, stamp_ns } => match event {
@@ -135,29 +132,27 @@ pub fn generate(
                     // A discard refers to the episode just stopped, never an older one.
                     last_finished = None;
                     counter += 1;
-                    let id = EpisodeId::new(stamp_ns, &args.robot, counter)?;
-                    let mut writer = EpisodeWriter::create(&layout, &id)?;
+                    let id = EpisodeId::new(stamp_ns, &args.robot, counter)
+                        .map_err(EpisodeError::from)?;
+                    let metadata = start_metadata(&layout, &id, args, stamp_ns);
+                    let mut rec = EpisodeRecording::start(&layout, id, stamp_ns, metadata)?;
                     for (name, media, data) in &attachments {
-                        writer.attach(name, media, data.as_bytes())?;
+                        rec.attach(name, media, data.as_bytes())?;
                     }
-                    current = Some(Recording {
-                        id,
-                        writer,
-                        start_ns: stamp_ns,
-                    });
+                    current = Some(rec);
                 }
                 OperatorEvent::RecordStop => {
                     if let Some(rec) = current.take() {
-                        let id = rec.id.clone();
-                        report
-                            .episodes
-                            .push(finish(rec, args, stamp_ns, "record_stop")?);
+                        let id = rec.id().clone();
+                        report.episodes.push(finish(rec, stamp_ns, "record_stop")?);
                         last_finished = Some(id);
                     }
                 }
                 OperatorEvent::DiscardLast => {
                     if let Some(id) = last_finished.take() {
-                        report.discarded.push(episode::discard(&layout, &id)?);
+                        report
+                            .discarded
+                            .push(episode::discard(&layout, &id).map_err(FinishError::from)?);
                         report.episodes.retain(|e| e.path != layout.raw(&id));
                     }
                 }
@@ -170,7 +165,7 @@ pub fn generate(
     let fast_report = fast::run(&config, &keys, sink, &mut progress)?;
     if let Some(rec) = current.take() {
         let end = start_stamp_ns + fast_report.sim_time_ns;
-        report.episodes.push(finish(rec, args, end, "end_of_run")?);
+        report.episodes.push(finish(rec, end, "end_of_run")?);
     }
     report.ticks = fast_report.ticks;
     report.sim_s = fast_report.sim_time_ns as f64 * 1e-9;
@@ -178,34 +173,36 @@ pub fn generate(
     Ok(report)
 }
 
-fn finish(
-    rec: Recording,
+/// The `episode_start` record of a generated episode: what a live one has, with the
+/// generator's provenance.
+fn start_metadata(
+    layout: &DatasetLayout,
+    id: &EpisodeId,
     args: &GenerateArgs,
-    end_ns: u64,
-    ended_by: &str,
-) -> Result<FinishedEpisode, EpisodeError> {
-    let metadata = BTreeMap::from([
-        ("id".to_owned(), rec.id.to_string()),
-        ("dataset".to_owned(), args.dataset.clone()),
-        ("robot".to_owned(), args.robot.clone()),
-        (
-            "operator".to_owned(),
-            format!("scripted (seed {})", args.seed),
-        ),
-        (
-            "software_version".to_owned(),
-            env!("CARGO_PKG_VERSION").to_owned(),
-        ),
+    start_ns: u64,
+) -> BTreeMap<String, String> {
+    let extra = BTreeMap::from([
         (
             "calibration_id".to_owned(),
             "none: the fast generator drives the robot with the operator's targets".to_owned(),
         ),
-        ("source".to_owned(), "taco sim generate".to_owned()),
-        ("start_ns".to_owned(), rec.start_ns.to_string()),
-        ("end_ns".to_owned(), end_ns.to_string()),
-        ("ended_by".to_owned(), ended_by.to_owned()),
+        ("seed".to_owned(), args.seed.to_string()),
+        ("clock".to_owned(), "simulated".to_owned()),
     ]);
-    rec.writer.finish(metadata)
+    let operator = format!("scripted (seed {})", args.seed);
+    recording::start_metadata(layout, id, SOURCE, start_ns, Some(&operator), extra)
+}
+
+/// The `source` of generated episodes in their metadata and sidecars.
+pub const SOURCE: &str = "sim-generate";
+
+fn finish(
+    rec: EpisodeRecording,
+    end_ns: u64,
+    ended_by: &str,
+) -> Result<RecordedEpisode, FinishError> {
+    let extra = BTreeMap::from([("ended_by".to_owned(), ended_by.to_owned())]);
+    rec.finish(end_ns, BTreeMap::new(), extra)
 }
 
 /// The cameras (intrinsics and extrinsics) and the generator's settings, as JSON attachments.

@@ -84,12 +84,36 @@ fn episodes_hold_every_topic_at_its_rate_with_metadata_and_repeat_per_seed() {
         let seconds = states as f64 / 30.0;
         assert!(seconds <= 20.0 + 12.0, "{seconds} s");
 
-        let meta_index = &summary.metadata_indexes[0];
-        let meta = mcap::read::metadata(&bytes, meta_index).unwrap();
-        assert_eq!(meta.name, "episode");
+        // The records a live recording has: episode_start, cadence, episode.
+        let records: Vec<mcap::records::Metadata> = summary
+            .metadata_indexes
+            .iter()
+            .map(|i| mcap::read::metadata(&bytes, i).unwrap())
+            .collect();
+        let names: Vec<&str> = records.iter().map(|m| m.name.as_str()).collect();
+        assert_eq!(names, ["episode_start", "cadence", "episode"]);
+        let meta = &records[2].metadata;
         let file_id = ep.path.file_stem().unwrap().to_str().unwrap();
-        assert_eq!(meta.metadata["id"], file_id);
-        assert_eq!(meta.metadata["robot"], "r1");
+        assert_eq!(meta["episode_id"], file_id);
+        assert_eq!(meta["robot"], "r1");
+        assert_eq!(meta["source"], "sim-generate");
+        // And the sidecar, with an honest (here: perfect) cadence on the simulated clock.
+        let sidecar_path = dir.path().join(format!("play/meta/{file_id}.json"));
+        let sidecar = taco_dataset::Sidecar::read(&sidecar_path).unwrap().unwrap();
+        assert_eq!(sidecar, ep.sidecar);
+        assert_eq!(sidecar.source, "sim-generate");
+        assert_eq!(sidecar.messages, ep.messages);
+        let cadence = sidecar.cadence.unwrap();
+        assert!(cadence.flags.is_empty(), "{:?}", cadence.flags);
+        let state = &cadence.channels["taco/r1/robot/state"];
+        assert_eq!(state.messages, states);
+        assert!(
+            (state.achieved_hz - 30.0).abs() < 0.5,
+            "{}",
+            state.achieved_hz
+        );
+        assert_eq!(state.missing_by_seq, 0);
+        assert!(cadence.camera_skew.iter().all(|s| s.max_ms == 0.0));
         let names: Vec<&str> = summary
             .attachment_indexes
             .iter()
