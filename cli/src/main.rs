@@ -42,8 +42,8 @@ enum Command {
     Teleop(Box<TeleopCommand>),
     /// Record episodes to crash-safe MCAP files (started and stopped by teleop's record events).
     Collect(Box<CollectCommand>),
-    /// Derive fixed-rate datasets with relative actions from raw episodes.
-    Derive(Pending),
+    /// Derive fixed-rate datasets with relative actions from raw episodes (incremental).
+    Derive(taco_collector::derive::DeriveArgs),
     /// Train LMP, TACO-RL or CQL+HER.
     Train(Pending),
     /// Serve a checkpoint to robots over Zenoh.
@@ -135,7 +135,7 @@ fn main() -> ExitCode {
         },
         Command::Teleop(cmd) => run_async(|| teleop(*cmd)),
         Command::Collect(cmd) => run_async(|| collect(*cmd)),
-        Command::Derive(_) => return not_built("derive", "dataset derivation (collector/)", 5),
+        Command::Derive(args) => derive(&args),
         Command::Train(_) => return not_built("train", "training (trainer/)", 6),
         Command::Serve(_) => return not_built("serve", "the policy server (policy-server/)", 7),
         Command::Eval(_) => return not_built("eval", "evaluation (sim/)", 7),
@@ -189,6 +189,60 @@ fn sim_generate(args: &taco_sim::generate::GenerateArgs) -> anyhow::Result<()> {
         report.sim_s / report.wall_s.max(1e-9),
         report.tasks_started
     );
+    Ok(())
+}
+
+fn derive(args: &taco_collector::derive::DeriveArgs) -> anyhow::Result<()> {
+    use taco_collector::derive::{self, Outcome};
+    let layout = args.layout()?;
+    let pb = indicatif::ProgressBar::new(0);
+    pb.set_style(
+        indicatif::ProgressStyle::with_template("{prefix:>10} [{bar:40}] {pos}/{len} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_prefix("derive");
+    let report = derive::derive_dataset(&layout, &args.config(), |done, total, id| {
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+        pb.set_message(id.to_owned());
+    })?;
+    pb.finish_and_clear();
+    for (id, outcome) in &report.outcomes {
+        match outcome {
+            Outcome::Derived(d) => println!(
+                "{id}  derived: {} steps, {:.1} MB",
+                d.entry.steps,
+                d.entry.derived_bytes as f64 / 1e6
+            ),
+            Outcome::Unchanged => println!("{id}  unchanged"),
+            Outcome::Excluded => println!("{id}  excluded (skipped)"),
+            Outcome::Failed(e) => println!("{id}  FAILED: {e}"),
+        }
+    }
+    for id in &report.removed {
+        println!("{id}  derived file removed (excluded or discarded)");
+    }
+    let derived = report.count(|o| matches!(o, Outcome::Derived(_)));
+    let failed = report.count(|o| matches!(o, Outcome::Failed(_)));
+    println!(
+        "{derived} derived, {} unchanged, {} excluded, {failed} failed; {} steps at {} Hz in {}; \
+         {:.1} MB of raw read in {:.1} s",
+        report.count(|o| matches!(o, Outcome::Unchanged)),
+        report.count(|o| matches!(o, Outcome::Excluded)),
+        report.stats.steps,
+        args.rate_hz,
+        layout.derived_dir(args.rate_hz).display(),
+        report.raw_bytes_read as f64 / 1e6,
+        report.wall_s
+    );
+    for (field, clipped) in &report.stats.clip_counts {
+        println!(
+            "clipped {field}: {clipped:?} of {} steps",
+            report.stats.steps
+        );
+    }
+    anyhow::ensure!(failed == 0, "{failed} episodes could not be derived");
     Ok(())
 }
 

@@ -25,7 +25,7 @@ fn help_lists_every_subcommand() {
 
 #[test]
 fn subcommands_not_built_yet_say_so_and_fail() {
-    for sub in ["derive", "train", "serve", "eval", "web"] {
+    for sub in ["train", "serve", "eval", "web"] {
         let out = taco().args([sub, "--some-flag", "x"]).output().unwrap();
         assert_eq!(out.status.code(), Some(3), "taco {sub}");
         let err = String::from_utf8(out.stderr).unwrap();
@@ -35,6 +35,30 @@ fn subcommands_not_built_yet_say_so_and_fail() {
         );
         assert!(out.stdout.is_empty(), "taco {sub} printed to stdout");
     }
+}
+
+#[test]
+fn derive_refuses_bad_flags_and_reports_an_empty_dataset() {
+    let out = taco().args(["derive", "--rate", "60"]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("--rate 60"), "{err}");
+    let out = taco()
+        .args(["derive", "--resize", "static=0x1"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let dir = tempfile::tempdir().unwrap();
+    let out = taco()
+        .args(["derive", "--root"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("0 derived"), "{text}");
+    // Nothing to describe: no stats.json, no folders.
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
 }
 
 #[test]

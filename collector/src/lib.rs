@@ -1,13 +1,14 @@
-//! Live recording: crash-safe MCAP episodes with honest cadence (issue 5).
+//! Live recording (crash-safe MCAP episodes with honest cadence) and derived datasets.
 //!
 //! - [`recorder`]: samples in, one MCAP per episode out, on a writer thread behind a bounded
 //!   queue (capture never waits for the disk), flushed and synced at least once a second,
 //!   with the cadence report and the sidecar on stop. No bus here: tests drive it directly.
 //! - [`node`]: `taco collect`, the recorder on the bus (record events from teleop, salvage of
 //!   a crash's `.partial` files at start, status and episode events).
-//!
-//! Rate derivation (`taco derive`) and the dataset service (`taco dataset`) are not built yet.
+//! - [`derive`]: `taco derive`, raw episodes → resampled steps with relative actions and
+//!   `stats.json`, incrementally. Pure file work, no bus.
 
+pub mod derive;
 pub mod node;
 pub mod recorder;
 

@@ -85,6 +85,8 @@ pub const ZENOH_ENCODING_KEY: &str = "zenoh_encoding";
 pub struct EpisodeWriter {
     partial: PathBuf,
     finished: PathBuf,
+    /// Derived files may replace their previous version; raw episodes never.
+    replace: bool,
     writer: mcap::Writer<BufWriter<File>>,
     /// A second handle on the file, to sync what [`EpisodeWriter::flush`] handed to the OS.
     sync: File,
@@ -126,6 +128,28 @@ impl EpisodeWriter {
             .create_new(true)
             .open(&partial)
             .map_err(io_err("creating", &partial))?;
+        Self::open(file, partial, finished, false)
+    }
+
+    /// Starts `<path>.partial` for a file that [`EpisodeWriter::finish`] renames over `path`
+    /// (a derived episode, which can always be made again). A `.partial` left by an
+    /// interrupted run is overwritten.
+    pub fn create_replacing(path: &Path) -> Result<Self, EpisodeError> {
+        let dir = path.parent().unwrap_or(Path::new("."));
+        std::fs::create_dir_all(dir).map_err(io_err("creating", dir))?;
+        let mut partial = path.as_os_str().to_owned();
+        partial.push(".partial");
+        let partial = PathBuf::from(partial);
+        let file = File::create(&partial).map_err(io_err("creating", &partial))?;
+        Self::open(file, partial, path.to_owned(), true)
+    }
+
+    fn open(
+        file: File,
+        partial: PathBuf,
+        finished: PathBuf,
+        replace: bool,
+    ) -> Result<Self, EpisodeError> {
         let sync = file.try_clone().map_err(io_err("opening", &partial))?;
         let writer = write_options()
             .create(BufWriter::new(file))
@@ -136,6 +160,7 @@ impl EpisodeWriter {
         Ok(Self {
             partial,
             finished,
+            replace,
             writer,
             sync,
             schemas: taco_proto::all_schemas().into_iter().collect(),
@@ -261,12 +286,27 @@ impl EpisodeWriter {
     /// Writes the `episode` metadata record and the summary, syncs, and renames the file to
     /// its final name.
     pub fn finish(
-        mut self,
+        self,
         metadata: BTreeMap<String, String>,
     ) -> Result<FinishedEpisode, EpisodeError> {
-        self.write_metadata("episode", metadata)?;
+        self.finish_with_record("episode", metadata)
+    }
+
+    /// [`EpisodeWriter::finish`] with the closing metadata record named `record`.
+    pub fn finish_with_record(
+        mut self,
+        record: &str,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<FinishedEpisode, EpisodeError> {
+        self.write_metadata(record, metadata)?;
         let bytes = close(self.writer, &self.partial)?;
-        place(&self.partial, &self.finished)?;
+        if self.replace {
+            std::fs::rename(&self.partial, &self.finished)
+                .map_err(io_err("renaming", &self.partial))?;
+            sync_dir(self.finished.parent());
+        } else {
+            place(&self.partial, &self.finished)?;
+        }
         Ok(FinishedEpisode {
             path: self.finished,
             messages: self.messages,

@@ -142,41 +142,44 @@ impl Sidecar {
 
     /// Writes the sidecar atomically at `path` (folders are created).
     pub fn write(&self, path: &Path) -> Result<(), SidecarError> {
-        let io = |op: &'static str, p: &Path| {
-            let p = p.to_owned();
-            move |source| SidecarError::Io {
-                op,
-                path: p,
-                source,
-            }
-        };
-        let dir = path.parent().unwrap_or(Path::new("."));
-        std::fs::create_dir_all(dir).map_err(io("creating", dir))?;
         let mut json = serde_json::to_vec_pretty(self).map_err(|source| SidecarError::Corrupt {
             path: path.to_owned(),
             source,
         })?;
         json.push(b'\n');
-        let name = path
-            .file_name()
-            .and_then(|n| n.to_str())
-            .unwrap_or("sidecar");
-        let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
-        let result = (|| {
-            let mut f = File::create(&tmp).map_err(io("creating", &tmp))?;
-            f.write_all(&json).map_err(io("writing", &tmp))?;
-            f.sync_all().map_err(io("syncing", &tmp))?;
-            std::fs::rename(&tmp, path).map_err(io("renaming into place", path))
-        })();
-        if result.is_err() {
-            let _ = std::fs::remove_file(&tmp);
-        }
-        result?;
-        if let Ok(d) = File::open(dir) {
-            let _ = d.sync_all();
-        }
-        Ok(())
+        write_atomically(path, &json)
     }
+}
+
+/// Writes `bytes` at `path` so that readers and a crash see the old file or the new one,
+/// never a mix: a temporary file in the same folder, synced, renamed over, folder synced.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), SidecarError> {
+    let io = |op: &'static str, p: &Path| {
+        let p = p.to_owned();
+        move |source| SidecarError::Io {
+            op,
+            path: p,
+            source,
+        }
+    };
+    let dir = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(io("creating", dir))?;
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    let result = (|| {
+        let mut f = File::create(&tmp).map_err(io("creating", &tmp))?;
+        f.write_all(bytes).map_err(io("writing", &tmp))?;
+        f.sync_all().map_err(io("syncing", &tmp))?;
+        std::fs::rename(&tmp, path).map_err(io("renaming into place", path))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result?;
+    if let Ok(d) = File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
 }
 
 #[cfg(test)]

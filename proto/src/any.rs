@@ -3,6 +3,7 @@
 
 use crate::camera::{CameraCalibration, CompressedImage, FrameTransform, RawImage};
 use crate::collector::{CollectorStatus, DatasetCatalog, EpisodeEvent};
+use crate::derived::DerivedStep;
 use crate::error::{DecodeError, EncodeError};
 use crate::policy::{
     ActReply, ActRequest, CheckpointAnnouncement, ErrorReply, PolicyControl, PolicyInfo,
@@ -75,6 +76,7 @@ any_message!(
     CollectorStatus,
     EpisodeEvent,
     DatasetCatalog,
+    DerivedStep,
     PolicyControl,
     PolicyInfo,
     ActRequest,

@@ -10,6 +10,7 @@ use crate::camera::{
 use crate::collector::{
     CatalogEntry, CollectorStatus, DatasetCatalog, EpisodeEvent, EpisodeEventKind, EpisodeSummary,
 };
+use crate::derived::DerivedStep;
 use crate::policy::{
     ActReply, ActRequest, ActionSpec, Blob, CameraSpec, CheckpointAnnouncement, ErrorCode,
     ErrorReply, Goal, ImageFrame, Observation, PolicyCommand, PolicyControl, PolicyInfo,
@@ -243,6 +244,22 @@ pub fn dataset_catalog() -> DatasetCatalog {
     }
 }
 
+pub fn derived_step() -> DerivedStep {
+    DerivedStep {
+        stamp_ns: STAMP_NS,
+        seq: 4,
+        robot_obs: vec![0.1; 15],
+        scene_obs: vec![0.0, 0.05, 1.0],
+        actions: vec![0.45, 0.0, 0.25, 3.1, 0.0, 0.0, -1.0],
+        rel_actions_world: vec![0.5, -0.25, 0.0, 0.0, 0.0, 0.1, -1.0],
+        rel_actions_gripper: vec![0.5, 0.25, 0.0, 0.0, 0.0, -0.1, -1.0],
+        robot_state_stamp_ns: STAMP_NS,
+        command_stamp_ns: Some(STAMP_NS - 22_000_000),
+        scene_stamp_ns: Some(STAMP_NS),
+        camera_alignment_ms: BTreeMap::from([("static/rgb".to_owned(), 0.0)]),
+    }
+}
+
 pub fn policy_control() -> PolicyControl {
     PolicyControl {
         stamp_ns: STAMP_NS,
@@ -364,6 +381,7 @@ pub fn all() -> Vec<AnyMessage> {
         AnyMessage::CollectorStatus(collector_status()),
         AnyMessage::EpisodeEvent(episode_event()),
         AnyMessage::DatasetCatalog(dataset_catalog()),
+        AnyMessage::DerivedStep(derived_step()),
         AnyMessage::PolicyControl(policy_control()),
         AnyMessage::PolicyInfo(policy_info()),
         AnyMessage::ActRequest(act_request()),

@@ -7,7 +7,7 @@
 //! - [`wire`]: the [`WireMessage`] trait, the single encode/decode path and the formats;
 //! - [`keys`]: key-expression builders and id validation;
 //! - message modules, by who produces them: [`teleop`], [`robot`], [`camera`], [`scene`],
-//!   [`collector`], [`policy`];
+//!   [`collector`], [`policy`]; [`derived`] for the steps of derived datasets;
 //! - [`conventions`]: the Euler convention and the `robot_obs` layout;
 //! - [`any`]: decoding by encoding string when the type is not known in advance;
 //! - [`examples`]: a valid instance of every message, for tests, benchmarks and docs.
@@ -16,6 +16,7 @@ pub mod any;
 pub mod camera;
 pub mod collector;
 pub mod conventions;
+pub mod derived;
 mod error;
 pub mod examples;
 pub mod keys;
@@ -33,6 +34,7 @@ pub use camera::{CameraCalibration, CompressedImage, FrameTransform, RawImage, T
 pub use collector::{
     CatalogEntry, CollectorStatus, DatasetCatalog, EpisodeEvent, EpisodeEventKind, EpisodeSummary,
 };
+pub use derived::{ACTION_DIM, DerivedStep};
 pub use error::{DecodeError, EncodeError, Invalid, KeyError};
 pub use keys::{Keys, validate_id};
 pub use policy::{

@@ -1,0 +1,76 @@
+//! Reading episode files without loading them: the summary (channels, counts, indexes) and the
+//! metadata records, by seeking to them. For files of any size (a one-hour episode is GBs).
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader};
+
+/// Why a file's summary or records could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("{op} {path}: {source}")]
+    Io {
+        op: &'static str,
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path} is not a complete MCAP file: {reason}")]
+    Mcap { path: PathBuf, reason: String },
+}
+
+/// The summary section of a finished MCAP file; `None` when it has none (a `.partial`).
+pub fn summary(path: &Path) -> Result<Option<mcap::Summary>, ReadError> {
+    let io = |op: &'static str| {
+        let path = path.to_owned();
+        move |source| ReadError::Io { op, path, source }
+    };
+    let mut file = File::open(path).map_err(io("opening"))?;
+    let mut reader = SummaryReader::new();
+    while let Some(event) = reader.next_event() {
+        match event.map_err(|e| ReadError::Mcap {
+            path: path.to_owned(),
+            reason: e.to_string(),
+        })? {
+            SummaryReadEvent::ReadRequest(need) => {
+                let n = file.read(reader.insert(need)).map_err(io("reading"))?;
+                reader.notify_read(n);
+            }
+            SummaryReadEvent::SeekRequest(to) => {
+                let pos = file.seek(to).map_err(io("seeking in"))?;
+                reader.notify_seeked(pos);
+            }
+        }
+    }
+    Ok(reader.finish())
+}
+
+/// Every metadata record of a finished file (name → key/values), read through the summary's
+/// index: only the records themselves are read.
+pub fn metadata_records(
+    path: &Path,
+) -> Result<BTreeMap<String, BTreeMap<String, String>>, ReadError> {
+    let Some(summary) = summary(path)? else {
+        return Ok(BTreeMap::new());
+    };
+    let io = |op: &'static str| {
+        let path = path.to_owned();
+        move |source| ReadError::Io { op, path, source }
+    };
+    let mut file = File::open(path).map_err(io("opening"))?;
+    let mut out = BTreeMap::new();
+    for index in &summary.metadata_indexes {
+        file.seek(SeekFrom::Start(index.offset))
+            .map_err(io("seeking in"))?;
+        let mut buf = vec![0; usize::try_from(index.length).unwrap_or(0).min(64 << 20)];
+        file.read_exact(&mut buf).map_err(io("reading"))?;
+        for record in mcap::read::LinearReader::sans_magic(&buf) {
+            if let Ok(mcap::records::Record::Metadata(m)) = record {
+                out.insert(m.name, m.metadata);
+            }
+        }
+    }
+    Ok(out)
+}
