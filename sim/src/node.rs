@@ -52,6 +52,9 @@ pub struct SimArgs {
     /// On exit, write PNG snapshots of both cameras (RGB and 16-bit depth) into this folder.
     #[arg(long)]
     pub snapshot_dir: Option<PathBuf>,
+    /// With --operator: shortest and longest episode it records, seconds.
+    #[arg(long, num_args = 2, value_names = ["MIN", "MAX"], default_values_t = [60.0, 180.0])]
+    pub episode_s: Vec<f64>,
 }
 
 impl Default for SimArgs {
@@ -64,6 +67,7 @@ impl Default for SimArgs {
             duration_s: None,
             restore: None,
             snapshot_dir: None,
+            episode_s: vec![60.0, 180.0],
         }
     }
 }
@@ -73,6 +77,13 @@ impl SimArgs {
     pub fn validate(&self) -> Result<(), NodeError> {
         taco_bus::node::check_rate_hz(self.rate_hz).map_err(NodeError::Flags)?;
         taco_bus::node::check_duration_s(self.duration_s).map_err(NodeError::Flags)?;
+        if !matches!(self.episode_s.as_slice(), [lo, hi] if lo.is_finite() && *lo > 0.0 && lo <= hi && hi.is_finite())
+        {
+            return Err(NodeError::Flags(format!(
+                "--episode-s {:?} must be two positive numbers, MIN ≤ MAX",
+                self.episode_s
+            )));
+        }
         if self.operator && self.rate_hz != 30.0 {
             return Err(NodeError::Flags(
                 "--operator samples the controller at 90 Hz, three per tick: it needs --rate-hz 30"
@@ -159,6 +170,7 @@ pub async fn run(
         Operator::new(
             OperatorConfig {
                 seed: args.seed,
+                episode_s: (args.episode_s[0], args.episode_s[1]),
                 ..OperatorConfig::default()
             },
             &scene,
