@@ -216,4 +216,40 @@ impl Bus {
                 timeout,
             })
     }
+
+    /// Sends a query (with `req` as payload, if any) whose answer is raw bytes (a
+    /// [`Request::reply_bytes`]), and returns the first reply's bytes.
+    pub async fn get_bytes<Req: WireMessage>(
+        &self,
+        key: &str,
+        req: Option<&Req>,
+        timeout: Duration,
+    ) -> Result<std::result::Result<Vec<u8>, QueryError>> {
+        let mut get = self
+            .session
+            .get(key.to_owned())
+            .target(QueryTarget::All)
+            .consolidation(ConsolidationMode::None)
+            .timeout(timeout);
+        if let Some(req) = req {
+            get = get
+                .payload(req.encode()?)
+                .encoding(Encoding::from(Req::ENCODING));
+        }
+        let replies = get.await.map_err(|e| zenoh_err("get", key, e))?;
+        let reply = replies.recv_async().await.map_err(|_| BusError::NoReply {
+            key: key.to_owned(),
+            timeout,
+        })?;
+        Ok(match reply.result() {
+            Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
+            Err(err) => {
+                let enc = err.encoding().to_string();
+                match taco_proto::decode::<ErrorReply>(&enc, &err.payload().to_bytes()) {
+                    Ok(e) => Err(QueryError::Remote(e)),
+                    Err(d) => Err(QueryError::Decode(d)),
+                }
+            }
+        })
+    }
 }

@@ -44,6 +44,8 @@ enum Command {
     Collect(Box<CollectCommand>),
     /// Derive fixed-rate datasets with relative actions from raw episodes (incremental).
     Derive(taco_collector::derive::DeriveArgs),
+    /// Serve a dataset over Zenoh, mirror one, or list its catalog.
+    Dataset(Box<DatasetCommand>),
     /// Train LMP, TACO-RL or CQL+HER.
     Train(Pending),
     /// Serve a checkpoint to robots over Zenoh.
@@ -91,6 +93,14 @@ struct CollectCommand {
     collect: taco_collector::CollectArgs,
 }
 
+#[derive(Debug, clap::Args)]
+struct DatasetCommand {
+    #[command(subcommand)]
+    action: taco_collector::dataset_node::DatasetAction,
+    #[command(flatten)]
+    bus: taco_bus::BusArgs,
+}
+
 #[derive(Debug, Subcommand)]
 enum SimAction {
     /// Generate play episodes faster than real time (sim + scripted operator on a simulated
@@ -136,6 +146,7 @@ fn main() -> ExitCode {
         Command::Teleop(cmd) => run_async(|| teleop(*cmd)),
         Command::Collect(cmd) => run_async(|| collect(*cmd)),
         Command::Derive(args) => derive(&args),
+        Command::Dataset(cmd) => run_async(|| dataset(*cmd)),
         Command::Train(_) => return not_built("train", "training (trainer/)", 6),
         Command::Serve(_) => return not_built("serve", "the policy server (policy-server/)", 7),
         Command::Eval(_) => return not_built("eval", "evaluation (sim/)", 7),
@@ -280,6 +291,79 @@ async fn collect(cmd: CollectCommand) -> anyhow::Result<()> {
         println!("finalized {id}");
     }
     bus.close().await?;
+    Ok(())
+}
+
+async fn dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    use taco_collector::dataset_node::{self, DatasetAction, ZenohRemote};
+    use taco_collector::dataset_service::DatasetFiles;
+    match cmd.action {
+        DatasetAction::Serve(args) => {
+            taco_bus::node::check_duration_s(args.duration_s).map_err(anyhow::Error::msg)?;
+            let layout = taco_dataset::DatasetLayout::new(&args.root, &args.dataset)?;
+            let bus = open_bus(&cmd.bus).await?;
+            let files = std::sync::Arc::new(DatasetFiles::new(layout));
+            let report = dataset_node::serve(
+                &bus,
+                files,
+                taco_bus::node::until(ctrl_c(), args.duration_s),
+            )
+            .await?;
+            println!(
+                "answered {} requests ({} refused), sent {:.1} MB",
+                report.answered,
+                report.refused,
+                report.bytes_sent as f64 / 1e6
+            );
+            bus.close().await?;
+        }
+        DatasetAction::Catalog(args) => {
+            let timeout = args.timeout().map_err(anyhow::Error::msg)?;
+            let bus = open_bus(&cmd.bus).await?;
+            let remote = ZenohRemote::new(bus.clone(), &args.dataset, timeout)?;
+            let catalog = remote.catalog().await.context("asking for the catalog")?;
+            println!("{}", serde_json::to_string_pretty(&catalog)?);
+            bus.close().await?;
+        }
+        DatasetAction::Pull(args) => {
+            let timeout = args.remote.timeout().map_err(anyhow::Error::msg)?;
+            let layout = taco_dataset::DatasetLayout::new(&args.to, &args.remote.dataset)?;
+            let bus = open_bus(&cmd.bus).await?;
+            let mut remote = ZenohRemote::new(bus.clone(), &args.remote.dataset, timeout)?;
+            let pb = indicatif::ProgressBar::new(0);
+            pb.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{prefix:>10} [{bar:40}] {bytes}/{total_bytes} {bytes_per_sec} {msg}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            pb.set_prefix("pull");
+            let report = taco_collector::pull::pull(&mut remote, &layout, |p| {
+                pb.set_length(p.bytes_total);
+                pb.set_position(p.bytes_done);
+                pb.set_message(p.file.to_owned());
+            })
+            .await
+            .with_context(|| format!("pulling {} (rerun to resume)", args.remote.dataset))?;
+            pb.finish_and_clear();
+            println!(
+                "{} files: {} fetched, {} unchanged; {:.1} MB fetched, {:.1} MB resumed, \
+                 {} fetched again after a bad checksum; {} local files not on the remote; \
+                 mirror in {}",
+                report.files,
+                report.fetched,
+                report.unchanged,
+                report.bytes_fetched as f64 / 1e6,
+                report.bytes_resumed as f64 / 1e6,
+                report.refetched,
+                report.local_only,
+                layout.dir().display()
+            );
+            bus.close().await?;
+        }
+    }
     Ok(())
 }
 

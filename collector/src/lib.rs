@@ -7,9 +7,15 @@
 //!   a crash's `.partial` files at start, status and episode events).
 //! - [`derive`]: `taco derive`, raw episodes → resampled steps with relative actions and
 //!   `stats.json`, incrementally. Pure file work, no bus.
+//! - [`dataset_service`]: the answers of the dataset service (catalog, manifest with
+//!   checksums, sidecars, file ranges) from the files; [`dataset_node`] puts them on
+//!   `taco/datasets/<name>/**` and is the client; [`pull`] mirrors a dataset and resumes.
 
+pub mod dataset_node;
+pub mod dataset_service;
 pub mod derive;
 pub mod node;
+pub mod pull;
 pub mod recorder;
 
 pub use node::{CollectArgs, CollectReport};

@@ -6,6 +6,7 @@
 use std::collections::BTreeMap;
 use std::future::Future;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 use taco_bus::{Bus, BusError, Delivery, Publisher};
@@ -15,6 +16,7 @@ use taco_proto::{
     WireMessage, now_ns,
 };
 
+use crate::dataset_service::DatasetFiles;
 use crate::recorder::{Recorder, RecorderConfig, RecorderError, Sample};
 
 /// Flags of `taco collect` (the bus flags come separately).
@@ -289,6 +291,18 @@ pub async fn run(
         .await?;
     let _alive = bus.alive("collector", keys.robot()).await?;
     let salvaged = salvage_all(&layout);
+    // The dataset service answers for the dataset being recorded, beside the recording.
+    let (stop_service, service_stopped) = tokio::sync::oneshot::channel::<()>();
+    let service = {
+        let bus = bus.clone();
+        let files = Arc::new(DatasetFiles::new(layout.clone()));
+        tokio::spawn(async move {
+            crate::dataset_node::serve(&bus, files, async {
+                let _ = service_stopped.await;
+            })
+            .await
+        })
+    };
     let mut node = Collector {
         recorder: Recorder::new(RecorderConfig {
             layout,
@@ -362,6 +376,16 @@ pub async fn run(
         .await
         .ok()
         .flatten();
+    let _ = stop_service.send(());
+    match service.await {
+        Ok(Ok(served)) => tracing::info!(
+            answered = served.answered,
+            bytes = served.bytes_sent,
+            "dataset service stopped"
+        ),
+        Ok(Err(e)) => tracing::warn!(error = %e, "the dataset service stopped with an error"),
+        Err(e) => tracing::warn!(error = %e, "the dataset service task failed"),
+    }
     match result {
         Some(Ok(f)) => report.finalized.push(f.id.to_string()),
         Some(Err(e)) => report.failed.push(e.to_string()),

@@ -2,7 +2,7 @@
 //! `(encoding, bytes)` and need a typed message or a typed error.
 
 use crate::camera::{CameraCalibration, CompressedImage, FrameTransform, RawImage};
-use crate::collector::{CollectorStatus, DatasetCatalog, EpisodeEvent};
+use crate::collector::{CollectorStatus, DatasetCatalog, DatasetManifest, EpisodeEvent, FileRange};
 use crate::derived::DerivedStep;
 use crate::error::{DecodeError, EncodeError};
 use crate::policy::{
@@ -76,6 +76,8 @@ any_message!(
     CollectorStatus,
     EpisodeEvent,
     DatasetCatalog,
+    DatasetManifest,
+    FileRange,
     DerivedStep,
     PolicyControl,
     PolicyInfo,

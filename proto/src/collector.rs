@@ -129,3 +129,68 @@ serde_message!(
     Reliable,
     32 << 20
 );
+
+/// One file of a dataset, as `taco/datasets/<dataset>/manifest` lists it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct ManifestFile {
+    /// Path inside the dataset folder: `raw/<id>.mcap`, `meta/<id>.json`,
+    /// `derived/<rate>hz/<id>.mcap` or `derived/<rate>hz/stats.json`.
+    pub path: String,
+    pub bytes: u64,
+    /// SHA-256 of the content, lowercase hex.
+    pub sha256: String,
+}
+
+/// Reply of `taco/datasets/<dataset>/manifest`: every file a mirror needs, with checksums.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct DatasetManifest {
+    pub dataset: String,
+    pub files: Vec<ManifestFile>,
+}
+
+impl Validate for DatasetManifest {
+    fn validate(&self) -> Result<(), Invalid> {
+        short_text("dataset", &self.dataset, 256)?;
+        for (i, f) in self.files.iter().enumerate() {
+            short_text(&format!("files[{i}].path"), &f.path, 1024)?;
+            if f.sha256.len() != 64 || !f.sha256.bytes().all(|b| b.is_ascii_hexdigit()) {
+                return Err(Invalid::new(
+                    format!("files[{i}].sha256"),
+                    "must be 64 hex digits",
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+serde_message!(
+    DatasetManifest,
+    "taco.DatasetManifest",
+    Json,
+    Reliable,
+    32 << 20
+);
+
+/// Largest byte range one `file/**` query may ask for.
+pub const MAX_FILE_RANGE_BYTES: u64 = 8 << 20;
+
+/// Request of `taco/datasets/<dataset>/file/<path>`: a byte range of a dataset file. The reply
+/// is the bytes (`application/octet-stream`), shorter than `len` only at the end of the file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct FileRange {
+    pub offset: u64,
+    pub len: u64,
+}
+
+impl Validate for FileRange {
+    fn validate(&self) -> Result<(), Invalid> {
+        if self.len == 0 || self.len > MAX_FILE_RANGE_BYTES {
+            return Err(Invalid::new(
+                "len",
+                format!("is {}; must be in 1..={MAX_FILE_RANGE_BYTES}", self.len),
+            ));
+        }
+        Ok(())
+    }
+}
+serde_message!(FileRange, "taco.FileRange", Json, Reliable, 1024);

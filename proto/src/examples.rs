@@ -8,7 +8,8 @@ use crate::camera::{
     CameraCalibration, CompressedImage, FrameTransform, Quaternion, RawImage, Timestamp, Vector3,
 };
 use crate::collector::{
-    CatalogEntry, CollectorStatus, DatasetCatalog, EpisodeEvent, EpisodeEventKind, EpisodeSummary,
+    CatalogEntry, CollectorStatus, DatasetCatalog, DatasetManifest, EpisodeEvent, EpisodeEventKind,
+    EpisodeSummary, FileRange, ManifestFile,
 };
 use crate::derived::DerivedStep;
 use crate::policy::{
@@ -244,6 +245,24 @@ pub fn dataset_catalog() -> DatasetCatalog {
     }
 }
 
+pub fn dataset_manifest() -> DatasetManifest {
+    DatasetManifest {
+        dataset: "play".into(),
+        files: vec![ManifestFile {
+            path: "raw/20261213T235959Z-r1-0007.mcap".into(),
+            bytes: 61_234_567,
+            sha256: "1e3a8cc8ec76367036de221d46dc24dd7a5d848ecb5b93a2b393c58f6e7b3f99".into(),
+        }],
+    }
+}
+
+pub fn file_range() -> FileRange {
+    FileRange {
+        offset: 4 << 20,
+        len: 4 << 20,
+    }
+}
+
 pub fn derived_step() -> DerivedStep {
     DerivedStep {
         stamp_ns: STAMP_NS,
@@ -381,6 +400,8 @@ pub fn all() -> Vec<AnyMessage> {
         AnyMessage::CollectorStatus(collector_status()),
         AnyMessage::EpisodeEvent(episode_event()),
         AnyMessage::DatasetCatalog(dataset_catalog()),
+        AnyMessage::DatasetManifest(dataset_manifest()),
+        AnyMessage::FileRange(file_range()),
         AnyMessage::DerivedStep(derived_step()),
         AnyMessage::PolicyControl(policy_control()),
         AnyMessage::PolicyInfo(policy_info()),

@@ -32,7 +32,8 @@ pub mod wire;
 pub use any::{AnyMessage, all_schemas, decode_any};
 pub use camera::{CameraCalibration, CompressedImage, FrameTransform, RawImage, Timestamp};
 pub use collector::{
-    CatalogEntry, CollectorStatus, DatasetCatalog, EpisodeEvent, EpisodeEventKind, EpisodeSummary,
+    CatalogEntry, CollectorStatus, DatasetCatalog, DatasetManifest, EpisodeEvent, EpisodeEventKind,
+    EpisodeSummary, FileRange, ManifestFile,
 };
 pub use derived::{ACTION_DIM, DerivedStep};
 pub use error::{DecodeError, EncodeError, Invalid, KeyError};

@@ -1,0 +1,247 @@
+//! The dataset service on the bus (`taco dataset serve`, and inside `taco collect`): one
+//! queryable on `taco/datasets/<dataset>/**` answering
+//! - `catalog` → `taco.DatasetCatalog`;
+//! - `manifest` → `taco.DatasetManifest` (every file with its size and SHA-256);
+//! - `sidecar/<episode id>` → the sidecar's JSON (`application/json`);
+//! - `file/<dataset path>` with a `taco.FileRange` payload, or `?offset=N;len=M` parameters
+//!   (for clients without our types) → the bytes (`application/octet-stream`).
+//!
+//! Anything else, or a bad range, gets a typed `ErrorReply`; file work runs off the async
+//! threads. [`ZenohRemote`] is the client side, for `taco dataset pull` and the trainer.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use taco_bus::{Bus, BusError};
+use taco_proto::{DatasetCatalog, DatasetManifest, FileRange};
+
+use crate::dataset_service::{DatasetFiles, ServiceError};
+use crate::pull::{PullError, Remote};
+
+/// What a request asks for.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Item {
+    Catalog,
+    Manifest,
+    Sidecar(String),
+    File(String),
+}
+
+/// Parses the part of a key after `taco/datasets/<dataset>/`.
+pub fn parse_item(item: &str) -> Result<Item, ServiceError> {
+    Ok(match item.split_once('/') {
+        None if item == "catalog" => Item::Catalog,
+        None if item == "manifest" => Item::Manifest,
+        Some(("sidecar", id)) => Item::Sidecar(id.to_owned()),
+        Some(("file", path)) => Item::File(path.to_owned()),
+        _ => {
+            return Err(ServiceError::BadRequest(format!(
+                "{item:?}: ask for catalog, manifest, sidecar/<episode id> or file/<path>"
+            )));
+        }
+    })
+}
+
+/// Counters of a serving run.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ServeReport {
+    pub answered: u64,
+    pub refused: u64,
+    pub bytes_sent: u64,
+}
+
+/// Answers queries on `taco/datasets/<dataset>/**` until `shutdown`.
+pub async fn serve(
+    bus: &Bus,
+    files: Arc<DatasetFiles>,
+    shutdown: impl Future<Output = ()>,
+) -> Result<ServeReport, BusError> {
+    let dataset = files.layout().name().to_owned();
+    let key = bus.keys().dataset_all(&dataset)?;
+    let prefix = key.trim_end_matches("**").to_owned();
+    let queryable = bus.queryable::<FileRange>(&key).await?;
+    let _alive = bus.alive("dataset", &dataset).await?;
+    tracing::info!(%dataset, %key, "dataset service running");
+    let mut report = ServeReport::default();
+    tokio::pin!(shutdown);
+    loop {
+        let request = tokio::select! {
+            () = &mut shutdown => break,
+            r = queryable.recv() => r?,
+        };
+        let item = request.key().strip_prefix(&prefix).map(str::to_owned);
+        let range = request.payload.or_else(|| {
+            Some(FileRange {
+                offset: request.parameter("offset")?.parse().ok()?,
+                len: request.parameter("len")?.parse().ok()?,
+            })
+        });
+        let files = files.clone();
+        let answer = tokio::task::spawn_blocking(move || -> Result<Answer, ServiceError> {
+            let item = item.ok_or_else(|| ServiceError::BadRequest("not a dataset key".into()))?;
+            Ok(match parse_item(&item)? {
+                Item::Catalog => Answer::Catalog(files.catalog()),
+                Item::Manifest => Answer::Manifest(files.manifest()),
+                Item::Sidecar(id) => Answer::Bytes("application/json", files.sidecar(&id)?),
+                Item::File(path) => {
+                    let range = range.ok_or_else(|| {
+                        ServiceError::BadRequest(
+                            "file/… needs a FileRange payload or ?offset=N;len=M".into(),
+                        )
+                    })?;
+                    Answer::Bytes("application/octet-stream", files.read_range(&path, range)?)
+                }
+            })
+        })
+        .await
+        .unwrap_or_else(|e| Err(ServiceError::Io(format!("the request's task failed: {e}"))));
+        let sent = match answer {
+            Ok(Answer::Catalog(c)) => request.reply(&c).await.map(|()| 0),
+            Ok(Answer::Manifest(m)) => request.reply(&m).await.map(|()| 0),
+            Ok(Answer::Bytes(encoding, bytes)) => {
+                let n = bytes.len() as u64;
+                request.reply_bytes(encoding, bytes).await.map(|()| n)
+            }
+            Err(e) => {
+                report.refused += 1;
+                tracing::debug!(error = %e, "dataset request refused");
+                request
+                    .reply_err(e.code(), &e.to_string())
+                    .await
+                    .map(|()| 0)
+            }
+        };
+        match sent {
+            Ok(n) => {
+                report.answered += 1;
+                report.bytes_sent += n;
+            }
+            // The asker went away: nothing to do for it, keep serving the others.
+            Err(e) => tracing::debug!(error = %e, "dataset reply not delivered"),
+        }
+    }
+    Ok(report)
+}
+
+enum Answer {
+    Catalog(DatasetCatalog),
+    Manifest(DatasetManifest),
+    Bytes(&'static str, Vec<u8>),
+}
+
+/// A dataset served over Zenoh, as a [`Remote`].
+#[derive(Debug, Clone)]
+pub struct ZenohRemote {
+    bus: Bus,
+    dataset: String,
+    timeout: Duration,
+}
+
+impl ZenohRemote {
+    pub fn new(bus: Bus, dataset: &str, timeout: Duration) -> Result<Self, BusError> {
+        bus.keys().dataset_all(dataset)?;
+        Ok(Self {
+            bus,
+            dataset: dataset.to_owned(),
+            timeout,
+        })
+    }
+
+    fn key(&self, item: &str) -> Result<String, PullError> {
+        Ok(format!(
+            "{}{item}",
+            self.bus
+                .keys()
+                .dataset_all(&self.dataset)
+                .map_err(|e| PullError::Remote(e.to_string()))?
+                .trim_end_matches("**")
+        ))
+    }
+
+    /// The remote catalog.
+    pub async fn catalog(&self) -> Result<DatasetCatalog, PullError> {
+        let key = self.key("catalog")?;
+        self.bus
+            .get_one::<FileRange, DatasetCatalog>(&key, None, self.timeout)
+            .await
+            .map_err(|e| PullError::Remote(e.to_string()))?
+            .map_err(|e| PullError::Remote(e.to_string()))
+    }
+}
+
+impl Remote for ZenohRemote {
+    async fn manifest(&mut self) -> Result<DatasetManifest, PullError> {
+        let key = self.key("manifest")?;
+        self.bus
+            .get_one::<FileRange, DatasetManifest>(&key, None, self.timeout)
+            .await
+            .map_err(|e| PullError::Remote(e.to_string()))?
+            .map_err(|e| PullError::Remote(e.to_string()))
+    }
+
+    async fn range(&mut self, path: &str, range: FileRange) -> Result<Vec<u8>, PullError> {
+        let key = self.key(&format!("file/{path}"))?;
+        self.bus
+            .get_bytes(&key, Some(&range), self.timeout)
+            .await
+            .map_err(|e| PullError::Remote(e.to_string()))?
+            .map_err(|e| PullError::Remote(format!("{path}: {e}")))
+    }
+}
+
+/// `taco dataset …`.
+#[derive(Debug, Clone, PartialEq, clap::Subcommand)]
+pub enum DatasetAction {
+    /// Serve a local dataset on `taco/datasets/<dataset>/**` (catalog, manifest, sidecars,
+    /// file ranges). `taco collect` serves its dataset too.
+    Serve(ServeArgs),
+    /// Mirror a served dataset into a local folder: checksums verified, resumes after an
+    /// interruption.
+    Pull(PullArgs),
+    /// Print the catalog of a served dataset as JSON.
+    Catalog(RemoteArgs),
+}
+
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct ServeArgs {
+    /// Dataset root (holds `<dataset>/raw/`).
+    #[arg(long, default_value = "data")]
+    pub root: std::path::PathBuf,
+    #[arg(long, default_value = "play")]
+    pub dataset: String,
+    /// Stop after this many seconds (default: until Ctrl-C).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct RemoteArgs {
+    /// Name of the served dataset.
+    #[arg(long, default_value = "play")]
+    pub dataset: String,
+    /// Seconds to wait for each reply.
+    #[arg(long, default_value_t = 30.0)]
+    pub timeout_s: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct PullArgs {
+    #[command(flatten)]
+    pub remote: RemoteArgs,
+    /// Local dataset root: the mirror is `<to>/<dataset>/`.
+    #[arg(long, default_value = "data")]
+    pub to: std::path::PathBuf,
+}
+
+impl RemoteArgs {
+    pub fn timeout(&self) -> Result<Duration, String> {
+        if self.timeout_s.is_finite() && self.timeout_s > 0.0 && self.timeout_s <= 3600.0 {
+            Ok(Duration::from_secs_f64(self.timeout_s))
+        } else {
+            Err(format!(
+                "--timeout-s {} must be in (0, 3600]",
+                self.timeout_s
+            ))
+        }
+    }
+}
