@@ -97,8 +97,6 @@ struct CollectCommand {
 struct DatasetCommand {
     #[command(subcommand)]
     action: taco_collector::dataset_node::DatasetAction,
-    #[command(flatten)]
-    bus: taco_bus::BusArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -302,7 +300,7 @@ async fn dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
         DatasetAction::Serve(args) => {
             taco_bus::node::check_duration_s(args.duration_s).map_err(anyhow::Error::msg)?;
             let layout = taco_dataset::DatasetLayout::new(&args.root, &args.dataset)?;
-            let bus = open_bus(&cmd.bus).await?;
+            let bus = open_bus(&args.bus).await?;
             let files = std::sync::Arc::new(DatasetFiles::new(layout));
             let report = dataset_node::serve(
                 &bus,
@@ -320,7 +318,7 @@ async fn dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
         }
         DatasetAction::Catalog(args) => {
             let timeout = args.timeout().map_err(anyhow::Error::msg)?;
-            let bus = open_bus(&cmd.bus).await?;
+            let bus = open_bus(&args.bus).await?;
             let remote = ZenohRemote::new(bus.clone(), &args.dataset, timeout)?;
             let catalog = remote.catalog().await.context("asking for the catalog")?;
             println!("{}", serde_json::to_string_pretty(&catalog)?);
@@ -329,7 +327,7 @@ async fn dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
         DatasetAction::Pull(args) => {
             let timeout = args.remote.timeout().map_err(anyhow::Error::msg)?;
             let layout = taco_dataset::DatasetLayout::new(&args.to, &args.remote.dataset)?;
-            let bus = open_bus(&cmd.bus).await?;
+            let bus = open_bus(&args.remote.bus).await?;
             let mut remote = ZenohRemote::new(bus.clone(), &args.remote.dataset, timeout)?;
             let pb = indicatif::ProgressBar::new(0);
             pb.set_style(

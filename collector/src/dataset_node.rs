@@ -190,7 +190,7 @@ impl Remote for ZenohRemote {
 }
 
 /// `taco dataset …`.
-#[derive(Debug, Clone, PartialEq, clap::Subcommand)]
+#[derive(Debug, Clone, clap::Subcommand)]
 pub enum DatasetAction {
     /// Serve a local dataset on `taco/datasets/<dataset>/**` (catalog, manifest, sidecars,
     /// file ranges). `taco collect` serves its dataset too.
@@ -202,8 +202,10 @@ pub enum DatasetAction {
     Catalog(RemoteArgs),
 }
 
-#[derive(Debug, Clone, PartialEq, clap::Args)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct ServeArgs {
+    #[command(flatten)]
+    pub bus: taco_bus::BusArgs,
     /// Dataset root (holds `<dataset>/raw/`).
     #[arg(long, default_value = "data")]
     pub root: std::path::PathBuf,
@@ -214,8 +216,10 @@ pub struct ServeArgs {
     pub duration_s: Option<f64>,
 }
 
-#[derive(Debug, Clone, PartialEq, clap::Args)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct RemoteArgs {
+    #[command(flatten)]
+    pub bus: taco_bus::BusArgs,
     /// Name of the served dataset.
     #[arg(long, default_value = "play")]
     pub dataset: String,
@@ -224,7 +228,7 @@ pub struct RemoteArgs {
     pub timeout_s: f64,
 }
 
-#[derive(Debug, Clone, PartialEq, clap::Args)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct PullArgs {
     #[command(flatten)]
     pub remote: RemoteArgs,

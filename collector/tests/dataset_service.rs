@@ -170,7 +170,11 @@ async fn pull_mirrors_verifies_and_resumes() {
         .map(|f| f.bytes)
         .sum();
     assert_eq!(report.refetched, 1, "{report:?}");
-    assert_eq!(kept + report.bytes_resumed, flaky.served + junk, "{report:?}");
+    assert_eq!(
+        kept + report.bytes_resumed,
+        flaky.served + junk,
+        "{report:?}"
+    );
     assert!(report.bytes_resumed > junk, "nothing resumed: {report:?}");
     assert_eq!(
         report.bytes_fetched,

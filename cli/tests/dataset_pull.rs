@@ -1,0 +1,134 @@
+//! The dataset commands as a user runs them, in separate processes over Zenoh on loopback:
+//! `taco sim generate` makes a dataset, `taco derive` derives it, `taco dataset serve` serves
+//! it, `taco dataset catalog` lists it and `taco dataset pull` mirrors it byte for byte.
+
+#![allow(clippy::unwrap_used)] // a test fails loudly by design
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn taco() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_taco"));
+    c.env("RUST_LOG", "warn");
+    c
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .unwrap()
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    for sub in ["raw", "meta", "derived/15hz"] {
+        let Ok(entries) = std::fs::read_dir(dir.join(sub)) else {
+            continue;
+        };
+        for e in entries {
+            let e = e.unwrap();
+            if e.file_type().unwrap().is_file() {
+                let name = format!("{sub}/{}", e.file_name().into_string().unwrap());
+                out.push((name, std::fs::read(e.path()).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn a_served_dataset_is_listed_and_pulled_by_other_processes() {
+    let src = tempfile::tempdir().unwrap();
+    let ok = |out: std::process::Output| {
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).unwrap()
+    };
+    ok(taco()
+        .args(["sim", "generate", "--minutes", "0.5", "--seed", "1"])
+        .args(["--dataset", "play", "--episode-s", "8", "12", "--out"])
+        .arg(src.path())
+        .output()
+        .unwrap());
+    let derived = ok(taco()
+        .args(["derive", "--resize", "static=32x24", "--root"])
+        .arg(src.path())
+        .output()
+        .unwrap());
+    assert!(derived.contains("0 failed"), "{derived}");
+
+    let port = free_port();
+    let mut server = taco()
+        .args(["dataset", "serve", "--duration-s", "60", "--root"])
+        .arg(src.path())
+        .args(["--zenoh-listen", &format!("tcp/127.0.0.1:{port}")])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            Instant::now() < deadline,
+            "taco dataset serve never listened"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let connect = format!("tcp/127.0.0.1:{port}");
+    // The queryable is declared just after the listener opens: retry the first ask briefly.
+    let mut catalog = None;
+    for _ in 0..50 {
+        let out = taco()
+            .args([
+                "dataset",
+                "catalog",
+                "--timeout-s",
+                "2",
+                "--zenoh-connect",
+                &connect,
+            ])
+            .output()
+            .unwrap();
+        if out.status.success() {
+            catalog = Some(String::from_utf8(out.stdout).unwrap());
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let catalog: serde_json::Value = serde_json::from_str(&catalog.unwrap()).unwrap();
+    let episodes = catalog["episodes"].as_array().unwrap();
+    assert!(!episodes.is_empty());
+    assert_eq!(episodes[0]["derived_rates_hz"], serde_json::json!([15]));
+
+    let dst = tempfile::tempdir().unwrap();
+    let pulled = ok(taco()
+        .args(["dataset", "pull", "--zenoh-connect", &connect, "--to"])
+        .arg(dst.path())
+        .output()
+        .unwrap());
+    assert!(pulled.contains("0 unchanged"), "{pulled}");
+    let (a, b) = (
+        files(&src.path().join("play")),
+        files(&dst.path().join("play")),
+    );
+    assert!(!a.is_empty());
+    assert_eq!(
+        a.iter().map(|f| &f.0).collect::<Vec<_>>(),
+        b.iter().map(|f| &f.0).collect::<Vec<_>>()
+    );
+    assert!(a == b, "the mirror differs from the source");
+    // Pulled again: everything already there.
+    let again = ok(taco()
+        .args(["dataset", "pull", "--zenoh-connect", &connect, "--to"])
+        .arg(dst.path())
+        .output()
+        .unwrap());
+    assert!(again.contains(" 0 fetched"), "{again}");
+    let _ = server.kill();
+    let _ = server.wait();
+}
