@@ -22,6 +22,7 @@ use std::time::{Duration, Instant};
 
 use serde::Deserialize;
 use taco_dataset::cadence::Cadence;
+use taco_dataset::compression::{CompressionChoice, CompressionProbe};
 use taco_dataset::episode;
 use taco_dataset::recording::{self, EpisodeRecording, FinishError};
 use taco_dataset::{DatasetLayout, EpisodeError, EpisodeId};
@@ -109,6 +110,7 @@ enum Job {
         start_ns: u64,
         metadata: BTreeMap<String, String>,
         latched: Vec<Message>,
+        compression: CompressionChoice,
     },
     Message(Message),
     Stop {
@@ -189,6 +191,8 @@ pub struct Recorder {
     last_finished: Option<EpisodeId>,
     next_counter: u32,
     latched: BTreeMap<String, Message>,
+    /// Measures what zstd gains per channel, to choose each file's compression.
+    probe: CompressionProbe,
 }
 
 impl std::fmt::Debug for Recorder {
@@ -239,6 +243,7 @@ impl Recorder {
             recording: None,
             last_finished: None,
             latched: BTreeMap::new(),
+            probe: CompressionProbe::new(),
         }
     }
 
@@ -284,6 +289,7 @@ impl Recorder {
             start_ns: now_ns,
             metadata,
             latched,
+            compression: self.probe.choose(),
         })?;
         self.recording = Some(id.clone());
         Ok(id)
@@ -301,6 +307,8 @@ impl Recorder {
                 return;
             }
         };
+        self.probe
+            .observe(&sample.topic, &sample.payload, sample.received_ns);
         let msg = Message {
             publish_ns: stamp.unwrap_or(sample.received_ns),
             log_ns: sample.received_ns,
@@ -457,7 +465,8 @@ impl WriterThread {
                 start_ns,
                 metadata,
                 latched,
-            } => self.start(id, start_ns, metadata, &latched),
+                compression,
+            } => self.start(id, start_ns, metadata, &latched, &compression),
             Job::Message(m) => {
                 self.shared.queue_depth.fetch_sub(1, Ordering::Relaxed);
                 self.write(&m, false);
@@ -477,9 +486,16 @@ impl WriterThread {
         start_ns: u64,
         metadata: BTreeMap<String, String>,
         latched: &[Message],
+        compression: &CompressionChoice,
     ) {
         let dropped_at_start = self.shared.with(|s| s.dropped.clone());
-        let opened = EpisodeRecording::start(&self.config.layout, id.clone(), start_ns, metadata);
+        let opened = EpisodeRecording::start(
+            &self.config.layout,
+            id.clone(),
+            start_ns,
+            metadata,
+            compression,
+        );
         self.active = Some(Active {
             recording: None,
             id,

@@ -242,3 +242,90 @@ fn an_unusable_root_stops_the_episode_with_a_clear_error() {
     assert!(msg.contains("not-a-dir"), "{msg}");
     assert!(status.recording.is_none());
 }
+
+#[test]
+fn jpeg_streams_are_recorded_without_compression_and_rendered_ones_with() {
+    use taco_proto::CompressedImage;
+    let jpeg_like = |i: u64| {
+        // Pseudo-random bytes: as incompressible as a JPEG.
+        let mut x = 0x2545_F491_4F6C_DD1Du64 ^ i;
+        let data: Vec<u8> = (0..60_000)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                x as u8
+            })
+            .collect();
+        let stamp = T0 + i * PERIOD_NS;
+        let m = CompressedImage {
+            timestamp: Some(Timestamp::new(
+                (stamp / 1_000_000_000) as u32,
+                (stamp % 1_000_000_000) as u32,
+            )),
+            frame_id: "static_camera".into(),
+            data: data.into(),
+            format: "jpeg".into(),
+        };
+        Sample {
+            topic: STATIC.into(),
+            encoding: CompressedImage::ENCODING.into(),
+            payload: m.encode().unwrap(),
+            received_ns: stamp,
+        }
+    };
+    for (name, rendered) in [("jpeg", false), ("raw", true)] {
+        let dir = tempfile::tempdir().unwrap();
+        let mut rec = Recorder::new(config(dir.path()));
+        // What streams before the episode decides its file's compression.
+        for i in 0..10 {
+            rec.offer(if rendered {
+                image(STATIC, i, 0)
+            } else {
+                jpeg_like(i)
+            });
+            rec.offer(state(i));
+        }
+        rec.start(T0 + 10 * PERIOD_NS, BTreeMap::new()).unwrap();
+        for i in 10..40 {
+            rec.offer(if rendered {
+                image(STATIC, i, 0)
+            } else {
+                jpeg_like(i)
+            });
+            rec.offer(state(i));
+        }
+        let finished = rec
+            .stop(T0 + 40 * PERIOD_NS)
+            .unwrap()
+            .blocking_recv()
+            .unwrap()
+            .unwrap();
+        let bytes = std::fs::read(&finished.path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let expect = if rendered { "zstd" } else { "" };
+        assert!(
+            summary
+                .chunk_indexes
+                .iter()
+                .all(|c| c.compression == expect),
+            "{name}: {:?}",
+            summary
+                .chunk_indexes
+                .iter()
+                .map(|c| &c.compression)
+                .collect::<Vec<_>>()
+        );
+        let start = summary
+            .metadata_indexes
+            .iter()
+            .map(|i| mcap::read::metadata(&bytes, i).unwrap())
+            .find(|m| m.name == "episode_start")
+            .unwrap();
+        assert_eq!(
+            start.metadata["compression"],
+            if rendered { "zstd" } else { "none" }
+        );
+        assert!(start.metadata["compression_probe"].contains("zstd_ratio"));
+    }
+}

@@ -64,13 +64,14 @@ pub fn message_encoding(encoding: &str) -> Option<&'static str> {
     })
 }
 
-/// The MCAP writer settings of every episode file (raw, salvaged).
-pub fn write_options() -> mcap::WriteOptions {
+/// The MCAP writer settings of every episode file (raw, salvaged, derived), with `compression`
+/// for its chunks (see [`crate::compression`] for how a recording chooses).
+pub fn write_options(compression: Option<mcap::Compression>) -> mcap::WriteOptions {
     // zstd at its fastest level: rendered and depth images shrink ~10×, and it costs about a
     // millisecond per tick of images. Single-threaded, so recording never competes with the
     // robot for cores.
     mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
+        .compression(compression)
         .compression_level(1)
         .compression_threads(0)
         .chunk_size(Some(CHUNK_BYTES))
@@ -114,8 +115,17 @@ pub struct FinishedEpisode {
 }
 
 impl EpisodeWriter {
-    /// Starts `raw/<id>.mcap.partial` in `layout` (folders are created).
+    /// Starts `raw/<id>.mcap.partial` in `layout` (folders are created), zstd chunks.
     pub fn create(layout: &DatasetLayout, id: &EpisodeId) -> Result<Self, EpisodeError> {
+        Self::create_with(layout, id, Some(mcap::Compression::Zstd))
+    }
+
+    /// [`EpisodeWriter::create`] with the chunk compression given.
+    pub fn create_with(
+        layout: &DatasetLayout,
+        id: &EpisodeId,
+        compression: Option<mcap::Compression>,
+    ) -> Result<Self, EpisodeError> {
         let raw = layout.raw_dir();
         std::fs::create_dir_all(&raw).map_err(io_err("creating", &raw))?;
         let partial = layout.raw_partial(id);
@@ -128,7 +138,7 @@ impl EpisodeWriter {
             .create_new(true)
             .open(&partial)
             .map_err(io_err("creating", &partial))?;
-        Self::open(file, partial, finished, false)
+        Self::open(file, partial, finished, false, compression)
     }
 
     /// Starts `<path>.partial` for a file that [`EpisodeWriter::finish`] renames over `path`
@@ -141,7 +151,13 @@ impl EpisodeWriter {
         partial.push(".partial");
         let partial = PathBuf::from(partial);
         let file = File::create(&partial).map_err(io_err("creating", &partial))?;
-        Self::open(file, partial, path.to_owned(), true)
+        Self::open(
+            file,
+            partial,
+            path.to_owned(),
+            true,
+            Some(mcap::Compression::Zstd),
+        )
     }
 
     fn open(
@@ -149,9 +165,10 @@ impl EpisodeWriter {
         partial: PathBuf,
         finished: PathBuf,
         replace: bool,
+        compression: Option<mcap::Compression>,
     ) -> Result<Self, EpisodeError> {
         let sync = file.try_clone().map_err(io_err("opening", &partial))?;
-        let writer = write_options()
+        let writer = write_options(compression)
             .create(BufWriter::new(file))
             .map_err(|source| EpisodeError::Mcap {
                 path: partial.clone(),

@@ -10,6 +10,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use crate::cadence::{CADENCE_RECORD, Cadence, CadenceTracker};
+use crate::compression::CompressionChoice;
 use crate::episode::{EpisodeError, EpisodeWriter};
 use crate::sidecar::{Sidecar, SidecarError};
 use crate::{DatasetLayout, EpisodeId};
@@ -85,15 +86,22 @@ pub enum FinishError {
 }
 
 impl EpisodeRecording {
-    /// Opens `raw/<id>.mcap.partial` and writes the `episode_start` record (see
-    /// [`start_metadata`]).
+    /// Opens `raw/<id>.mcap.partial` with the chunk compression `compression` chose and
+    /// writes the `episode_start` record (see [`start_metadata`]), the choice and its grounds
+    /// included.
     pub fn start(
         layout: &DatasetLayout,
         id: EpisodeId,
         start_ns: u64,
-        start_metadata: BTreeMap<String, String>,
+        mut start_metadata: BTreeMap<String, String>,
+        compression: &CompressionChoice,
     ) -> Result<Self, EpisodeError> {
-        let mut writer = EpisodeWriter::create(layout, &id)?;
+        start_metadata.insert("compression".into(), compression.compression.clone());
+        start_metadata.insert(
+            "compression_probe".into(),
+            serde_json::to_string(compression).unwrap_or_default(),
+        );
+        let mut writer = EpisodeWriter::create_with(layout, &id, compression.mcap())?;
         writer.write_metadata(EPISODE_START_RECORD, start_metadata.clone())?;
         Ok(Self {
             id,

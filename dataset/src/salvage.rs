@@ -216,7 +216,8 @@ pub fn salvage(
         path: tmp.clone(),
         source,
     };
-    let mut out = write_options()
+    // A salvage is rare and small: always zstd, whatever the original chose.
+    let mut out = write_options(Some(mcap::Compression::Zstd))
         .create(BufWriter::new(file))
         .map_err(mcap_err)?;
     let copied = copy_records(&buf[..prefix], &mut out, mcap_err)?;

@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
+use taco_dataset::compression::CompressionProbe;
 use taco_dataset::episode::{self, EpisodeError};
 use taco_dataset::recording::{self, EpisodeRecording, FinishError, RecordedEpisode};
 use taco_dataset::{DatasetLayout, EpisodeId};
@@ -111,6 +112,8 @@ pub fn generate(
     let mut current: Option<EpisodeRecording> = None;
     let mut last_finished: Option<EpisodeId> = None;
     let mut counter: u32 = 0;
+    // The live recorder's measurement, so both choose the same compression.
+    let mut probe = CompressionProbe::new();
     let wall = Instant::now();
 
     let sink = |item: FastItem<'_>| -> Result<(), FinishError> {
@@ -122,6 +125,7 @@ pub fn generate(
                 seq,
                 payload,
             } => {
+                probe.observe(key, payload, stamp_ns);
                 if let Some(rec) = current.as_mut() {
                     // The simulated clock is both the producer's and the "receiver's".
                     rec.write(key, encoding, stamp_ns, stamp_ns, seq, payload)?;
@@ -135,7 +139,8 @@ pub fn generate(
                     let id = EpisodeId::new(stamp_ns, &args.robot, counter)
                         .map_err(EpisodeError::from)?;
                     let metadata = start_metadata(&layout, &id, args, stamp_ns);
-                    let mut rec = EpisodeRecording::start(&layout, id, stamp_ns, metadata)?;
+                    let mut rec =
+                        EpisodeRecording::start(&layout, id, stamp_ns, metadata, &probe.choose())?;
                     for (name, media, data) in &attachments {
                         rec.attach(name, media, data.as_bytes())?;
                     }
