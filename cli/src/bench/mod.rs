@@ -10,6 +10,8 @@ use serde_json::{Value, json};
 use taco_bus::{Bus, Delivery};
 use taco_proto::{RawImage, RobotState, WireMessage, examples};
 
+mod derive;
+mod record;
 mod teleop;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -24,6 +26,11 @@ enum Name {
     /// Controller sample → EeCommand latency through the teleop mapping, in process and across
     /// two processes on loopback, against decode+encode alone and a bare Zenoh ping-pong.
     Teleop,
+    /// Recording: the file path against a plain sequential write, and N 640×480 cameras at
+    /// 30 Hz (raw and JPEG) over loopback Zenoh into the collector, up to the largest N held.
+    Record,
+    /// Derivation raw → 15 Hz against just reading the raw file.
+    Derive,
 }
 
 #[derive(Debug, clap::Args)]
@@ -410,6 +417,16 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
         Name::Proto => ("proto", proto_cases(args.scale)?),
         Name::Bus => ("bus", bus_cases(args.scale).await.context("bus benchmark")?),
         Name::Sim => ("sim", sim_cases(args.scale).context("sim benchmark")?),
+        Name::Record => (
+            "record",
+            record::cases(args.scale)
+                .await
+                .context("record benchmark")?,
+        ),
+        Name::Derive => (
+            "derive",
+            derive::cases(args.scale).context("derive benchmark")?,
+        ),
         Name::Teleop => match args.responder {
             // The far end of the two-process measurement, started by the measuring process.
             Some(port) => return teleop::respond(port).await,
