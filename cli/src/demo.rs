@@ -1,7 +1,8 @@
 //! `taco demo`: runs what exists of the pipeline on this machine, end to end, with progress,
 //! and reports what it measured. It grows with every service: today it exercises the wire
 //! protocol over real Zenoh sessions on loopback, the scripted operator driving the simulator
-//! through the teleop service (with camera snapshots), the libtorch setup, and the schemas.
+//! through the teleop service (with camera snapshots) while the collector records its
+//! episodes, their derivation to 15 Hz, the libtorch setup, and the schemas.
 //! Every figure printed is measured in this run; a failed check makes the demo fail.
 
 use std::path::PathBuf;
@@ -197,7 +198,11 @@ struct SimReport {
     teleop_commands: u64,
     teleop_events: u64,
     calibration_id: Option<String>,
+    recorded: taco_collector::CollectReport,
 }
+
+/// Where the demo's recordings go: `<out>/data/demo/`.
+const DEMO_DATASET: &str = "demo";
 
 /// The simulator node with the scripted operator driving it, observed over the bus.
 async fn sim_stage(out: &std::path::Path, seconds: f64) -> anyhow::Result<SimReport> {
@@ -221,11 +226,25 @@ async fn sim_stage(out: &std::path::Path, seconds: f64) -> anyhow::Result<SimRep
     let teleop = tokio::spawn(async move {
         taco_teleop::node::run(&teleop_bus, &teleop_args, std::future::pending()).await
     });
+    // The collector records the episodes the operator starts and stops with the menu button;
+    // one still running at the end is finalized when the collector stops.
+    let collect_args = taco_collector::CollectArgs {
+        root: out.join("data"),
+        dataset: DEMO_DATASET.into(),
+        operator: Some("scripted (demo)".into()),
+        duration_s: Some(seconds + 0.5),
+        ..taco_collector::CollectArgs::default()
+    };
+    let collector_bus = observer.clone();
+    let collector = tokio::spawn(async move {
+        taco_collector::node::run(&collector_bus, &collect_args, std::future::pending()).await
+    });
     let args = SimArgs {
         operator: true,
         seed: 0,
         duration_s: Some(seconds),
         snapshot_dir: Some(out.join("sim")),
+        episode_s: vec![5.0, 8.0],
         ..SimArgs::default()
     };
     let node = tokio::spawn(async move {
@@ -257,6 +276,7 @@ async fn sim_stage(out: &std::path::Path, seconds: f64) -> anyhow::Result<SimRep
     }
     let report = node.await.context("sim node task")??;
     let teleop = teleop.await.context("teleop node task")??;
+    let recorded = collector.await.context("collector node task")??;
     pb.finish_with_message(format!(
         "{} ticks, {} controller samples",
         report.ticks, report.vr_samples
@@ -273,7 +293,29 @@ async fn sim_stage(out: &std::path::Path, seconds: f64) -> anyhow::Result<SimRep
         teleop_commands: teleop.commands,
         teleop_events: teleop.events.values().sum(),
         calibration_id: teleop.calibration_id,
+        recorded,
     })
+}
+
+/// `taco derive` on the demo's recordings (incremental: earlier demos' episodes are kept).
+fn derive_stage(out: &std::path::Path) -> anyhow::Result<taco_collector::derive::DeriveReport> {
+    let layout = taco_dataset::DatasetLayout::new(&out.join("data"), DEMO_DATASET)?;
+    let config = taco_collector::derive::DeriveConfig {
+        resize: [
+            ("static".to_owned(), (128, 128)),
+            ("gripper".to_owned(), (84, 84)),
+        ]
+        .into(),
+        ..taco_collector::derive::DeriveConfig::default()
+    };
+    let pb = bar(0, "derive");
+    let report = taco_collector::derive::derive_dataset(&layout, &config, |done, total, id| {
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+        pb.set_message(id.to_owned());
+    })?;
+    pb.finish_and_clear();
+    Ok(report)
 }
 
 #[cfg(feature = "torch")]
@@ -351,6 +393,23 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
         sim.tcp_travel_m
     );
 
+    ensure!(
+        sim.recorded.failed.is_empty(),
+        "recording failed: {:?}",
+        sim.recorded.failed
+    );
+    ensure!(
+        args.sim_seconds < 12.0 || !sim.recorded.finalized.is_empty(),
+        "the collector recorded no episode"
+    );
+    let out = args.out.clone();
+    let derived = tokio::task::spawn_blocking(move || derive_stage(&out)).await??;
+    let derive_failed = derived.count(|o| matches!(o, taco_collector::derive::Outcome::Failed(_)));
+    ensure!(
+        derive_failed == 0,
+        "{derive_failed} episodes failed to derive"
+    );
+
     let out = args.out.clone();
     let torch = tokio::task::spawn_blocking(move || torch_stage(&out)).await??;
 
@@ -383,12 +442,31 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
     for p in &sim.snapshots {
         println!("              {}", p.display());
     }
+    println!(
+        "  collect   {} episodes recorded this run ({}), {} salvaged, worst finalize {:.0} ms",
+        sim.recorded.finalized.len(),
+        sim.recorded.finalized.join(", "),
+        sim.recorded.salvaged.len(),
+        sim.recorded.worst_finalize_ms
+    );
+    println!(
+        "  derive    {} derived, {} unchanged at 15 Hz: {} steps in {} episodes, in {}",
+        derived.count(|o| matches!(o, taco_collector::derive::Outcome::Derived(_))),
+        derived.count(|o| matches!(o, taco_collector::derive::Outcome::Unchanged)),
+        derived.stats.steps,
+        derived.stats.episodes.len(),
+        args.out
+            .join("data")
+            .join(DEMO_DATASET)
+            .join("derived/15hz")
+            .display()
+    );
     println!("  libtorch  {torch}");
     println!(
         "  schemas   {schemas} message schemas in {}",
         args.out.join("schemas").display()
     );
-    println!("  not yet   collector (5), trainer models (6), serving (7), dashboard (8)");
+    println!("  not yet   trainer models (6), serving (7), dashboard (8)");
     if !args.exit {
         tracing::debug!("no long-running services yet; exiting");
     }
