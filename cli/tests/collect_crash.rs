@@ -41,6 +41,16 @@ fn collector(root: &Path, port: u16, extra: &[&str]) -> Child {
         .unwrap()
 }
 
+/// Kills the child when the test ends, passing or not, so no collector outlives it.
+struct Reaped(Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 async fn connect(port: u16) -> Bus {
     let deadline = Instant::now() + Duration::from_secs(20);
     while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
@@ -213,4 +223,151 @@ async fn a_killed_collector_loses_only_its_last_second_and_nothing_else() {
         .map(|t| t["count"].as_u64().unwrap())
         .sum();
     assert_eq!(total, recovered);
+}
+
+/// `taco collect` under a file-size limit (`ulimit -f`, with SIGXFSZ ignored so a write past
+/// it fails with EFBIG as a full disk fails with ENOSPC): the episode that hits it stops with
+/// the error in `collector/status`, the collector keeps running, the finished episode before
+/// it is untouched, the next episode records, and the cut one is salvaged at the next start.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_disk_stops_only_the_episode_it_hits() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let limit_kib = 2048;
+    let child = Command::new("bash")
+        .arg("-c")
+        .arg(format!(
+            "trap '' XFSZ; ulimit -f {limit_kib}; exec \"$0\" \"$@\""
+        ))
+        .arg(env!("CARGO_BIN_EXE_taco"))
+        .args([
+            "collect",
+            "--dataset",
+            "play",
+            "--flush-ms",
+            "200",
+            "--root",
+        ])
+        .arg(dir.path())
+        .args(["--zenoh-listen", &format!("tcp/127.0.0.1:{port}")])
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let child = Reaped(child);
+    let bus = connect(port).await;
+    let keys = bus.keys().clone();
+    let mut episodes = bus
+        .subscriber::<EpisodeEvent>(&keys.collector_episode(), Delivery::Queue(16))
+        .await
+        .unwrap();
+    let mut status = bus
+        .subscriber::<taco_proto::CollectorStatus>(&keys.collector_status(), Delivery::Queue(64))
+        .await
+        .unwrap();
+    let events = bus
+        .publisher::<TeleopEvent>(&keys.teleop_event())
+        .await
+        .unwrap();
+    assert!(
+        events
+            .wait_for_subscribers(Duration::from_secs(20))
+            .await
+            .unwrap()
+    );
+    let press = async |kind, seq, episodes: &mut taco_bus::Subscriber<EpisodeEvent>| {
+        events.put(&teleop_event(kind, seq)).await.unwrap();
+        tokio::time::timeout(Duration::from_secs(10), episodes.recv())
+            .await
+            .expect("no episode event")
+            .unwrap()
+            .msg
+    };
+    let first = press(TeleopEventKind::RecordStart, 1, &mut episodes).await;
+    stream(&bus, 1.0, 0).await;
+    let done = press(TeleopEventKind::RecordStop, 2, &mut episodes).await;
+    assert_eq!(done.kind, EpisodeEventKind::Finalized);
+    let first_path = dir
+        .path()
+        .join(format!("play/raw/{}.mcap", first.episode_id));
+    let first_bytes = std::fs::read(&first_path).unwrap();
+
+    // Episode 2: incompressible 640×480 frames, ~0.9 MB each, until the limit is hit.
+    let second = press(TeleopEventKind::RecordStart, 3, &mut episodes).await;
+    let rgb = bus
+        .publisher::<RawImage>(&keys.camera_rgb("static").unwrap())
+        .await
+        .unwrap();
+    let mut x = 0x9E37_79B9_7F4A_7C15u64;
+    let noise: Vec<u8> = (0..640 * 480 * 3)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x as u8
+        })
+        .collect();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let error = loop {
+        assert!(
+            Instant::now() < deadline,
+            "the full disk was never reported"
+        );
+        let stamp = now_ns();
+        let img = RawImage {
+            timestamp: Some(Timestamp::new(
+                (stamp / 1_000_000_000) as u32,
+                (stamp % 1_000_000_000) as u32,
+            )),
+            frame_id: "static_camera".into(),
+            width: 640,
+            height: 480,
+            encoding: "rgb8".into(),
+            step: 640 * 3,
+            data: noise.clone().into(),
+        };
+        rgb.put(&img).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(33)).await;
+        let mut reported = None;
+        while let Some(s) = status.try_recv() {
+            reported = reported.or(s.msg.last_error);
+        }
+        if let Some(e) = reported {
+            break e;
+        }
+    };
+    assert!(
+        error.contains(&second.episode_id) && error.to_lowercase().contains("large"),
+        "{error}"
+    );
+    // The stop reports the failure; the collector is still running and records again.
+    events
+        .put(&teleop_event(TeleopEventKind::RecordStop, 4))
+        .await
+        .unwrap();
+    let third = press(TeleopEventKind::RecordStart, 5, &mut episodes).await;
+    assert_eq!(third.kind, EpisodeEventKind::Started);
+    stream(&bus, 0.5, 500).await;
+    let third_done = press(TeleopEventKind::RecordStop, 6, &mut episodes).await;
+    assert_eq!(third_done.kind, EpisodeEventKind::Finalized);
+    assert_eq!(third_done.episode_id, third.episode_id);
+    assert_eq!(std::fs::read(&first_path).unwrap(), first_bytes);
+    let partial = dir
+        .path()
+        .join(format!("play/raw/{}.mcap.partial", second.episode_id));
+    assert!(
+        partial.exists(),
+        "the cut episode's .partial is kept for salvage"
+    );
+    drop(child);
+    bus.close().await.unwrap();
+
+    // The next start (no limit) salvages what the cut episode had flushed.
+    let out = collector(dir.path(), free_port(), &["--duration-s", "1"])
+        .wait_with_output()
+        .unwrap();
+    assert!(out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains(&format!("salvaged {}", second.episode_id))
+    );
 }

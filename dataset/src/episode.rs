@@ -53,6 +53,22 @@ pub(crate) fn io_err(op: &'static str, path: &Path) -> impl FnOnce(std::io::Erro
     move |source| EpisodeError::Io { op, path, source }
 }
 
+/// An MCAP error on `path`; an I/O error underneath (a full disk: "No space left on device")
+/// is reported as such, not as the MCAP crate's generic "I/O error from writing".
+pub(crate) fn mcap_error(path: &Path, source: mcap::McapError) -> EpisodeError {
+    match source {
+        mcap::McapError::Io(source) => EpisodeError::Io {
+            op: "writing",
+            path: path.to_owned(),
+            source,
+        },
+        source => EpisodeError::Mcap {
+            path: path.to_owned(),
+            source,
+        },
+    }
+}
+
 /// The MCAP message encoding of a Zenoh encoding string (`application/json;…` → `json`).
 pub fn message_encoding(encoding: &str) -> Option<&'static str> {
     let mime = encoding.split(';').next()?;
@@ -170,10 +186,7 @@ impl EpisodeWriter {
         let sync = file.try_clone().map_err(io_err("opening", &partial))?;
         let writer = write_options(compression)
             .create(BufWriter::new(file))
-            .map_err(|source| EpisodeError::Mcap {
-                path: partial.clone(),
-                source,
-            })?;
+            .map_err(|source| mcap_error(&partial, source))?;
         Ok(Self {
             partial,
             finished,
@@ -188,10 +201,7 @@ impl EpisodeWriter {
     }
 
     fn mcap_err(&self) -> impl Fn(mcap::McapError) -> EpisodeError + '_ {
-        |source| EpisodeError::Mcap {
-            path: self.partial.clone(),
-            source,
-        }
+        |source| mcap_error(&self.partial, source)
     }
 
     fn channel(&mut self, topic: &str, encoding: &str) -> Result<u16, EpisodeError> {
@@ -337,10 +347,7 @@ pub(crate) fn close(
     mut writer: mcap::Writer<BufWriter<File>>,
     path: &Path,
 ) -> Result<u64, EpisodeError> {
-    writer.finish().map_err(|source| EpisodeError::Mcap {
-        path: path.to_owned(),
-        source,
-    })?;
+    writer.finish().map_err(|source| mcap_error(path, source))?;
     let file = writer
         .into_inner()
         .into_inner()

@@ -212,10 +212,7 @@ pub fn salvage(
 
     let tmp = layout.raw_dir().join(format!("{id}.mcap.salvage"));
     let file = File::create(&tmp).map_err(io_err("creating", &tmp))?;
-    let mcap_err = |source| EpisodeError::Mcap {
-        path: tmp.clone(),
-        source,
-    };
+    let mcap_err = |source| crate::episode::mcap_error(&tmp, source);
     // A salvage is rare and small: always zstd, whatever the original chose.
     let mut out = write_options(Some(mcap::Compression::Zstd))
         .create(BufWriter::new(file))
