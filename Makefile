@@ -29,6 +29,8 @@ bench: setup
 	$(CARGO) run --release -p taco -- bench bus --json
 	$(CARGO) run --release -p taco -- bench sim --json
 	$(CARGO) run --release -p taco -- bench teleop --json
+	$(CARGO) run --release -p taco -- bench record --json
+	$(CARGO) run --release -p taco -- bench derive --json
 
 clean-venv:
 	rm -rf .venv .cargo/config.toml
