@@ -329,3 +329,74 @@ fn jpeg_streams_are_recorded_without_compression_and_rendered_ones_with() {
         assert!(start.metadata["compression_probe"].contains("zstd_ratio"));
     }
 }
+
+#[test]
+fn malformed_payloads_on_every_topic_are_counted_and_never_recorded() {
+    use taco_proto::{
+        CameraCalibration, CompressedImage, EeCommand, FrameTransform, Keys, SceneState,
+        TeleopEvent, VrControllerState,
+    };
+    let keys = Keys::new("taco", "r1").unwrap();
+    let streams: Vec<(String, &str)> = vec![
+        (keys.vr_controller(), VrControllerState::ENCODING),
+        (keys.teleop_status(), TeleopStatus::ENCODING),
+        (keys.teleop_event(), TeleopEvent::ENCODING),
+        (keys.robot_cmd(), EeCommand::ENCODING),
+        (keys.robot_state(), RobotState::ENCODING),
+        (keys.camera_rgb("static").unwrap(), RawImage::ENCODING),
+        (
+            keys.camera_rgb("gripper").unwrap(),
+            CompressedImage::ENCODING,
+        ),
+        (keys.camera_depth("static").unwrap(), RawImage::ENCODING),
+        (
+            keys.camera_calibration("static").unwrap(),
+            CameraCalibration::ENCODING,
+        ),
+        (
+            keys.camera_extrinsics("static").unwrap(),
+            FrameTransform::ENCODING,
+        ),
+        (keys.sim_scene(), SceneState::ENCODING),
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    let mut rec = Recorder::new(config(dir.path()));
+    rec.start(T0, BTreeMap::new()).unwrap();
+    // For each topic: garbage, a truncated JSON / protobuf, a NaN pose, an unknown encoding.
+    let nan_state =
+        br#"{"stamp_ns":1,"seq":1,"base_from_tcp":{"pos_m":[NaN,0,0],"quat_xyzw":[0,0,0,1]}}"#;
+    for (topic, encoding) in &streams {
+        for (payload, enc) in [
+            (b"\xff\x00garbage".to_vec(), *encoding),
+            (b"{\"stamp_ns\": 12".to_vec(), *encoding),
+            (nan_state.to_vec(), *encoding),
+            (Vec::new(), *encoding),
+            (b"{}".to_vec(), "application/x-unknown"),
+        ] {
+            rec.offer(Sample {
+                topic: topic.clone(),
+                encoding: enc.into(),
+                payload,
+                received_ns: T0 + 1,
+            });
+        }
+    }
+    // Good data still goes through.
+    for i in 0..5 {
+        rec.offer(state(i));
+    }
+    let finished = rec
+        .stop(T0 + 5 * PERIOD_NS)
+        .unwrap()
+        .blocking_recv()
+        .unwrap()
+        .unwrap();
+    let status = rec.status();
+    for (topic, _) in &streams {
+        assert_eq!(status.malformed.get(topic), Some(&5), "{topic}");
+    }
+    assert_eq!(
+        topics(&finished.path),
+        BTreeMap::from([(STATE.to_owned(), 5)])
+    );
+}

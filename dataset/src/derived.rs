@@ -166,6 +166,8 @@ pub enum DerivedError {
     Episode(#[from] EpisodeError),
     #[error("{path}: {reason}")]
     Corrupt { path: PathBuf, reason: String },
+    #[error("writing {path}: {reason}")]
+    Write { path: PathBuf, reason: String },
 }
 
 impl DerivedStats {
@@ -191,7 +193,7 @@ impl DerivedStats {
             reason: e.to_string(),
         })?;
         json.push(b'\n');
-        crate::sidecar::write_atomically(path, &json).map_err(|e| DerivedError::Corrupt {
+        crate::sidecar::write_atomically(path, &json).map_err(|e| DerivedError::Write {
             path: path.to_owned(),
             reason: e.to_string(),
         })

@@ -48,7 +48,7 @@ fn python_mcap_reads_a_generated_episode() {
 
     let meta = &v["metadata"]["episode"];
     assert_eq!(
-        meta["id"],
+        meta["episode_id"],
         episode.path.file_stem().unwrap().to_str().unwrap()
     );
     assert_eq!(meta["dataset"], "py");
