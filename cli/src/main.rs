@@ -162,16 +162,20 @@ fn main() -> ExitCode {
     }
 }
 
-fn sim_generate(args: &taco_sim::generate::GenerateArgs) -> anyhow::Result<()> {
+/// A progress bar `<prefix> [====>   ] <tail>` (indicatif hides it when not on a terminal).
+fn progress_bar(prefix: &'static str, tail: &str) -> indicatif::ProgressBar {
     let pb = indicatif::ProgressBar::new(0);
     pb.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{prefix:>10} [{bar:40}] {percent}% of simulated time, eta {eta}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-        .progress_chars("=> "),
+        indicatif::ProgressStyle::with_template(&format!("{{prefix:>10}} [{{bar:40}}] {tail}"))
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
     );
-    pb.set_prefix("generate");
+    pb.set_prefix(prefix);
+    pb
+}
+
+fn sim_generate(args: &taco_sim::generate::GenerateArgs) -> anyhow::Result<()> {
+    let pb = progress_bar("generate", "{percent}% of simulated time, eta {eta}");
     let report = taco_sim::generate::generate(args, |done, total| {
         if done % 30 == 0 || done == total {
             pb.set_length(total);
@@ -204,13 +208,7 @@ fn sim_generate(args: &taco_sim::generate::GenerateArgs) -> anyhow::Result<()> {
 fn derive(args: &taco_collector::derive::DeriveArgs) -> anyhow::Result<()> {
     use taco_collector::derive::{self, Outcome};
     let layout = args.layout()?;
-    let pb = indicatif::ProgressBar::new(0);
-    pb.set_style(
-        indicatif::ProgressStyle::with_template("{prefix:>10} [{bar:40}] {pos}/{len} {msg}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-    pb.set_prefix("derive");
+    let pb = progress_bar("derive", "{pos}/{len} {msg}");
     let report = derive::derive_dataset(&layout, &args.config(), |done, total, id| {
         pb.set_length(total as u64);
         pb.set_position(done as u64);
@@ -329,15 +327,7 @@ async fn dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
             let layout = taco_dataset::DatasetLayout::new(&args.to, &args.remote.dataset)?;
             let bus = open_bus(&args.remote.bus).await?;
             let mut remote = ZenohRemote::new(bus.clone(), &args.remote.dataset, timeout)?;
-            let pb = indicatif::ProgressBar::new(0);
-            pb.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{prefix:>10} [{bar:40}] {bytes}/{total_bytes} {bytes_per_sec} {msg}",
-                )
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-                .progress_chars("=> "),
-            );
-            pb.set_prefix("pull");
+            let pb = progress_bar("pull", "{bytes}/{total_bytes} {bytes_per_sec} {msg}");
             let report = taco_collector::pull::pull(&mut remote, &layout, |p| {
                 pb.set_length(p.bytes_total);
                 pb.set_position(p.bytes_done);
