@@ -23,6 +23,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
+use std::sync::{Mutex, PoisonError};
 use std::time::{Instant, UNIX_EPOCH};
 
 use fast_image_resize as fir;
@@ -62,6 +63,9 @@ pub struct DeriveArgs {
     /// Derive every episode again, changed or not.
     #[arg(long)]
     pub force: bool,
+    /// Episodes derived at once (default: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub jobs: usize,
 }
 
 impl DeriveArgs {
@@ -70,6 +74,7 @@ impl DeriveArgs {
             rate_hz: self.rate_hz,
             resize: self.resize.iter().cloned().collect(),
             force: self.force,
+            jobs: self.jobs,
         }
     }
 
@@ -89,6 +94,8 @@ pub struct DeriveConfig {
     pub resize: BTreeMap<String, (u32, u32)>,
     /// Derive every episode again, changed or not.
     pub force: bool,
+    /// Episodes derived at once (0 = one per core). Does not change the output.
+    pub jobs: usize,
 }
 
 impl Default for DeriveConfig {
@@ -97,6 +104,7 @@ impl Default for DeriveConfig {
             rate_hz: 15,
             resize: BTreeMap::new(),
             force: false,
+            jobs: 0,
         }
     }
 }
@@ -159,6 +167,15 @@ impl DeriveConfig {
             )));
         }
         Ok(())
+    }
+
+    /// Worker threads: `jobs`, or one per core.
+    pub fn jobs(&self) -> usize {
+        if self.jobs > 0 {
+            self.jobs
+        } else {
+            std::thread::available_parallelism().map_or(1, usize::from)
+        }
     }
 
     /// Relative-action scale at this rate: (metres, radians) per step.
@@ -835,8 +852,9 @@ fn raw_episodes(layout: &DatasetLayout) -> Vec<EpisodeId> {
 }
 
 /// Derives every new or changed episode of `layout` at `config.rate_hz`, skips excluded ones,
-/// and rewrites `stats.json`. `progress(done, total, episode)` before each episode. One bad
-/// episode is reported in its outcome and does not stop the others.
+/// and rewrites `stats.json`. Episodes are derived in parallel on [`DeriveConfig::jobs`]
+/// threads; `progress(done, total, episode)` as each finishes. One bad episode is reported in
+/// its outcome and does not stop the others.
 pub fn derive_dataset(
     layout: &DatasetLayout,
     config: &DeriveConfig,
@@ -859,9 +877,10 @@ pub fn derive_dataset(
     let ids = raw_episodes(layout);
     let mut report = DeriveReport::default();
     let mut entries: BTreeMap<String, DerivedEntry> = BTreeMap::new();
-    for (i, id) in ids.iter().enumerate() {
+    // What each episode needs, decided here; the derivations themselves run on workers.
+    let mut todo: Vec<&EpisodeId> = Vec::new();
+    for id in &ids {
         let key = id.to_string();
-        progress(i, ids.len(), &key);
         let raw = layout.raw(id);
         let out = layout.derived(config.rate_hz, id);
         let excluded = match Sidecar::read(&layout.sidecar(id)) {
@@ -887,20 +906,46 @@ pub fn derive_dataset(
             report.outcomes.insert(key, Outcome::Unchanged);
             continue;
         }
-        match derive_episode(&raw, id, &out, config) {
-            Ok(d) => {
-                report.raw_bytes_read += 2 * d.entry.source_bytes;
-                tracing::info!(episode = %key, steps = d.entry.steps, "derived");
-                entries.insert(key.clone(), d.entry.clone());
-                report.outcomes.insert(key, Outcome::Derived(d));
-            }
-            Err(e) => {
-                tracing::error!(episode = %key, error = %e, "derivation failed");
-                report.outcomes.insert(key, Outcome::Failed(e.to_string()));
+        todo.push(id);
+    }
+    let total = todo.len();
+    progress(0, total, "");
+    let jobs = config.jobs().min(total.max(1));
+    let queue = Mutex::new(todo.into_iter());
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            let tx = tx.clone();
+            let queue = &queue;
+            scope.spawn(move || {
+                loop {
+                    let next = queue.lock().unwrap_or_else(PoisonError::into_inner).next();
+                    let Some(id) = next else { break };
+                    let out = layout.derived(config.rate_hz, id);
+                    let result = derive_episode(&layout.raw(id), id, &out, config);
+                    if tx.send((id.to_string(), result)).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        for (done, (key, result)) in rx.iter().enumerate() {
+            progress(done + 1, total, &key);
+            match result {
+                Ok(d) => {
+                    report.raw_bytes_read += 2 * d.entry.source_bytes;
+                    tracing::info!(episode = %key, steps = d.entry.steps, "derived");
+                    entries.insert(key.clone(), d.entry.clone());
+                    report.outcomes.insert(key, Outcome::Derived(d));
+                }
+                Err(e) => {
+                    tracing::error!(episode = %key, error = %e, "derivation failed");
+                    report.outcomes.insert(key, Outcome::Failed(e.to_string()));
+                }
             }
         }
-    }
-    progress(ids.len(), ids.len(), "");
+    });
     // Derived files whose raw episode is gone (discarded to trash) go too.
     for name in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
         let Ok(name) = name.file_name().into_string() else {

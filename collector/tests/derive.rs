@@ -300,3 +300,41 @@ fn an_episode_without_robot_state_fails_alone() {
     };
     assert!(e.contains("no robot state"), "{e}");
 }
+
+#[test]
+fn parallel_derivation_writes_what_one_thread_writes() {
+    let dir = tempfile::tempdir().unwrap();
+    let layout = DatasetLayout::new(dir.path(), "play").unwrap();
+    for counter in 1..=4 {
+        write_raw(&layout, counter, 30 + u64::from(counter));
+    }
+    let read_all = || {
+        let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(layout.derived_dir(15))
+            .unwrap()
+            .map(|e| {
+                let e = e.unwrap();
+                (
+                    e.file_name().into_string().unwrap(),
+                    std::fs::read(e.path()).unwrap(),
+                )
+            })
+            .collect();
+        files.sort();
+        files
+    };
+    let one = DeriveConfig {
+        jobs: 1,
+        force: true,
+        ..DeriveConfig::default()
+    };
+    let report = derive::derive_dataset(&layout, &one, |_, _, _| {}).unwrap();
+    assert_eq!(report.count(|o| matches!(o, Outcome::Derived(_))), 4);
+    let sequential = read_all();
+    let mut seen = Vec::new();
+    let four = DeriveConfig { jobs: 4, ..one };
+    let report =
+        derive::derive_dataset(&layout, &four, |done, total, _| seen.push((done, total))).unwrap();
+    assert_eq!(report.count(|o| matches!(o, Outcome::Derived(_))), 4);
+    assert_eq!(seen.last(), Some(&(4, 4)));
+    assert!(read_all() == sequential, "parallel output differs");
+}

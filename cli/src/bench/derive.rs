@@ -37,7 +37,7 @@ pub fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
         dataset: "bench".into(),
         robot: "r1".into(),
         start_unix_s: Some(1_797_206_400),
-        episode_s: vec![20.0, 40.0],
+        episode_s: vec![10.0, 15.0],
     };
     let generated = taco_sim::generate::generate(&args, |_, _| {}).context("generating play")?;
     let layout = DatasetLayout::new(dir.path(), "bench")?;
