@@ -285,6 +285,21 @@ async fn a_full_disk_stops_only_the_episode_it_hits() {
     };
     let first = press(TeleopEventKind::RecordStart, 1, &mut episodes).await;
     stream(&bus, 1.0, 0).await;
+    // While recording, the status carries the episode's cadence so far.
+    let live = tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            let s = status.recv().await.unwrap().msg;
+            if s.recording
+                && let Some(c) = s.cadence.get(&keys.robot_state())
+            {
+                break c.clone();
+            }
+        }
+    })
+    .await
+    .expect("no status with the running episode's cadence");
+    assert!(live.messages > 0 && live.achieved_hz > 0.0, "{live:?}");
+    assert_eq!(live.target_hz, Some(30.0));
     let done = press(TeleopEventKind::RecordStop, 2, &mut episodes).await;
     assert_eq!(done.kind, EpisodeEventKind::Finalized);
     let first_path = dir

@@ -12,8 +12,8 @@ use std::time::Duration;
 use taco_bus::{Bus, BusError, Delivery, Publisher};
 use taco_dataset::{DatasetLayout, salvage};
 use taco_proto::{
-    CollectorStatus, EpisodeEvent, EpisodeEventKind, EpisodeSummary, TeleopEvent, TeleopEventKind,
-    WireMessage, now_ns,
+    CollectorStatus, EpisodeEvent, EpisodeEventKind, EpisodeSummary, LiveCadence, TeleopEvent,
+    TeleopEventKind, WireMessage, now_ns,
 };
 
 use crate::dataset_service::DatasetFiles;
@@ -271,6 +271,29 @@ impl Collector {
             dropped,
             disk_free_bytes: disk_free_bytes(root),
             last_error: s.last_error.or_else(|| self.last_error.clone()),
+            cadence_flags: s
+                .cadence
+                .as_ref()
+                .map(|c| c.flags.clone())
+                .unwrap_or_default(),
+            cadence: s
+                .cadence
+                .map(|c| {
+                    c.channels
+                        .into_iter()
+                        .map(|(topic, ch)| {
+                            let live = LiveCadence {
+                                messages: ch.messages,
+                                target_hz: ch.target_hz,
+                                achieved_hz: ch.achieved_hz,
+                                missing: ch.missing_by_seq + ch.missing_by_stamp,
+                                worst_gap_ms: ch.worst_gap_ms,
+                            };
+                            (topic, live)
+                        })
+                        .collect()
+                })
+                .unwrap_or_default(),
         }
     }
 }

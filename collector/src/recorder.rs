@@ -92,6 +92,8 @@ pub struct RecorderStatus {
     pub malformed: BTreeMap<String, u64>,
     pub written: u64,
     pub last_error: Option<String>,
+    /// The running episode's cadence as of its last flush (at least once a second).
+    pub cadence: Option<Cadence>,
 }
 
 #[derive(Clone)]
@@ -451,10 +453,12 @@ impl WriterThread {
             return;
         }
         a.last_flush = Instant::now();
-        if let Some(r) = &mut a.recording
-            && let Err(e) = r.flush()
-        {
-            self.fail(&e);
+        if let Some(r) = &mut a.recording {
+            let cadence = r.cadence_so_far(taco_proto::now_ns());
+            self.shared.with(|s| s.cadence = Some(cadence));
+            if let Err(e) = r.flush() {
+                self.fail(&e);
+            }
         }
     }
 
@@ -546,7 +550,10 @@ impl WriterThread {
     fn stop(&mut self, end_ns: u64) -> Result<Finished, RecorderError> {
         let t0 = Instant::now();
         let a = self.active.take().ok_or(RecorderError::NotRecording)?;
-        self.shared.with(|s| s.recording = None);
+        self.shared.with(|s| {
+            s.recording = None;
+            s.cadence = None;
+        });
         let failed = |reason: String| RecorderError::Failed {
             id: a.id.to_string(),
             reason,

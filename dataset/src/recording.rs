@@ -174,6 +174,12 @@ impl EpisodeRecording {
         self.writer.attach(name, media_type, data)
     }
 
+    /// The cadence report of what was written so far, as if the episode ended at `now_ns`.
+    pub fn cadence_so_far(&self, now_ns: u64) -> Cadence {
+        self.tracker
+            .finish(self.start_ns, now_ns.max(self.start_ns))
+    }
+
     /// See [`EpisodeWriter::flush`].
     pub fn flush(&mut self) -> Result<(), EpisodeError> {
         self.writer.flush()

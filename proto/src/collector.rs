@@ -26,11 +26,32 @@ pub struct CollectorStatus {
     pub disk_free_bytes: Option<u64>,
     /// The last error that stopped or refused a recording.
     pub last_error: Option<String>,
+    /// The running episode's cadence so far, per channel topic (empty when not recording).
+    #[serde(default)]
+    pub cadence: BTreeMap<String, LiveCadence>,
+    /// The running episode's cadence flags so far (`<topic>: <reason>`).
+    #[serde(default)]
+    pub cadence_flags: Vec<String>,
+}
+
+/// One channel of the episode being recorded, as of the status.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LiveCadence {
+    pub messages: u64,
+    pub target_hz: Option<f64>,
+    pub achieved_hz: f64,
+    /// Frames missing so far, from sequence and stamp gaps.
+    pub missing: u64,
+    pub worst_gap_ms: f64,
 }
 
 impl Validate for CollectorStatus {
     fn validate(&self) -> Result<(), Invalid> {
         short_text("dataset", &self.dataset, 256)?;
+        for (topic, c) in &self.cadence {
+            short_text("cadence topic", topic, 1024)?;
+            crate::validate::finite("cadence", &[c.achieved_hz, c.worst_gap_ms])?;
+        }
         if let Some(e) = &self.last_error {
             short_text("last_error", e, 4096)?;
         }

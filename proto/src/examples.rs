@@ -9,7 +9,7 @@ use crate::camera::{
 };
 use crate::collector::{
     CatalogEntry, CollectorStatus, DatasetCatalog, DatasetManifest, EpisodeEvent, EpisodeEventKind,
-    EpisodeSummary, FileRange, ManifestFile,
+    EpisodeSummary, FileRange, LiveCadence, ManifestFile,
 };
 use crate::derived::DerivedStep;
 use crate::policy::{
@@ -211,6 +211,17 @@ pub fn collector_status() -> CollectorStatus {
         dropped: BTreeMap::new(),
         disk_free_bytes: Some(50 << 30),
         last_error: None,
+        cadence: BTreeMap::from([(
+            "taco/r1/camera/static/rgb".into(),
+            LiveCadence {
+                messages: 300,
+                target_hz: Some(30.0),
+                achieved_hz: 29.9,
+                missing: 1,
+                worst_gap_ms: 66.7,
+            },
+        )]),
+        cadence_flags: Vec::new(),
     }
 }
 

@@ -33,7 +33,7 @@ pub use any::{AnyMessage, all_schemas, decode_any};
 pub use camera::{CameraCalibration, CompressedImage, FrameTransform, RawImage, Timestamp};
 pub use collector::{
     CatalogEntry, CollectorStatus, DatasetCatalog, DatasetManifest, EpisodeEvent, EpisodeEventKind,
-    EpisodeSummary, FileRange, ManifestFile,
+    EpisodeSummary, FileRange, LiveCadence, ManifestFile,
 };
 pub use derived::{ACTION_DIM, DerivedStep};
 pub use error::{DecodeError, EncodeError, Invalid, KeyError};
