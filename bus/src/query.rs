@@ -94,6 +94,15 @@ async fn reply_error(query: &zenoh::query::Query, code: ErrorCode, message: &str
         .map_err(|e| zenoh_err("reply_err", query.key_expr().as_str(), e))
 }
 
+/// The error a queryable replied with (an `ErrorReply`, or why it is not one).
+fn remote_error(err: &zenoh::query::ReplyError) -> QueryError {
+    let enc = err.encoding().to_string();
+    match taco_proto::decode::<ErrorReply>(&enc, &err.payload().to_bytes()) {
+        Ok(e) => QueryError::Remote(e),
+        Err(d) => QueryError::Decode(d),
+    }
+}
+
 /// A typed queryable: yields requests whose payload decoded as `Req`.
 pub struct Queryable<Req> {
     inner: zenoh::query::Queryable<FifoChannelHandler<zenoh::query::Query>>,
@@ -168,18 +177,7 @@ impl Bus {
         req: Option<&Req>,
         timeout: Duration,
     ) -> Result<Vec<Result<Rep, QueryError>>> {
-        let mut get = self
-            .session
-            .get(key.to_owned())
-            .target(QueryTarget::All)
-            .consolidation(ConsolidationMode::None)
-            .timeout(timeout);
-        if let Some(req) = req {
-            get = get
-                .payload(req.encode()?)
-                .encoding(Encoding::from(Req::ENCODING));
-        }
-        let replies = get.await.map_err(|e| zenoh_err("get", key, e))?;
+        let replies = self.send_get(key, req, timeout).await?;
         let mut out = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
             out.push(match reply.result() {
@@ -188,13 +186,7 @@ impl Bus {
                     taco_proto::decode::<Rep>(&enc, &sample.payload().to_bytes())
                         .map_err(QueryError::from)
                 }
-                Err(err) => {
-                    let enc = err.encoding().to_string();
-                    match taco_proto::decode::<ErrorReply>(&enc, &err.payload().to_bytes()) {
-                        Ok(e) => Err(QueryError::Remote(e)),
-                        Err(d) => Err(QueryError::Decode(d)),
-                    }
-                }
+                Err(err) => Err(remote_error(err)),
             });
         }
         Ok(out)
@@ -225,6 +217,24 @@ impl Bus {
         req: Option<&Req>,
         timeout: Duration,
     ) -> Result<std::result::Result<Vec<u8>, QueryError>> {
+        let replies = self.send_get(key, req, timeout).await?;
+        let reply = replies.recv_async().await.map_err(|_| BusError::NoReply {
+            key: key.to_owned(),
+            timeout,
+        })?;
+        Ok(match reply.result() {
+            Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
+            Err(err) => Err(remote_error(err)),
+        })
+    }
+
+    /// Sends a query to every queryable on `key`, with `req` as payload if any.
+    async fn send_get<Req: WireMessage>(
+        &self,
+        key: &str,
+        req: Option<&Req>,
+        timeout: Duration,
+    ) -> Result<FifoChannelHandler<zenoh::query::Reply>> {
         let mut get = self
             .session
             .get(key.to_owned())
@@ -236,20 +246,6 @@ impl Bus {
                 .payload(req.encode()?)
                 .encoding(Encoding::from(Req::ENCODING));
         }
-        let replies = get.await.map_err(|e| zenoh_err("get", key, e))?;
-        let reply = replies.recv_async().await.map_err(|_| BusError::NoReply {
-            key: key.to_owned(),
-            timeout,
-        })?;
-        Ok(match reply.result() {
-            Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
-            Err(err) => {
-                let enc = err.encoding().to_string();
-                match taco_proto::decode::<ErrorReply>(&enc, &err.payload().to_bytes()) {
-                    Ok(e) => Err(QueryError::Remote(e)),
-                    Err(d) => Err(QueryError::Decode(d)),
-                }
-            }
-        })
+        get.await.map_err(|e| zenoh_err("get", key, e))
     }
 }

@@ -69,6 +69,50 @@ fn teleop_event(kind: TeleopEventKind, seq: u64) -> TeleopEvent {
     }
 }
 
+/// The VR menu's side of a test: teleop events out, the collector's episode events back.
+struct Menu {
+    events: taco_bus::Publisher<TeleopEvent>,
+    episodes: taco_bus::Subscriber<EpisodeEvent>,
+}
+
+impl Menu {
+    /// Ready once the collector has subscribed.
+    async fn new(bus: &Bus) -> Self {
+        let keys = bus.keys();
+        let episodes = bus
+            .subscriber::<EpisodeEvent>(&keys.collector_episode(), Delivery::Queue(16))
+            .await
+            .unwrap();
+        let events = bus
+            .publisher::<TeleopEvent>(&keys.teleop_event())
+            .await
+            .unwrap();
+        assert!(
+            events
+                .wait_for_subscribers(Duration::from_secs(20))
+                .await
+                .unwrap(),
+            "the collector never subscribed"
+        );
+        Self { events, episodes }
+    }
+
+    /// Sends a teleop event as the VR menu would.
+    async fn send(&self, kind: TeleopEventKind, seq: u64) {
+        self.events.put(&teleop_event(kind, seq)).await.unwrap();
+    }
+
+    /// Sends a teleop event and returns the collector's answer.
+    async fn press(&mut self, kind: TeleopEventKind, seq: u64) -> EpisodeEvent {
+        self.send(kind, seq).await;
+        tokio::time::timeout(Duration::from_secs(10), self.episodes.recv())
+            .await
+            .expect("no episode event")
+            .unwrap()
+            .msg
+    }
+}
+
 /// Streams robot state and a static camera at 30 Hz for `seconds`.
 async fn stream(bus: &Bus, seconds: f64, seq0: u64) {
     let keys = bus.keys().clone();
@@ -112,37 +156,13 @@ async fn a_killed_collector_loses_only_its_last_second_and_nothing_else() {
     let port = free_port();
     let mut child = collector(dir.path(), port, &[]);
     let bus = connect(port).await;
-    let keys = bus.keys().clone();
-    let mut episodes = bus
-        .subscriber::<EpisodeEvent>(&keys.collector_episode(), Delivery::Queue(16))
-        .await
-        .unwrap();
-    let events = bus
-        .publisher::<TeleopEvent>(&keys.teleop_event())
-        .await
-        .unwrap();
-    assert!(
-        events
-            .wait_for_subscribers(Duration::from_secs(20))
-            .await
-            .unwrap(),
-        "the collector never subscribed"
-    );
-    // Sends a teleop event as the VR menu would and returns the collector's answer.
-    let press = async |kind, seq, episodes: &mut taco_bus::Subscriber<EpisodeEvent>| {
-        events.put(&teleop_event(kind, seq)).await.unwrap();
-        tokio::time::timeout(Duration::from_secs(10), episodes.recv())
-            .await
-            .expect("no episode event")
-            .unwrap()
-            .msg
-    };
+    let mut menu = Menu::new(&bus).await;
 
     // Episode 1: recorded and finalized.
-    let started = press(TeleopEventKind::RecordStart, 1, &mut episodes).await;
+    let started = menu.press(TeleopEventKind::RecordStart, 1).await;
     assert_eq!(started.kind, EpisodeEventKind::Started);
     stream(&bus, 1.0, 0).await;
-    let finalized = press(TeleopEventKind::RecordStop, 2, &mut episodes).await;
+    let finalized = menu.press(TeleopEventKind::RecordStop, 2).await;
     assert_eq!(finalized.kind, EpisodeEventKind::Finalized);
     assert_eq!(finalized.episode_id, started.episode_id);
     let first = dir
@@ -151,7 +171,7 @@ async fn a_killed_collector_loses_only_its_last_second_and_nothing_else() {
     let first_bytes = std::fs::read(&first).unwrap();
 
     // Episode 2: killed mid-recording.
-    let second = press(TeleopEventKind::RecordStart, 3, &mut episodes).await;
+    let second = menu.press(TeleopEventKind::RecordStart, 3).await;
     assert_eq!(second.kind, EpisodeEventKind::Started);
     stream(&bus, 1.5, 100).await;
     child.kill().unwrap(); // SIGKILL
@@ -257,33 +277,12 @@ async fn a_full_disk_stops_only_the_episode_it_hits() {
     let child = Reaped(child);
     let bus = connect(port).await;
     let keys = bus.keys().clone();
-    let mut episodes = bus
-        .subscriber::<EpisodeEvent>(&keys.collector_episode(), Delivery::Queue(16))
-        .await
-        .unwrap();
     let mut status = bus
         .subscriber::<taco_proto::CollectorStatus>(&keys.collector_status(), Delivery::Queue(64))
         .await
         .unwrap();
-    let events = bus
-        .publisher::<TeleopEvent>(&keys.teleop_event())
-        .await
-        .unwrap();
-    assert!(
-        events
-            .wait_for_subscribers(Duration::from_secs(20))
-            .await
-            .unwrap()
-    );
-    let press = async |kind, seq, episodes: &mut taco_bus::Subscriber<EpisodeEvent>| {
-        events.put(&teleop_event(kind, seq)).await.unwrap();
-        tokio::time::timeout(Duration::from_secs(10), episodes.recv())
-            .await
-            .expect("no episode event")
-            .unwrap()
-            .msg
-    };
-    let first = press(TeleopEventKind::RecordStart, 1, &mut episodes).await;
+    let mut menu = Menu::new(&bus).await;
+    let first = menu.press(TeleopEventKind::RecordStart, 1).await;
     stream(&bus, 1.0, 0).await;
     // While recording, the status carries the episode's cadence so far.
     let live = tokio::time::timeout(Duration::from_secs(10), async {
@@ -300,7 +299,7 @@ async fn a_full_disk_stops_only_the_episode_it_hits() {
     .expect("no status with the running episode's cadence");
     assert!(live.messages > 0 && live.achieved_hz > 0.0, "{live:?}");
     assert_eq!(live.target_hz, Some(30.0));
-    let done = press(TeleopEventKind::RecordStop, 2, &mut episodes).await;
+    let done = menu.press(TeleopEventKind::RecordStop, 2).await;
     assert_eq!(done.kind, EpisodeEventKind::Finalized);
     let first_path = dir
         .path()
@@ -308,20 +307,12 @@ async fn a_full_disk_stops_only_the_episode_it_hits() {
     let first_bytes = std::fs::read(&first_path).unwrap();
 
     // Episode 2: incompressible 640×480 frames, ~0.9 MB each, until the limit is hit.
-    let second = press(TeleopEventKind::RecordStart, 3, &mut episodes).await;
+    let second = menu.press(TeleopEventKind::RecordStart, 3).await;
     let rgb = bus
         .publisher::<RawImage>(&keys.camera_rgb("static").unwrap())
         .await
         .unwrap();
-    let mut x = 0x9E37_79B9_7F4A_7C15u64;
-    let noise: Vec<u8> = (0..640 * 480 * 3)
-        .map(|_| {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x as u8
-        })
-        .collect();
+    let noise = examples::incompressible_bytes(640 * 480 * 3, 0x9E37_79B9_7F4A_7C15);
     let deadline = Instant::now() + Duration::from_secs(30);
     let error = loop {
         assert!(
@@ -356,14 +347,11 @@ async fn a_full_disk_stops_only_the_episode_it_hits() {
         "{error}"
     );
     // The stop reports the failure; the collector is still running and records again.
-    events
-        .put(&teleop_event(TeleopEventKind::RecordStop, 4))
-        .await
-        .unwrap();
-    let third = press(TeleopEventKind::RecordStart, 5, &mut episodes).await;
+    menu.send(TeleopEventKind::RecordStop, 4).await;
+    let third = menu.press(TeleopEventKind::RecordStart, 5).await;
     assert_eq!(third.kind, EpisodeEventKind::Started);
     stream(&bus, 0.5, 500).await;
-    let third_done = press(TeleopEventKind::RecordStop, 6, &mut episodes).await;
+    let third_done = menu.press(TeleopEventKind::RecordStop, 6).await;
     assert_eq!(third_done.kind, EpisodeEventKind::Finalized);
     assert_eq!(third_done.episode_id, third.episode_id);
     assert_eq!(std::fs::read(&first_path).unwrap(), first_bytes);

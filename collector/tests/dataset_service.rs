@@ -217,9 +217,9 @@ async fn the_service_answers_over_zenoh_and_a_pull_goes_through_it() {
         loop {
             match remote.catalog().await {
                 Ok(c) => break c,
-                Err(e) if tries < 50 => {
+                Err(_) if tries < 50 => {
                     tries += 1;
-                    tracing_sleep(&e).await;
+                    tokio::time::sleep(Duration::from_millis(100)).await;
                 }
                 Err(e) => panic!("{e}"),
             }
@@ -337,8 +337,4 @@ async fn the_service_answers_over_zenoh_and_a_pull_goes_through_it() {
     assert!(served.refused >= 6, "{served:?}");
     assert!(served.bytes_sent > 0);
     client.close().await.unwrap();
-}
-
-async fn tracing_sleep(_why: &PullError) {
-    tokio::time::sleep(Duration::from_millis(100)).await;
 }

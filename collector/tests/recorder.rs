@@ -248,15 +248,7 @@ fn jpeg_streams_are_recorded_without_compression_and_rendered_ones_with() {
     use taco_proto::CompressedImage;
     let jpeg_like = |i: u64| {
         // Pseudo-random bytes: as incompressible as a JPEG.
-        let mut x = 0x2545_F491_4F6C_DD1Du64 ^ i;
-        let data: Vec<u8> = (0..60_000)
-            .map(|_| {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                x as u8
-            })
-            .collect();
+        let data = examples::incompressible_bytes(60_000, 0x2545_F491_4F6C_DD1D ^ i);
         let stamp = T0 + i * PERIOD_NS;
         let m = CompressedImage {
             timestamp: Some(Timestamp::new(

@@ -112,15 +112,7 @@ mod tests {
     fn incompressible_streams_are_written_plain_and_state_compressed() {
         let mut p = CompressionProbe::new();
         // Pseudo-random bytes stand in for JPEG: zstd cannot shrink them.
-        let mut x = 0x9E37_79B9_7F4A_7C15u64;
-        let noise: Vec<u8> = (0..100_000)
-            .map(|_| {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                x as u8
-            })
-            .collect();
+        let noise = taco_proto::examples::incompressible_bytes(100_000, 0x9E37_79B9_7F4A_7C15);
         let state = br#"{"stamp_ns":1,"seq":2,"base_from_tcp":{"pos_m":[0.4,0.0,0.3]}}"#.repeat(4);
         for i in 0..30 {
             p.observe("cam/rgb", &noise, i * 1_000_000_000);

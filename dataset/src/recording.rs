@@ -132,14 +132,7 @@ impl EpisodeRecording {
         seq: Option<u64>,
         payload: &[u8],
     ) -> Result<(), EpisodeError> {
-        self.writer.write(
-            topic,
-            encoding,
-            log_time_ns,
-            publish_time_ns,
-            seq.unwrap_or(0),
-            payload,
-        )?;
+        self.write_latched(topic, encoding, log_time_ns, publish_time_ns, seq, payload)?;
         self.tracker.observe(topic, publish_time_ns, seq);
         Ok(())
     }

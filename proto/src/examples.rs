@@ -101,6 +101,20 @@ pub fn raw_depth(width: u32, height: u32) -> RawImage {
     }
 }
 
+/// `len` pseudo-random bytes (xorshift from `seed`): as incompressible as a JPEG, for tests
+/// and benchmarks of compression and throughput.
+pub fn incompressible_bytes(len: usize, seed: u64) -> Vec<u8> {
+    let mut x = seed | 1;
+    (0..len)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x as u8
+        })
+        .collect()
+}
+
 pub fn compressed_image() -> CompressedImage {
     CompressedImage {
         timestamp: Some(Timestamp::new(1_797_206_399, 5)),
