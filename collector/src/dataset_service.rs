@@ -204,7 +204,7 @@ impl DatasetFiles {
         if let Some(h) = cached {
             return Ok((key.0, h));
         }
-        let h = crate::derive::sha256_file(path).map_err(io)?;
+        let h = crate::checksum::sha256_file(path).map_err(io)?;
         self.sha_cache
             .lock()
             .unwrap_or_else(PoisonError::into_inner)

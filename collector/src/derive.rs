@@ -21,14 +21,14 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
-use std::io::{BufReader, Read};
+use std::io::BufReader;
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, PoisonError};
 use std::time::{Instant, UNIX_EPOCH};
 
+use crate::checksum::{Hashing, sha256_file};
 use fast_image_resize as fir;
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
-use sha2::{Digest, Sha256};
 use taco_dataset::derived::{
     self, AlignmentStats, DERIVED_RECORD, DerivedEntry, DerivedStats, FieldStats, STATS_FILE,
     STATS_VERSION, STEP_TOPIC,
@@ -128,6 +128,8 @@ pub enum DeriveError {
     Image { stream: String, reason: String },
     #[error(transparent)]
     Write(#[from] EpisodeError),
+    #[error("a derived step: {0}")]
+    Encode(#[from] taco_proto::EncodeError),
     #[error(transparent)]
     Stats(#[from] derived::DerivedError),
 }
@@ -341,22 +343,6 @@ fn last_before(stamps: &[u64], t: u64) -> Option<usize> {
     stamps.partition_point(|&s| s < t).checked_sub(1)
 }
 
-/// A reader that hashes and counts what passes through it.
-struct Hashing<R> {
-    inner: R,
-    hasher: Sha256,
-    bytes: u64,
-}
-
-impl<R: Read> Read for Hashing<R> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(buf)?;
-        self.hasher.update(&buf[..n]);
-        self.bytes += n as u64;
-        Ok(n)
-    }
-}
-
 fn open_messages(path: &Path) -> Result<mcap::io::MessageReader<BufReader<File>>, DeriveError> {
     let file = File::open(path).map_err(io_err("opening", path))?;
     Ok(mcap::io::MessageReader::new(BufReader::with_capacity(
@@ -388,11 +374,7 @@ struct Scan {
 
 fn scan(path: &Path) -> Result<Scan, DeriveError> {
     let file = File::open(path).map_err(io_err("opening", path))?;
-    let mut hashing = Hashing {
-        inner: BufReader::with_capacity(1 << 20, file),
-        hasher: Sha256::new(),
-        bytes: 0,
-    };
+    let mut hashing = Hashing::new(BufReader::with_capacity(1 << 20, file));
     let mut out = Scan::default();
     let reader = mcap::io::MessageReader::new(&mut hashing);
     for m in reader {
@@ -442,13 +424,9 @@ fn scan(path: &Path) -> Result<Scan, DeriveError> {
     for v in out.frames.values_mut() {
         v.sort_unstable();
     }
-    out.sha256 = hex(&hashing.hasher.finalize());
-    out.bytes = hashing.bytes;
+    out.bytes = hashing.bytes_read();
+    out.sha256 = hashing.finish();
     Ok(out)
-}
-
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 fn target_of_command(c: &EeCommand) -> Target {
@@ -704,10 +682,7 @@ pub fn derive_episode(
                 break;
             }
             let frames = pending.remove(next_step).unwrap_or_default();
-            let bytes = step.encode().map_err(|e| DeriveError::Read {
-                path: raw.to_owned(),
-                reason: e.to_string(),
-            })?;
+            let bytes = step.encode()?;
             let t = step.stamp_ns;
             writer.write(STEP_TOPIC, DerivedStep::ENCODING, t, t, step.seq, &bytes)?;
             for (stream, f) in frames {
@@ -980,17 +955,6 @@ fn unchanged(raw: &Path, prev: &DerivedEntry) -> bool {
         return true;
     }
     sha256_file(raw).is_ok_and(|h| h == prev.source_sha256)
-}
-
-/// SHA-256 of a file, hex.
-pub fn sha256_file(path: &Path) -> std::io::Result<String> {
-    let mut hashing = Hashing {
-        inner: BufReader::with_capacity(1 << 20, File::open(path)?),
-        hasher: Sha256::new(),
-        bytes: 0,
-    };
-    std::io::copy(&mut hashing, &mut std::io::sink())?;
-    Ok(hex(&hashing.hasher.finalize()))
 }
 
 /// Statistics over every derived episode, read back from the files (so they describe what is

@@ -9,8 +9,10 @@
 //!   `stats.json`, incrementally. Pure file work, no bus.
 //! - [`dataset_service`]: the answers of the dataset service (catalog, manifest with
 //!   checksums, sidecars, file ranges) from the files; [`dataset_node`] puts them on
-//!   `taco/datasets/<name>/**` and is the client; [`pull`] mirrors a dataset and resumes.
+//!   `taco/datasets/<name>/**` and is the client; [`pull`] mirrors a dataset and resumes;
+//!   [`checksum`] is their SHA-256.
 
+pub mod checksum;
 pub mod dataset_node;
 pub mod dataset_service;
 pub mod derive;

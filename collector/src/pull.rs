@@ -153,7 +153,7 @@ pub async fn pull(
 
 fn same_file(path: &Path, file: &ManifestFile) -> bool {
     std::fs::metadata(path).is_ok_and(|m| m.len() == file.bytes)
-        && crate::derive::sha256_file(path).is_ok_and(|h| h == file.sha256)
+        && crate::checksum::sha256_file(path).is_ok_and(|h| h == file.sha256)
 }
 
 async fn fetch(
@@ -201,7 +201,7 @@ async fn fetch(
             .map_err(io_err("flushing", &partial))?;
         out.sync_all().map_err(io_err("syncing", &partial))?;
         drop(out);
-        let actual = crate::derive::sha256_file(&partial).map_err(io_err("reading", &partial))?;
+        let actual = crate::checksum::sha256_file(&partial).map_err(io_err("reading", &partial))?;
         if actual == file.sha256 {
             std::fs::rename(&partial, path).map_err(io_err("renaming", &partial))?;
             return Ok(());
