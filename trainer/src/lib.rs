@@ -1,14 +1,33 @@
 //! TACO-RL, Play-LMP and CQL+HER training on libtorch: data pipeline, models, checkpoints.
 //!
 //! This crate is one of the two that link libtorch (the other is the policy server, which
-//! reuses the models and checkpoints defined here). What exists so far: device selection, the
-//! checkpoint format (safetensors weights + a JSON sidecar with the resolved config) and the
-//! libtorch setup check ([`smoke`]). The data pipeline, the models and the training loops come
-//! with issue 6.
+//! reuses the models and checkpoints defined here).
+//!
+//! - [`config`]: presets and overrides; the resolved config rebuilds any network.
+//! - [`cache`], [`sampler`], [`augment`], [`loader`]: derived datasets → a memory-mapped cache
+//!   → windows, goals and transitions → augmented batches from a prefetching thread.
+//! - [`dist`], [`models`], [`optim`]: the probability pieces, the networks, Adam with state.
+//! - [`lmp`], [`tacorl`], [`cql_her`]: one update of each algorithm.
+//! - [`train`]: the loop (resume, validation, metrics, checkpoints); [`checkpoint`] the format.
 
+//pub mod augment;
+//pub mod cache;
 pub mod checkpoint;
+pub mod config;
+//pub mod cql_her;
 pub mod device;
+pub mod dist;
+pub mod knn;
+//pub mod lmp;
+//pub mod loader;
+pub mod models;
+pub mod optim;
+pub mod rng;
+pub mod sampler;
 pub mod smoke;
+//pub mod tacorl;
+//pub mod train;
 
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointMeta};
+pub use config::{Algorithm, TrainConfig};
 pub use device::{DevicePreference, select_device};

@@ -1,0 +1,637 @@
+//! Training configuration: every hyperparameter of the three algorithms in one resolved,
+//! serialisable struct. A run starts from a preset (`paper`, `cpu`, `state`), then a TOML file
+//! and `--set key=value` pairs override any field; unknown fields are errors, so a typo never
+//! silently trains the default. The resolved config is saved with every checkpoint and is
+//! enough to rebuild the networks.
+//!
+//! Defaults follow the authors' code where it differs from the paper (see
+//! `shared/reference/tacorl-reference.md` §0): tanh-squashed plans, Lagrange CQL, target
+//! entropy −7, the decoder fine-tuned during TACO-RL.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+/// Which model a run trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Algorithm {
+    Lmp,
+    Tacorl,
+    CqlHer,
+}
+
+impl Algorithm {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Lmp => "lmp",
+            Self::Tacorl => "tacorl",
+            Self::CqlHer => "cql_her",
+        }
+    }
+}
+
+impl std::str::FromStr for Algorithm {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "lmp" => Ok(Self::Lmp),
+            "tacorl" => Ok(Self::Tacorl),
+            "cql_her" | "cql-her" => Ok(Self::CqlHer),
+            _ => Err(format!("unknown algorithm {s:?}: use lmp, tacorl or cql-her")),
+        }
+    }
+}
+
+/// The observation modalities a model may use.
+pub const MODALITIES: [&str; 6] = [
+    "rgb_static",
+    "rgb_gripper",
+    "depth_static",
+    "depth_gripper",
+    "robot_obs",
+    "scene_obs",
+];
+
+/// Where a modality's data comes from in a derived episode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModalityKind {
+    /// An rgb8 camera stream (`camera/<name>/rgb`).
+    Rgb(&'static str),
+    /// A 16UC1 depth stream in millimetres (`camera/<name>/depth`).
+    Depth(&'static str),
+    RobotObs,
+    SceneObs,
+}
+
+impl ModalityKind {
+    pub fn of(name: &str) -> Option<Self> {
+        Some(match name {
+            "rgb_static" => Self::Rgb("static"),
+            "rgb_gripper" => Self::Rgb("gripper"),
+            "depth_static" | "depth" => Self::Depth("static"),
+            "depth_gripper" => Self::Depth("gripper"),
+            "robot_obs" => Self::RobotObs,
+            "scene_obs" => Self::SceneObs,
+            _ => return None,
+        })
+    }
+
+    pub fn is_image(self) -> bool {
+        matches!(self, Self::Rgb(_) | Self::Depth(_))
+    }
+
+    /// Image channels the encoder sees.
+    pub fn channels(self) -> i64 {
+        match self {
+            Self::Rgb(_) => 3,
+            _ => 1,
+        }
+    }
+}
+
+/// Size and augmentation of one image modality.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImageConfig {
+    pub height: u32,
+    pub width: u32,
+    /// Random shift: replicate-pad by this many pixels, crop back at a random offset (DrQ-v2).
+    pub shift_pad: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// Modalities the networks see, in late-fusion order.
+    pub modalities: Vec<String>,
+    /// Size per image modality; frames are resized to it when the cache is built.
+    pub images: BTreeMap<String, ImageConfig>,
+    /// `world` (`rel_actions_world`) or `gripper` (`rel_actions_gripper`).
+    pub action_frame: String,
+    pub min_window: usize,
+    pub max_window: usize,
+    pub batch_size: usize,
+    /// Fraction of episodes held out for validation (at least one when there are two or more).
+    pub val_fraction: f64,
+    /// Colour jitter strengths (torchvision's ColorJitter arguments), drawn per frame.
+    pub brightness: f64,
+    pub contrast: f64,
+    pub hue: f64,
+    /// Depth clipped to this range (m) and scaled to [−1, 1].
+    pub depth_near_m: f64,
+    pub depth_far_m: f64,
+    /// Batches the background loader keeps ready.
+    pub prefetch: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VisionConfig {
+    /// Output channels of the three convolutions (kernels 8/4/3, strides 4/2/1).
+    pub channels: [i64; 3],
+    pub hidden: i64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransformerConfig {
+    pub layers: i64,
+    pub heads: i64,
+    pub ffn: i64,
+    /// Width of the linear layer before the mean over time.
+    pub fc_hidden: i64,
+    pub dropout: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DecoderConfig {
+    pub rnn_layers: i64,
+    pub rnn_hidden: i64,
+    pub mixtures: i64,
+    /// Discretisation bins per dimension of the logistic mixture.
+    pub classes: i64,
+    pub log_scale_min: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Embedding per modality (late fusion concatenates them).
+    pub emb_dim: i64,
+    pub vision: VisionConfig,
+    /// Hidden width of the MLP encoding a low-dimensional modality.
+    pub state_hidden: i64,
+    pub goal_hidden: i64,
+    pub goal_dim: i64,
+    pub plan_dim: i64,
+    pub transformer: TransformerConfig,
+    /// Plan proposal / actor MLP.
+    pub prior_layers: i64,
+    pub prior_hidden: i64,
+    pub decoder: DecoderConfig,
+    pub critic_layers: i64,
+    pub critic_hidden: i64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LmpConfig {
+    pub steps: u64,
+    pub lr: f64,
+    pub kl_alpha: f64,
+    pub kl_beta: f64,
+    pub gripper_weight: f64,
+}
+
+/// CQL and relabeling settings shared by TACO-RL and CQL+HER.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RlConfig {
+    pub steps: u64,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    pub alpha_lr: f64,
+    pub decoder_lr: f64,
+    pub finetune_decoder: bool,
+    pub discount: f64,
+    pub tau: f64,
+    pub reward_scale: f64,
+    pub n_action_samples: i64,
+    pub with_lagrange: bool,
+    pub lagrange_threshold: f64,
+    pub conservative_weight: f64,
+    pub temp: f64,
+    pub deterministic_backup: bool,
+    /// Epochs (passes over the training windows) of behaviour cloning before Q-maximisation.
+    pub bc_epochs: f64,
+    pub clip_grad: f64,
+    pub target_entropy: f64,
+    /// p of the geometric goal offset, in window strides.
+    pub geometric_p: f64,
+    /// Probability of a hard negative goal from the kNN over robot_obs.
+    pub knn_prob: f64,
+    pub knn_neighbours: usize,
+    /// Neighbours within this many frames of the query (same episode) are excluded.
+    pub knn_margin: usize,
+}
+
+/// What CQL+HER changes from [`RlConfig`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CqlHerConfig {
+    pub steps: u64,
+    pub batch_size: usize,
+    pub discount: f64,
+    pub deterministic_backup: bool,
+    pub gumbel_tau: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    pub checkpoint_every: u64,
+    pub log_every: u64,
+    pub val_every: u64,
+    pub val_batches: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub preset: String,
+    pub seed: u64,
+    pub data: DataConfig,
+    pub model: ModelConfig,
+    pub lmp: LmpConfig,
+    pub rl: RlConfig,
+    pub cql_her: CqlHerConfig,
+    pub run: RunConfig,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("unknown preset {0:?}: use paper, cpu or state")]
+    UnknownPreset(String),
+    #[error("config override is not valid TOML: {0}")]
+    Toml(String),
+    #[error("--set {0:?}: expected key=value (e.g. lmp.lr=3e-4)")]
+    BadSet(String),
+    #[error("config does not fit the schema: {0}")]
+    Schema(String),
+    #[error("config is inconsistent: {0}")]
+    Invalid(String),
+}
+
+fn image(side: u32, shift_pad: u32) -> ImageConfig {
+    ImageConfig {
+        height: side,
+        width: side,
+        shift_pad,
+    }
+}
+
+impl TrainConfig {
+    /// The paper's sizes (Appendix, and the authors' CALVIN configs).
+    pub fn paper() -> Self {
+        Self {
+            preset: "paper".into(),
+            seed: 0,
+            data: DataConfig {
+                modalities: vec!["rgb_static".into()],
+                images: BTreeMap::from([
+                    ("rgb_static".into(), image(128, 6)),
+                    ("rgb_gripper".into(), image(84, 4)),
+                    ("depth_static".into(), image(128, 6)),
+                    ("depth_gripper".into(), image(84, 4)),
+                ]),
+                action_frame: "world".into(),
+                min_window: 8,
+                max_window: 16,
+                batch_size: 64,
+                val_fraction: 0.2,
+                brightness: 0.1,
+                contrast: 0.1,
+                hue: 0.02,
+                depth_near_m: 0.0,
+                depth_far_m: 2.0,
+                prefetch: 4,
+            },
+            model: ModelConfig {
+                emb_dim: 32,
+                vision: VisionConfig {
+                    channels: [32, 64, 64],
+                    hidden: 256,
+                },
+                state_hidden: 256,
+                goal_hidden: 256,
+                goal_dim: 32,
+                plan_dim: 16,
+                transformer: TransformerConfig {
+                    layers: 2,
+                    heads: 8,
+                    ffn: 2048,
+                    fc_hidden: 4096,
+                    dropout: 0.1,
+                },
+                prior_layers: 3,
+                prior_hidden: 256,
+                decoder: DecoderConfig {
+                    rnn_layers: 2,
+                    rnn_hidden: 2048,
+                    mixtures: 10,
+                    classes: 10,
+                    log_scale_min: -5.0,
+                },
+                critic_layers: 3,
+                critic_hidden: 256,
+            },
+            lmp: LmpConfig {
+                steps: 100_000,
+                lr: 1e-4,
+                kl_alpha: 0.8,
+                kl_beta: 1e-3,
+                gripper_weight: 1.0,
+            },
+            rl: RlConfig {
+                steps: 100_000,
+                actor_lr: 1e-4,
+                critic_lr: 3e-4,
+                alpha_lr: 1e-4,
+                decoder_lr: 3e-4,
+                finetune_decoder: true,
+                discount: 0.95,
+                tau: 0.005,
+                reward_scale: 10.0,
+                n_action_samples: 4,
+                with_lagrange: true,
+                lagrange_threshold: 5.0,
+                conservative_weight: 1.0,
+                temp: 1.0,
+                deterministic_backup: true,
+                bc_epochs: 5.0,
+                clip_grad: 1.0,
+                target_entropy: -7.0,
+                geometric_p: 0.3,
+                knn_prob: 0.1,
+                knn_neighbours: 32,
+                knn_margin: 15,
+            },
+            cql_her: CqlHerConfig {
+                steps: 100_000,
+                batch_size: 32,
+                discount: 0.99,
+                deterministic_backup: false,
+                gumbel_tau: 0.5,
+            },
+            run: RunConfig {
+                checkpoint_every: 5000,
+                log_every: 50,
+                val_every: 1000,
+                val_batches: 8,
+            },
+        }
+    }
+
+    /// The paper's structure at a size that learns on two CPU cores: 64² static camera,
+    /// narrower transformer FFN and RNN, batch 32.
+    pub fn cpu() -> Self {
+        let mut c = Self::paper();
+        c.preset = "cpu".into();
+        c.data.images.insert("rgb_static".into(), image(64, 3));
+        c.data.images.insert("rgb_gripper".into(), image(48, 2));
+        c.data.batch_size = 32;
+        c.model.vision = VisionConfig {
+            channels: [16, 32, 32],
+            hidden: 128,
+        };
+        c.model.transformer.ffn = 256;
+        c.model.transformer.fc_hidden = 256;
+        c.model.decoder.rnn_hidden = 256;
+        c.lmp.steps = 3000;
+        c.lmp.lr = 3e-4;
+        c.rl.steps = 2000;
+        c.rl.bc_epochs = 1.0;
+        c.cql_her.steps = 2000;
+        c.run.checkpoint_every = 500;
+        c.run.log_every = 25;
+        c.run.val_every = 250;
+        c.run.val_batches = 4;
+        c
+    }
+
+    /// Low-dimensional observations (robot_obs + scene_obs): fast CPU experiments.
+    pub fn state() -> Self {
+        let mut c = Self::cpu();
+        c.preset = "state".into();
+        c.data.modalities = vec!["robot_obs".into(), "scene_obs".into()];
+        c.data.batch_size = 64;
+        c.model.state_hidden = 128;
+        c.lmp.steps = 2000;
+        c.lmp.lr = 1e-3;
+        c.rl.steps = 2000;
+        c
+    }
+
+    pub fn preset(name: &str) -> Result<Self, ConfigError> {
+        match name {
+            "paper" => Ok(Self::paper()),
+            "cpu" => Ok(Self::cpu()),
+            "state" => Ok(Self::state()),
+            _ => Err(ConfigError::UnknownPreset(name.to_owned())),
+        }
+    }
+
+    /// `preset`, then the TOML document `overrides` (any subset of the fields), then each
+    /// `key=value` of `sets` (value in TOML syntax; a bare word is taken as a string).
+    pub fn resolve(
+        preset: &str,
+        overrides: Option<&str>,
+        sets: &[String],
+    ) -> Result<Self, ConfigError> {
+        let base = Self::preset(preset)?;
+        let mut value = toml::Value::try_from(&base).map_err(|e| ConfigError::Toml(e.to_string()))?;
+        if let Some(text) = overrides {
+            let patch: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Toml(e.to_string()))?;
+            merge(&mut value, toml::Value::Table(patch));
+        }
+        for set in sets {
+            let (key, raw) = set
+                .split_once('=')
+                .ok_or_else(|| ConfigError::BadSet(set.clone()))?;
+            let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(raw.to_owned()));
+            let mut patch = parsed;
+            for part in key.trim().rsplit('.') {
+                if part.is_empty() {
+                    return Err(ConfigError::BadSet(set.clone()));
+                }
+                patch = toml::Value::Table(toml::Table::from_iter([(part.to_owned(), patch)]));
+            }
+            merge(&mut value, patch);
+        }
+        let config: Self = value
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Schema(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# unserialisable: {e}\n"))
+    }
+
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::to_value(self).unwrap_or(serde_json::Value::Null)
+    }
+
+    pub fn from_json(value: &serde_json::Value) -> Result<Self, ConfigError> {
+        let config: Self =
+            serde_json::from_value(value.clone()).map_err(|e| ConfigError::Schema(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The modalities in fusion order with their kinds.
+    pub fn modality_kinds(&self) -> Vec<(String, ModalityKind)> {
+        self.data
+            .modalities
+            .iter()
+            .filter_map(|m| ModalityKind::of(m).map(|k| (m.clone(), k)))
+            .collect()
+    }
+
+    pub fn image(&self, modality: &str) -> Option<&ImageConfig> {
+        self.data.images.get(modality)
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |s: String| Err(ConfigError::Invalid(s));
+        if self.data.modalities.is_empty() {
+            return bad("data.modalities is empty".into());
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for m in &self.data.modalities {
+            let Some(kind) = ModalityKind::of(m) else {
+                return bad(format!("unknown modality {m:?}; known: {}", MODALITIES.join(", ")));
+            };
+            if !seen.insert(m) {
+                return bad(format!("modality {m:?} listed twice"));
+            }
+            if kind.is_image() {
+                match self.data.images.get(m) {
+                    None => return bad(format!("data.images has no size for {m:?}")),
+                    Some(i) if i.height < 16 || i.width < 16 => {
+                        return bad(format!("{m}: images must be at least 16×16"));
+                    }
+                    Some(i) if i.shift_pad * 2 >= i.height.min(i.width) => {
+                        return bad(format!("{m}: shift_pad too large for the image"));
+                    }
+                    Some(_) => {}
+                }
+            }
+        }
+        if !matches!(self.data.action_frame.as_str(), "world" | "gripper") {
+            return bad("data.action_frame must be world or gripper".into());
+        }
+        if self.data.min_window < 2 || self.data.min_window > self.data.max_window {
+            return bad("need 2 ≤ data.min_window ≤ data.max_window".into());
+        }
+        if self.data.batch_size == 0 || self.cql_her.batch_size == 0 {
+            return bad("batch sizes must be positive".into());
+        }
+        if !(0.0..1.0).contains(&self.data.val_fraction) {
+            return bad("data.val_fraction must be in [0, 1)".into());
+        }
+        if self.data.depth_far_m <= self.data.depth_near_m {
+            return bad("data.depth_far_m must exceed depth_near_m".into());
+        }
+        let m = &self.model;
+        let positive = [
+            m.emb_dim,
+            m.vision.hidden,
+            m.state_hidden,
+            m.goal_hidden,
+            m.goal_dim,
+            m.plan_dim,
+            m.transformer.layers,
+            m.transformer.heads,
+            m.transformer.ffn,
+            m.transformer.fc_hidden,
+            m.prior_layers,
+            m.prior_hidden,
+            m.decoder.rnn_layers,
+            m.decoder.rnn_hidden,
+            m.decoder.mixtures,
+            m.critic_layers,
+            m.critic_hidden,
+        ];
+        if positive.iter().any(|&v| v <= 0) || m.vision.channels.iter().any(|&c| c <= 0) {
+            return bad("every model size must be positive".into());
+        }
+        if m.decoder.classes < 2 {
+            return bad("model.decoder.classes must be at least 2".into());
+        }
+        if !(0.0..1.0).contains(&m.transformer.dropout) {
+            return bad("model.transformer.dropout must be in [0, 1)".into());
+        }
+        let rl = &self.rl;
+        if !(0.0 < rl.geometric_p && rl.geometric_p <= 1.0) || !(0.0..=1.0).contains(&rl.knn_prob) {
+            return bad("rl.geometric_p must be in (0, 1] and rl.knn_prob in [0, 1]".into());
+        }
+        if !(0.0..=1.0).contains(&rl.tau) || !(0.0..1.0).contains(&rl.discount) {
+            return bad("rl.tau must be in [0, 1] and rl.discount in [0, 1)".into());
+        }
+        if rl.n_action_samples < 1 || rl.knn_neighbours == 0 {
+            return bad("rl.n_action_samples and rl.knn_neighbours must be positive".into());
+        }
+        if self.run.checkpoint_every == 0 || self.run.log_every == 0 || self.run.val_every == 0 {
+            return bad("run intervals must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+/// Deep-merges `patch` into `base` (tables merge; anything else replaces).
+fn merge(base: &mut toml::Value, patch: toml::Value) {
+    match (base, patch) {
+        (toml::Value::Table(b), toml::Value::Table(p)) => {
+            for (k, v) in p {
+                match b.get_mut(&k) {
+                    Some(existing) => merge(existing, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, p) => *b = p,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_resolve_and_round_trip() {
+        for p in ["paper", "cpu", "state"] {
+            let c = TrainConfig::resolve(p, None, &[]).unwrap_or_else(|e| panic!("{p}: {e}"));
+            assert_eq!(c.preset, p);
+            let back = TrainConfig::from_json(&c.to_json()).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(back, c);
+            let toml_back = TrainConfig::resolve(p, Some(&c.to_toml()), &[]).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(toml_back, c);
+        }
+    }
+
+    #[test]
+    fn overrides_apply_and_typos_fail() {
+        let c = TrainConfig::resolve(
+            "paper",
+            Some("seed = 9\n[lmp]\nlr = 3e-4\n[model.decoder]\nrnn_hidden = 64\n"),
+            &["data.batch_size=8".into(), "data.modalities=[\"robot_obs\"]".into(), "data.action_frame=gripper".into()],
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c.seed, 9);
+        assert_eq!(c.lmp.lr, 3e-4);
+        assert_eq!(c.model.decoder.rnn_hidden, 64);
+        assert_eq!(c.model.decoder.rnn_layers, 2);
+        assert_eq!(c.data.batch_size, 8);
+        assert_eq!(c.data.modalities, vec!["robot_obs".to_string()]);
+        assert_eq!(c.data.action_frame, "gripper");
+        assert!(matches!(
+            TrainConfig::resolve("paper", Some("[lmp]\nlearning_rate = 1\n"), &[]),
+            Err(ConfigError::Schema(_))
+        ));
+        assert!(matches!(
+            TrainConfig::resolve("paper", None, &["data.modalities=[\"lidar\"]".into()]),
+            Err(ConfigError::Invalid(_))
+        ));
+        assert!(matches!(TrainConfig::resolve("huge", None, &[]), Err(ConfigError::UnknownPreset(_))));
+        assert!(matches!(TrainConfig::resolve("paper", None, &["lr".into()]), Err(ConfigError::BadSet(_))));
+    }
+}

@@ -1,0 +1,125 @@
+//! Hard negative goals: for every frame, its nearest frames by L2 distance over the raw
+//! (unnormalised) `robot_obs` — states where the arm looks the same but the scene need not —
+//! excluding the frames of its own episode within ±`margin` (the reference's faiss
+//! `IndexFlatL2` over 32 neighbours with a ±15 window). The search is exact: blocks of queries
+//! against every frame with one matrix product each.
+//!
+//! Unlike the reference, which takes 32 neighbours and then drops those inside the window
+//! (often leaving none on slow motions), we drop the window first and keep the `k` nearest
+//! outside it.
+
+use tch::{Kind, Tensor};
+
+use crate::sampler::Spans;
+
+/// `[N, k]` int64 neighbour frames, nearest first, −1 where fewer than `k` exist.
+pub fn neighbours(
+    robot_obs: &Tensor,
+    spans: &Spans,
+    k: usize,
+    margin: usize,
+    mut progress: impl FnMut(usize, usize),
+) -> Tensor {
+    let obs = robot_obs.to_kind(Kind::Float);
+    let n = obs.size()[0];
+    let device = obs.device();
+    let mut first = Vec::with_capacity(n as usize);
+    let mut last = Vec::with_capacity(n as usize);
+    for &(s, len) in &spans.spans {
+        for _ in 0..len {
+            first.push(s as i64);
+            last.push((s + len - 1) as i64);
+        }
+    }
+    let first = Tensor::from_slice(&first).to_device(device);
+    let last = Tensor::from_slice(&last).to_device(device);
+    let sq = obs.square().sum_dim_intlist([1i64].as_slice(), false, Kind::Float);
+    let columns = Tensor::arange(n, (Kind::Int64, device)).unsqueeze(0);
+    let kk = (k as i64).min(n);
+    // About 64 Mi distances per block.
+    let block = ((64i64 << 20) / n.max(1)).clamp(1, 4096);
+    let mut out = Vec::new();
+    let mut b0 = 0;
+    while b0 < n {
+        let len = block.min(n - b0);
+        let q = obs.narrow(0, b0, len);
+        let d = sq.narrow(0, b0, len).unsqueeze(1) + sq.unsqueeze(0) - q.matmul(&obs.tr()) * 2.0;
+        let rows = Tensor::arange_start(b0, b0 + len, (Kind::Int64, device));
+        let lo = (&rows - margin as i64).maximum(&first.narrow(0, b0, len)).unsqueeze(1);
+        let hi = (&rows + margin as i64).minimum(&last.narrow(0, b0, len)).unsqueeze(1);
+        let inside = columns.ge_tensor(&lo).logical_and(&columns.le_tensor(&hi));
+        let d = d.masked_fill(&inside, f64::INFINITY);
+        let (values, index) = d.topk(kk, 1, false, true);
+        let mut index = index.masked_fill(&values.isinf(), -1);
+        if kk < k as i64 {
+            index = Tensor::cat(&[index, Tensor::full([len, k as i64 - kk], -1, (Kind::Int64, device))], 1);
+        }
+        out.push(index);
+        b0 += len;
+        progress(b0 as usize, n as usize);
+    }
+    Tensor::cat(&out, 0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    #[test]
+    fn exact_and_outside_the_window() {
+        // Two episodes of a slow random walk (so the nearest frames are temporal neighbours,
+        // which must be excluded), 5-dimensional.
+        let mut rng = Rng::new(11);
+        let spans = Spans {
+            spans: vec![(0, 60), (60, 50)],
+        };
+        let n = 110;
+        let mut data = vec![0f32; n * 5];
+        for e in &spans.spans {
+            let mut x = [0f64; 5];
+            for i in e.0..e.0 + e.1 {
+                for (d, xd) in x.iter_mut().enumerate() {
+                    *xd += rng.uniform_in(-0.05, 0.05);
+                    data[i * 5 + d] = *xd as f32;
+                }
+            }
+        }
+        let obs = Tensor::from_slice(&data).view([n as i64, 5]);
+        let (k, margin) = (8, 15);
+        let got = neighbours(&obs, &spans, k, margin, |_, _| {});
+        assert_eq!(got.size(), [n as i64, k as i64]);
+        let episode = |i: usize| usize::from(i >= 60);
+        for q in 0..n {
+            // Brute force in f64.
+            let mut cands: Vec<(f64, usize)> = (0..n)
+                .filter(|&j| !(episode(j) == episode(q) && j.abs_diff(q) <= margin))
+                .map(|j| {
+                    let d: f64 = (0..5).map(|d| f64::from(data[q * 5 + d] - data[j * 5 + d]).powi(2)).sum();
+                    (d, j)
+                })
+                .collect();
+            cands.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let row: Vec<i64> = (0..k).map(|c| got.int64_value(&[q as i64, c as i64])).collect();
+            for (c, &j) in row.iter().enumerate() {
+                let j = j as usize;
+                assert!(!(episode(j) == episode(q) && j.abs_diff(q) <= margin), "{q}: {j} is inside ±{margin}");
+                // Same distance as the c-th exact neighbour (ties may swap indices).
+                let dj: f64 = (0..5).map(|d| f64::from(data[q * 5 + d] - data[j * 5 + d]).powi(2)).sum();
+                assert!((dj - cands[c].0).abs() < 1e-5, "{q}: neighbour {c} at {dj}, exact {}", cands[c].0);
+            }
+        }
+    }
+
+    #[test]
+    fn fewer_candidates_than_k_are_marked() {
+        let spans = Spans { spans: vec![(0, 10)] };
+        let obs = Tensor::arange(10, (Kind::Float, tch::Device::Cpu)).view([10, 1]);
+        let got = neighbours(&obs, &spans, 4, 6, |_, _| {});
+        // Frame 0 can only use 7..=9; frame 5 has none outside ±6 within 0..=9... except none.
+        let row0: Vec<i64> = (0..4).map(|c| got.int64_value(&[0, c])).collect();
+        assert_eq!(row0, vec![7, 8, 9, -1]);
+        let row5: Vec<i64> = (0..4).map(|c| got.int64_value(&[5, c])).collect();
+        assert_eq!(row5, vec![-1, -1, -1, -1]);
+    }
+}
