@@ -200,21 +200,64 @@ impl DerivedStats {
     }
 }
 
-/// Every step of a derived episode, in order, reading only what the file streams past (memory
-/// stays at one chunk).
-pub fn read_steps(path: &Path) -> Result<Vec<DerivedStep>, DerivedError> {
+/// One message of a derived episode, as [`for_each_item`] streams it.
+#[derive(Debug)]
+pub enum DerivedItem<'a> {
+    Step(DerivedStep),
+    /// A camera frame: `stream` is `static/rgb`, `gripper/depth`…; `seq` the step index;
+    /// `encoding` the channel's message type (`foxglove.RawImage`, `foxglove.CompressedImage`).
+    Frame {
+        stream: &'a str,
+        seq: u64,
+        encoding: &'a str,
+        data: &'a [u8],
+    },
+}
+
+/// Streams every step and frame of a derived episode in file order, reading only what passes
+/// (memory stays at one chunk). `visit` may stop the read with an error message, reported as
+/// the file being unusable.
+pub fn for_each_item(
+    path: &Path,
+    mut visit: impl FnMut(DerivedItem<'_>) -> Result<(), String>,
+) -> Result<(), DerivedError> {
     let file = File::open(path).map_err(io_err("opening", path))?;
     let corrupt = |reason: String| DerivedError::Corrupt {
         path: path.to_owned(),
         reason,
     };
-    let mut steps = Vec::new();
     for m in mcap::io::MessageReader::new(BufReader::with_capacity(1 << 20, file)) {
         let m = m.map_err(|e| corrupt(e.to_string()))?;
-        if m.channel.topic == STEP_TOPIC {
-            steps.push(DerivedStep::decode(&m.data).map_err(|e| corrupt(e.to_string()))?);
-        }
+        let item = if m.channel.topic == STEP_TOPIC {
+            DerivedItem::Step(DerivedStep::decode(&m.data).map_err(|e| corrupt(e.to_string()))?)
+        } else if let Some(stream) = m.channel.topic.strip_prefix("camera/") {
+            DerivedItem::Frame {
+                stream,
+                seq: u64::from(m.sequence),
+                encoding: m
+                    .channel
+                    .metadata
+                    .get(crate::episode::ZENOH_ENCODING_KEY)
+                    .map_or("", String::as_str),
+                data: &m.data,
+            }
+        } else {
+            continue;
+        };
+        visit(item).map_err(corrupt)?;
     }
+    Ok(())
+}
+
+/// Every step of a derived episode, in order.
+pub fn read_steps(path: &Path) -> Result<Vec<DerivedStep>, DerivedError> {
+    let mut steps = Vec::new();
+    for_each_item(path, |item| {
+        if let DerivedItem::Step(s) = item {
+            steps.push(s);
+        }
+        Ok(())
+    })?;
     steps.sort_by_key(|s| s.seq);
     Ok(steps)
 }

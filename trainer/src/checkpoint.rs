@@ -49,6 +49,74 @@ pub struct CheckpointMeta {
     pub metrics: serde_json::Value,
     /// Wall clock when saved, ns since the Unix epoch.
     pub saved_ns: u64,
+    /// The dataset it was trained on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dataset: Option<DatasetRef>,
+    /// What the network consumes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observation: Option<ObservationSpec>,
+    /// What it produces.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action: Option<ActionSpecMeta>,
+    /// For TACO-RL: the LMP checkpoint it started from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<String>,
+}
+
+/// The dataset of a checkpoint: its name, the SHA-256 of its `stats.json` (which pins every
+/// derived episode by hash) and the derivation parameters (rate, action scaling, resizing).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetRef {
+    pub name: String,
+    pub stats_sha256: String,
+    pub rate_hz: u32,
+    pub episodes: usize,
+    pub frames: usize,
+    pub derive_params: serde_json::Value,
+}
+
+/// One input of the network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModalitySpec {
+    pub name: String,
+    /// `rgb`, `depth` or `state`.
+    pub kind: String,
+    /// Camera name for images (`static`, `gripper`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<String>,
+    #[serde(default)]
+    pub height: u32,
+    #[serde(default)]
+    pub width: u32,
+    /// Width of a state modality.
+    #[serde(default)]
+    pub dim: i64,
+    /// Normalisation of a state modality: `(x − mean) / std`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub mean: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub std: Vec<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObservationSpec {
+    pub modalities: Vec<ModalitySpec>,
+    /// Images: `x / 255 · 2 − 1` (rgb), depth clipped to `[near, far]` m and scaled to [−1, 1].
+    pub depth_near_m: f64,
+    pub depth_far_m: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActionSpecMeta {
+    /// 7: six relative pose dimensions in [−1, 1], then the gripper ±1.
+    pub dim: u32,
+    /// `world` or `gripper` (TCP) frame of the relative actions.
+    pub frame: String,
+    pub rate_hz: u32,
+    pub pos_scale_m: f64,
+    pub rot_scale_rad: f64,
+    /// Steps between re-plans of the latent plan (LMP, TACO-RL).
+    pub plan_duration_steps: u32,
 }
 
 /// A checkpoint on disk.
@@ -73,9 +141,25 @@ fn check_id(id: &str) -> Result<(), CheckpointError> {
 }
 
 impl Checkpoint {
+    /// The optimizer-state file beside the weights.
+    pub fn optim_path(&self) -> PathBuf {
+        self.weights.with_extension("optim.safetensors")
+    }
+
     /// Writes `vs` and `meta` under `dir`. The JSON is written last and atomically, so a
     /// checkpoint whose JSON exists is complete.
     pub fn save(dir: &Path, vs: &VarStore, meta: CheckpointMeta) -> Result<Self, CheckpointError> {
+        Self::save_with_state(dir, vs, &[], meta)
+    }
+
+    /// [`Checkpoint::save`] plus named extra tensors (optimizer moments) in
+    /// `<id>.optim.safetensors`, written before the JSON that marks the checkpoint complete.
+    pub fn save_with_state(
+        dir: &Path,
+        vs: &VarStore,
+        state: &[(String, tch::Tensor)],
+        meta: CheckpointMeta,
+    ) -> Result<Self, CheckpointError> {
         check_id(&meta.id)?;
         std::fs::create_dir_all(dir).map_err(|source| CheckpointError::Write {
             path: dir.to_owned(),
@@ -86,6 +170,15 @@ impl Checkpoint {
             path: weights.clone(),
             source,
         })?;
+        if !state.is_empty() {
+            let path = weights.with_extension("optim.safetensors");
+            tch::Tensor::write_safetensors(state, &path).map_err(|source| {
+                CheckpointError::Torch {
+                    path: path.clone(),
+                    source,
+                }
+            })?;
+        }
         let meta_path = dir.join(format!("{}.json", meta.id));
         let tmp = dir.join(format!(".{}.json.tmp", meta.id));
         let json = serde_json::to_vec_pretty(&meta).map_err(|source| CheckpointError::Meta {

@@ -38,7 +38,9 @@ impl std::str::FromStr for Algorithm {
             "lmp" => Ok(Self::Lmp),
             "tacorl" => Ok(Self::Tacorl),
             "cql_her" | "cql-her" => Ok(Self::CqlHer),
-            _ => Err(format!("unknown algorithm {s:?}: use lmp, tacorl or cql-her")),
+            _ => Err(format!(
+                "unknown algorithm {s:?}: use lmp, tacorl or cql-her"
+            )),
         }
     }
 }
@@ -235,6 +237,8 @@ pub struct RunConfig {
     pub log_every: u64,
     pub val_every: u64,
     pub val_batches: usize,
+    /// Checkpoints kept (the newest); 0 keeps every one.
+    pub keep_checkpoints: usize,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -370,6 +374,7 @@ impl TrainConfig {
                 log_every: 50,
                 val_every: 1000,
                 val_batches: 8,
+                keep_checkpoints: 5,
             },
         }
     }
@@ -431,9 +436,11 @@ impl TrainConfig {
         sets: &[String],
     ) -> Result<Self, ConfigError> {
         let base = Self::preset(preset)?;
-        let mut value = toml::Value::try_from(&base).map_err(|e| ConfigError::Toml(e.to_string()))?;
+        let mut value =
+            toml::Value::try_from(&base).map_err(|e| ConfigError::Toml(e.to_string()))?;
         if let Some(text) = overrides {
-            let patch: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Toml(e.to_string()))?;
+            let patch: toml::Table =
+                toml::from_str(text).map_err(|e| ConfigError::Toml(e.to_string()))?;
             merge(&mut value, toml::Value::Table(patch));
         }
         for set in sets {
@@ -469,8 +476,8 @@ impl TrainConfig {
     }
 
     pub fn from_json(value: &serde_json::Value) -> Result<Self, ConfigError> {
-        let config: Self =
-            serde_json::from_value(value.clone()).map_err(|e| ConfigError::Schema(e.to_string()))?;
+        let config: Self = serde_json::from_value(value.clone())
+            .map_err(|e| ConfigError::Schema(e.to_string()))?;
         config.validate()?;
         Ok(config)
     }
@@ -496,7 +503,10 @@ impl TrainConfig {
         let mut seen = std::collections::BTreeSet::new();
         for m in &self.data.modalities {
             let Some(kind) = ModalityKind::of(m) else {
-                return bad(format!("unknown modality {m:?}; known: {}", MODALITIES.join(", ")));
+                return bad(format!(
+                    "unknown modality {m:?}; known: {}",
+                    MODALITIES.join(", ")
+                ));
             };
             if !seen.insert(m) {
                 return bad(format!("modality {m:?} listed twice"));
@@ -603,7 +613,8 @@ mod tests {
             assert_eq!(c.preset, p);
             let back = TrainConfig::from_json(&c.to_json()).unwrap_or_else(|e| panic!("{e}"));
             assert_eq!(back, c);
-            let toml_back = TrainConfig::resolve(p, Some(&c.to_toml()), &[]).unwrap_or_else(|e| panic!("{e}"));
+            let toml_back =
+                TrainConfig::resolve(p, Some(&c.to_toml()), &[]).unwrap_or_else(|e| panic!("{e}"));
             assert_eq!(toml_back, c);
         }
     }
@@ -613,7 +624,11 @@ mod tests {
         let c = TrainConfig::resolve(
             "paper",
             Some("seed = 9\n[lmp]\nlr = 3e-4\n[model.decoder]\nrnn_hidden = 64\n"),
-            &["data.batch_size=8".into(), "data.modalities=[\"robot_obs\"]".into(), "data.action_frame=gripper".into()],
+            &[
+                "data.batch_size=8".into(),
+                "data.modalities=[\"robot_obs\"]".into(),
+                "data.action_frame=gripper".into(),
+            ],
         )
         .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(c.seed, 9);
@@ -631,7 +646,13 @@ mod tests {
             TrainConfig::resolve("paper", None, &["data.modalities=[\"lidar\"]".into()]),
             Err(ConfigError::Invalid(_))
         ));
-        assert!(matches!(TrainConfig::resolve("huge", None, &[]), Err(ConfigError::UnknownPreset(_))));
-        assert!(matches!(TrainConfig::resolve("paper", None, &["lr".into()]), Err(ConfigError::BadSet(_))));
+        assert!(matches!(
+            TrainConfig::resolve("huge", None, &[]),
+            Err(ConfigError::UnknownPreset(_))
+        ));
+        assert!(matches!(
+            TrainConfig::resolve("paper", None, &["lr".into()]),
+            Err(ConfigError::BadSet(_))
+        ));
     }
 }

@@ -69,8 +69,11 @@ impl TanhNormal {
 pub fn kl_normal(q: &TanhNormal, p: &TanhNormal) -> Tensor {
     let var_ratio = (&q.std / &p.std).square();
     let mean_term = ((&q.mean - &p.mean) / &p.std).square();
-    ((var_ratio + mean_term - 1.0) * 0.5 - (&q.std / &p.std).log())
-        .sum_dim_intlist([-1i64].as_slice(), false, Kind::Float)
+    ((var_ratio + mean_term - 1.0) * 0.5 - (&q.std / &p.std).log()).sum_dim_intlist(
+        [-1i64].as_slice(),
+        false,
+        Kind::Float,
+    )
 }
 
 /// KL balancing (Hafner et al. 2021) on the pre-tanh Gaussians, averaged over the batch:
@@ -114,8 +117,8 @@ pub fn logistic_mixture_nll(
         &(log_pdf_mid - ((classes - 1) as f64 / 2.0).ln()),
     );
     let inner = log_one_minus_cdf_min.where_self(&a.gt(high - 1e-3), &inner_inner);
-    let log_probs = log_cdf_plus.where_self(&a.lt(low + 1e-3), &inner)
-        + logits.log_softmax(-1, Kind::Float);
+    let log_probs =
+        log_cdf_plus.where_self(&a.lt(low + 1e-3), &inner) + logits.log_softmax(-1, Kind::Float);
     let per_dim = log_probs.logsumexp([-1i64].as_slice(), false);
     -per_dim
         .sum_dim_intlist([-1i64].as_slice(), false, Kind::Float)
@@ -125,12 +128,20 @@ pub fn logistic_mixture_nll(
 /// One action per dimension from the mixture: a component by Gumbel-max, then an inverse-CDF
 /// logistic sample, `μ + s·(log u − log(1 − u))`. Not clamped (the robot side clips), as the
 /// reference.
-pub fn logistic_mixture_sample(means: &Tensor, log_scales: &Tensor, logits: &Tensor, log_scale_min: f64) -> Tensor {
+pub fn logistic_mixture_sample(
+    means: &Tensor,
+    log_scales: &Tensor,
+    logits: &Tensor,
+    log_scale_min: f64,
+) -> Tensor {
     let u = logits.rand_like() * (1.0 - 2e-5) + 1e-5;
     let gumbel = -(-u.log()).log();
     let k = (logits + gumbel).argmax(-1, true);
     let mu = means.gather(-1, &k, false).squeeze_dim(-1);
-    let log_s = log_scales.clamp_min(log_scale_min).gather(-1, &k, false).squeeze_dim(-1);
+    let log_s = log_scales
+        .clamp_min(log_scale_min)
+        .gather(-1, &k, false)
+        .squeeze_dim(-1);
     let u = mu.rand_like() * (1.0 - 2e-5) + 1e-5;
     mu + log_s.exp() * (u.log() - (-&u + 1.0).log())
 }
@@ -148,10 +159,17 @@ pub fn cql_logsumexp(
     temp: f64,
 ) -> Tensor {
     let cat = Tensor::cat(
-        &[q_rand - random_log_density, q_curr - logp_curr, q_next - logp_next],
+        &[
+            q_rand - random_log_density,
+            q_curr - logp_curr,
+            q_next - logp_next,
+        ],
         1,
     );
-    (cat / temp).logsumexp([1i64].as_slice(), false).mean(Kind::Float) * temp
+    (cat / temp)
+        .logsumexp([1i64].as_slice(), false)
+        .mean(Kind::Float)
+        * temp
 }
 
 #[cfg(test)]
@@ -171,22 +189,37 @@ mod tests {
         // u = 0.5, μ = 0.2, σ = 0.5: N(u) = −0.5·0.36 − ln 0.5 − ln √(2π)
         // = −0.18 + 0.693147 − 0.918939 = −0.405792; log(1 − tanh²(0.5)) = −0.433781.
         let d = TanhNormal::new(t(&[0.2]).view([1, 1]), t(&[0.5]).view([1, 1]));
-        let lp = d.log_prob_pre_tanh(&t(&[0.5]).view([1, 1])).double_value(&[0]);
+        let lp = d
+            .log_prob_pre_tanh(&t(&[0.5]).view([1, 1]))
+            .double_value(&[0]);
         let expected = -0.405_792 - (1.0 - 0.5f64.tanh().powi(2)).ln();
         close(lp, expected, 1e-5);
         // Through the squashed value.
-        let lp2 = d.log_prob(&t(&[0.5f32.tanh()]).view([1, 1])).double_value(&[0]);
+        let lp2 = d
+            .log_prob(&t(&[0.5f32.tanh()]).view([1, 1]))
+            .double_value(&[0]);
         close(lp2, expected, 1e-4);
         // Two dimensions add.
         let d2 = TanhNormal::new(t(&[0.2, 0.2]).view([1, 2]), t(&[0.5, 0.5]).view([1, 2]));
-        close(d2.log_prob_pre_tanh(&t(&[0.5, 0.5]).view([1, 2])).double_value(&[0]), 2.0 * expected, 1e-5);
+        close(
+            d2.log_prob_pre_tanh(&t(&[0.5, 0.5]).view([1, 2]))
+                .double_value(&[0]),
+            2.0 * expected,
+            1e-5,
+        );
     }
 
     #[test]
     fn kl_balancing_by_hand() {
         // q = N(1, 1), p = N(0, 2): KL = ln 2 + (1 + 1)/(2·4) − 1/2 = 0.693147 + 0.25 − 0.5.
-        let q = TanhNormal::new(t(&[1.0]).view([1, 1]).set_requires_grad(true), t(&[1.0]).view([1, 1]));
-        let p = TanhNormal::new(t(&[0.0]).view([1, 1]).set_requires_grad(true), t(&[2.0]).view([1, 1]));
+        let q = TanhNormal::new(
+            t(&[1.0]).view([1, 1]).set_requires_grad(true),
+            t(&[1.0]).view([1, 1]),
+        );
+        let p = TanhNormal::new(
+            t(&[0.0]).view([1, 1]).set_requires_grad(true),
+            t(&[2.0]).view([1, 1]),
+        );
         let kl = 2f64.ln() + 0.25 - 0.5;
         close(kl_normal(&q, &p).double_value(&[0]), kl, 1e-6);
         let (bal, plain) = kl_balanced(&q, &p, 0.8);
@@ -203,8 +236,16 @@ mod tests {
         // One component (logit 0), μ = 0, log s = 0 (s = 1), 10 classes on [−1, 1]: Δ = 1/9.
         let one = |v: f32| t(&[v]).view([1, 1, 1]);
         let nll = |a: f32| {
-            logistic_mixture_nll(&t(&[a]).view([1, 1]), &one(0.0), &one(0.0), &one(0.0), 10, -5.0, (-1.0, 1.0))
-                .double_value(&[])
+            logistic_mixture_nll(
+                &t(&[a]).view([1, 1]),
+                &one(0.0),
+                &one(0.0),
+                &one(0.0),
+                10,
+                -5.0,
+                (-1.0, 1.0),
+            )
+            .double_value(&[])
         };
         let sig = |x: f64| 1.0 / (1.0 + (-x).exp());
         let d = 1.0 / 9.0;
@@ -216,21 +257,53 @@ mod tests {
         close(nll(1.0), -(1.0 - sig(1.0 - d)).ln(), 1e-5);
         // Two equal components give the same likelihood; log scales clamp at −5.
         let two = |v: f32| t(&[v, v]).view([1, 1, 2]);
-        let nll2 = logistic_mixture_nll(&t(&[0.3]).view([1, 1]), &two(0.0), &two(0.0), &two(0.0), 10, -5.0, (-1.0, 1.0));
+        let nll2 = logistic_mixture_nll(
+            &t(&[0.3]).view([1, 1]),
+            &two(0.0),
+            &two(0.0),
+            &two(0.0),
+            10,
+            -5.0,
+            (-1.0, 1.0),
+        );
         close(nll2.double_value(&[]), nll(0.3), 1e-5);
-        let clamped = logistic_mixture_nll(&t(&[0.3]).view([1, 1]), &one(0.3), &one(-9.0), &one(0.0), 10, -5.0, (-1.0, 1.0));
+        let clamped = logistic_mixture_nll(
+            &t(&[0.3]).view([1, 1]),
+            &one(0.3),
+            &one(-9.0),
+            &one(0.0),
+            10,
+            -5.0,
+            (-1.0, 1.0),
+        );
         let s = (-5f64).exp();
-        close(clamped.double_value(&[]), -(sig(d / s) - sig(-d / s)).ln(), 1e-4);
+        close(
+            clamped.double_value(&[]),
+            -(sig(d / s) - sig(-d / s)).ln(),
+            1e-4,
+        );
     }
 
     #[test]
     fn cql_logsumexp_by_hand() {
         let q = |v: &[f32]| t(v).view([1, 2]);
         let z = q(&[0.0, 0.0]);
-        let got = cql_logsumexp(&q(&[1.0, 2.0]), -1.0, &q(&[0.5, 0.0]), &q(&[-0.5, 0.0]), &q(&[3.0, 1.0]), &z, 1.0)
-            .double_value(&[]);
+        let got = cql_logsumexp(
+            &q(&[1.0, 2.0]),
+            -1.0,
+            &q(&[0.5, 0.0]),
+            &q(&[-0.5, 0.0]),
+            &q(&[3.0, 1.0]),
+            &z,
+            1.0,
+        )
+        .double_value(&[]);
         // values: 2, 3, 1, 0, 3, 1
-        let expected = [2f64, 3.0, 1.0, 0.0, 3.0, 1.0].iter().map(|v| v.exp()).sum::<f64>().ln();
+        let expected = [2f64, 3.0, 1.0, 0.0, 3.0, 1.0]
+            .iter()
+            .map(|v| v.exp())
+            .sum::<f64>()
+            .ln();
         close(got, expected, 1e-5);
     }
 
@@ -241,7 +314,9 @@ mod tests {
         let means = Tensor::full([n, 1, 2], 0.0, (Kind::Float, tch::Device::Cpu));
         let _ = means.narrow(2, 1, 1).fill_(0.5);
         let log_s = Tensor::full([n, 1, 2], -3.0, (Kind::Float, tch::Device::Cpu));
-        let logits = Tensor::from_slice(&[-20.0f32, 20.0]).view([1, 1, 2]).expand([n, 1, 2], false);
+        let logits = Tensor::from_slice(&[-20.0f32, 20.0])
+            .view([1, 1, 2])
+            .expand([n, 1, 2], false);
         let a = logistic_mixture_sample(&means, &log_s, &logits, -5.0);
         close(a.mean(Kind::Float).double_value(&[]), 0.5, 0.01);
     }

@@ -33,7 +33,9 @@ pub fn neighbours(
     }
     let first = Tensor::from_slice(&first).to_device(device);
     let last = Tensor::from_slice(&last).to_device(device);
-    let sq = obs.square().sum_dim_intlist([1i64].as_slice(), false, Kind::Float);
+    let sq = obs
+        .square()
+        .sum_dim_intlist([1i64].as_slice(), false, Kind::Float);
     let columns = Tensor::arange(n, (Kind::Int64, device)).unsqueeze(0);
     let kk = (k as i64).min(n);
     // About 64 Mi distances per block.
@@ -45,14 +47,24 @@ pub fn neighbours(
         let q = obs.narrow(0, b0, len);
         let d = sq.narrow(0, b0, len).unsqueeze(1) + sq.unsqueeze(0) - q.matmul(&obs.tr()) * 2.0;
         let rows = Tensor::arange_start(b0, b0 + len, (Kind::Int64, device));
-        let lo = (&rows - margin as i64).maximum(&first.narrow(0, b0, len)).unsqueeze(1);
-        let hi = (&rows + margin as i64).minimum(&last.narrow(0, b0, len)).unsqueeze(1);
+        let lo = (&rows - margin as i64)
+            .maximum(&first.narrow(0, b0, len))
+            .unsqueeze(1);
+        let hi = (&rows + margin as i64)
+            .minimum(&last.narrow(0, b0, len))
+            .unsqueeze(1);
         let inside = columns.ge_tensor(&lo).logical_and(&columns.le_tensor(&hi));
         let d = d.masked_fill(&inside, f64::INFINITY);
         let (values, index) = d.topk(kk, 1, false, true);
         let mut index = index.masked_fill(&values.isinf(), -1);
         if kk < k as i64 {
-            index = Tensor::cat(&[index, Tensor::full([len, k as i64 - kk], -1, (Kind::Int64, device))], 1);
+            index = Tensor::cat(
+                &[
+                    index,
+                    Tensor::full([len, k as i64 - kk], -1, (Kind::Int64, device)),
+                ],
+                1,
+            );
         }
         out.push(index);
         b0 += len;
@@ -95,25 +107,40 @@ mod tests {
             let mut cands: Vec<(f64, usize)> = (0..n)
                 .filter(|&j| !(episode(j) == episode(q) && j.abs_diff(q) <= margin))
                 .map(|j| {
-                    let d: f64 = (0..5).map(|d| f64::from(data[q * 5 + d] - data[j * 5 + d]).powi(2)).sum();
+                    let d: f64 = (0..5)
+                        .map(|d| f64::from(data[q * 5 + d] - data[j * 5 + d]).powi(2))
+                        .sum();
                     (d, j)
                 })
                 .collect();
             cands.sort_by(|a, b| a.0.total_cmp(&b.0));
-            let row: Vec<i64> = (0..k).map(|c| got.int64_value(&[q as i64, c as i64])).collect();
+            let row: Vec<i64> = (0..k)
+                .map(|c| got.int64_value(&[q as i64, c as i64]))
+                .collect();
             for (c, &j) in row.iter().enumerate() {
                 let j = j as usize;
-                assert!(!(episode(j) == episode(q) && j.abs_diff(q) <= margin), "{q}: {j} is inside ±{margin}");
+                assert!(
+                    !(episode(j) == episode(q) && j.abs_diff(q) <= margin),
+                    "{q}: {j} is inside ±{margin}"
+                );
                 // Same distance as the c-th exact neighbour (ties may swap indices).
-                let dj: f64 = (0..5).map(|d| f64::from(data[q * 5 + d] - data[j * 5 + d]).powi(2)).sum();
-                assert!((dj - cands[c].0).abs() < 1e-5, "{q}: neighbour {c} at {dj}, exact {}", cands[c].0);
+                let dj: f64 = (0..5)
+                    .map(|d| f64::from(data[q * 5 + d] - data[j * 5 + d]).powi(2))
+                    .sum();
+                assert!(
+                    (dj - cands[c].0).abs() < 1e-5,
+                    "{q}: neighbour {c} at {dj}, exact {}",
+                    cands[c].0
+                );
             }
         }
     }
 
     #[test]
     fn fewer_candidates_than_k_are_marked() {
-        let spans = Spans { spans: vec![(0, 10)] };
+        let spans = Spans {
+            spans: vec![(0, 10)],
+        };
         let obs = Tensor::arange(10, (Kind::Float, tch::Device::Cpu)).view([10, 1]);
         let got = neighbours(&obs, &spans, 4, 6, |_, _| {});
         // Frame 0 can only use 7..=9; frame 5 has none outside ±6 within 0..=9... except none.

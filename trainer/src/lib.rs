@@ -10,23 +10,24 @@
 //! - [`lmp`], [`tacorl`], [`cql_her`]: one update of each algorithm.
 //! - [`train`]: the loop (resume, validation, metrics, checkpoints); [`checkpoint`] the format.
 
-//pub mod augment;
-//pub mod cache;
+pub mod augment;
+pub mod cache;
 pub mod checkpoint;
 pub mod config;
-//pub mod cql_her;
+pub mod cql;
+pub mod cql_her;
 pub mod device;
 pub mod dist;
 pub mod knn;
-//pub mod lmp;
-//pub mod loader;
+pub mod lmp;
+pub mod loader;
 pub mod models;
 pub mod optim;
 pub mod rng;
 pub mod sampler;
 pub mod smoke;
-//pub mod tacorl;
-//pub mod train;
+pub mod tacorl;
+pub mod train;
 
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointMeta};
 pub use config::{Algorithm, TrainConfig};

@@ -37,8 +37,14 @@ fn mlp(p: &nn::Path<'_>, dims: &[i64], prefix: &str) -> Vec<nn::Linear> {
 
 fn small_uniform() -> nn::LinearConfig {
     nn::LinearConfig {
-        ws_init: nn::Init::Uniform { lo: -1e-3, up: 1e-3 },
-        bs_init: Some(nn::Init::Uniform { lo: -1e-3, up: 1e-3 }),
+        ws_init: nn::Init::Uniform {
+            lo: -1e-3,
+            up: 1e-3,
+        },
+        bs_init: Some(nn::Init::Uniform {
+            lo: -1e-3,
+            up: 1e-3,
+        }),
         bias: true,
     }
 }
@@ -64,7 +70,13 @@ pub struct VisionEncoder {
 }
 
 impl VisionEncoder {
-    pub fn new(p: &nn::Path<'_>, in_channels: i64, height: i64, width: i64, cfg: &ModelConfig) -> Self {
+    pub fn new(
+        p: &nn::Path<'_>,
+        in_channels: i64,
+        height: i64,
+        width: i64,
+        cfg: &ModelConfig,
+    ) -> Self {
         let mut channels = in_channels;
         let (mut h, mut w) = (height, width);
         let mut convs = Vec::new();
@@ -73,7 +85,13 @@ impl VisionEncoder {
                 stride: STRIDES[i],
                 ..Default::default()
             };
-            convs.push(nn::conv2d(p / format!("conv{}", i + 1), channels, *out, KERNELS[i], conv_cfg));
+            convs.push(nn::conv2d(
+                p / format!("conv{}", i + 1),
+                channels,
+                *out,
+                KERNELS[i],
+                conv_cfg,
+            ));
             channels = *out;
             h = conv_out(h, KERNELS[i], STRIDES[i]);
             w = conv_out(w, KERNELS[i], STRIDES[i]);
@@ -83,8 +101,18 @@ impl VisionEncoder {
         let cols = Tensor::arange(w, (Kind::Float, device)).repeat([h]);
         let rows = Tensor::arange(h, (Kind::Float, device)).repeat_interleave_self_int(w, 0, None);
         let grid = Tensor::stack(&[cols, rows], 0);
-        let fc1 = nn::linear(p / "fc1", 2 * channels, cfg.vision.hidden, Default::default());
-        let fc2 = nn::linear(p / "fc2", cfg.vision.hidden, cfg.emb_dim, Default::default());
+        let fc1 = nn::linear(
+            p / "fc1",
+            2 * channels,
+            cfg.vision.hidden,
+            Default::default(),
+        );
+        let fc2 = nn::linear(
+            p / "fc2",
+            cfg.vision.hidden,
+            cfg.emb_dim,
+            Default::default(),
+        );
         Self {
             convs,
             temperature,
@@ -160,11 +188,23 @@ impl PerceptualEncoder {
             let q = p / name.as_str();
             encoders.push(match kind {
                 ModalityKind::Rgb(_) | ModalityKind::Depth(_) => {
-                    let img = cfg.image(&name).map_or((128, 128), |i| (i64::from(i.height), i64::from(i.width)));
-                    ModalityEncoder::Vision(VisionEncoder::new(&q, kind.channels(), img.0, img.1, &cfg.model))
+                    let img = cfg
+                        .image(&name)
+                        .map_or((128, 128), |i| (i64::from(i.height), i64::from(i.width)));
+                    ModalityEncoder::Vision(VisionEncoder::new(
+                        &q,
+                        kind.channels(),
+                        img.0,
+                        img.1,
+                        &cfg.model,
+                    ))
                 }
-                ModalityKind::RobotObs => ModalityEncoder::State(StateEncoder::new(&q, dims.robot_obs, &cfg.model)),
-                ModalityKind::SceneObs => ModalityEncoder::State(StateEncoder::new(&q, dims.scene_obs, &cfg.model)),
+                ModalityKind::RobotObs => {
+                    ModalityEncoder::State(StateEncoder::new(&q, dims.robot_obs, &cfg.model))
+                }
+                ModalityKind::SceneObs => {
+                    ModalityEncoder::State(StateEncoder::new(&q, dims.scene_obs, &cfg.model))
+                }
             });
         }
         let emb_dim = cfg.model.emb_dim * encoders.len() as i64;
@@ -181,7 +221,12 @@ impl PerceptualEncoder {
                 ModalityEncoder::Vision(v) => {
                     let size = x.size();
                     let lead = &size[..size.len() - 3];
-                    let flat = x.view([-1, size[size.len() - 3], size[size.len() - 2], size[size.len() - 1]]);
+                    let flat = x.view([
+                        -1,
+                        size[size.len() - 3],
+                        size[size.len() - 2],
+                        size[size.len() - 1],
+                    ]);
                     let e = v.forward(&flat);
                     e.view([lead, &[-1]].concat().as_slice())
                 }
@@ -201,16 +246,23 @@ pub struct GoalEncoder {
 impl GoalEncoder {
     pub fn new(p: &nn::Path<'_>, emb_dim: i64, cfg: &ModelConfig) -> Self {
         Self {
-            layers: mlp(p, &[emb_dim, cfg.goal_hidden, cfg.goal_hidden, cfg.goal_dim], "fc"),
+            layers: mlp(
+                p,
+                &[emb_dim, cfg.goal_hidden, cfg.goal_hidden, cfg.goal_dim],
+                "fc",
+            ),
         }
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
         let n = self.layers.len();
-        self.layers.iter().enumerate().fold(x.shallow_clone(), |x, (i, l)| {
-            let y = l.forward(&x);
-            if i + 1 < n { y.relu() } else { y }
-        })
+        self.layers
+            .iter()
+            .enumerate()
+            .fold(x.shallow_clone(), |x, (i, l)| {
+                let y = l.forward(&x);
+                if i + 1 < n { y.relu() } else { y }
+            })
     }
 }
 
@@ -236,7 +288,10 @@ impl EncoderLayer {
             d,
             3 * d,
             nn::LinearConfig {
-                ws_init: nn::Init::Uniform { lo: -bound, up: bound },
+                ws_init: nn::Init::Uniform {
+                    lo: -bound,
+                    up: bound,
+                },
                 bs_init: Some(nn::Init::Const(0.0)),
                 bias: true,
             },
@@ -265,11 +320,18 @@ impl EncoderLayer {
     fn forward(&self, x: &Tensor, train: bool) -> Tensor {
         let (b, t, d) = x.size3().unwrap_or((1, 1, 1));
         let hd = d / self.heads;
-        let qkv = self.in_proj.forward(x).view([b, t, 3, self.heads, hd]).permute([2, 0, 3, 1, 4]);
+        let qkv = self
+            .in_proj
+            .forward(x)
+            .view([b, t, 3, self.heads, hd])
+            .permute([2, 0, 3, 1, 4]);
         let (q, k, v) = (qkv.get(0), qkv.get(1), qkv.get(2));
         let p = if train { self.dropout } else { 0.0 };
-        let attn = Tensor::scaled_dot_product_attention(&q, &k, &v, None::<Tensor>, p, false, None, false);
-        let attn = self.out_proj.forward(&attn.transpose(1, 2).contiguous().view([b, t, d]));
+        let attn =
+            Tensor::scaled_dot_product_attention(&q, &k, &v, None::<Tensor>, p, false, None, false);
+        let attn = self
+            .out_proj
+            .forward(&attn.transpose(1, 2).contiguous().view([b, t, d]));
         let x = self.norm1.forward(&(x + attn.dropout(self.dropout, train)));
         let ff = self
             .linear2
@@ -302,7 +364,12 @@ impl PlanRecognition {
                 .map(|i| EncoderLayer::new(&(p / "layers" / i), d, tc.heads, tc.ffn, tc.dropout))
                 .collect(),
             fc: nn::linear(p / "fc", d, tc.fc_hidden, Default::default()),
-            mean_fc: nn::linear(p / "mean_fc", tc.fc_hidden, cfg.plan_dim, Default::default()),
+            mean_fc: nn::linear(
+                p / "mean_fc",
+                tc.fc_hidden,
+                cfg.plan_dim,
+                Default::default(),
+            ),
             std_fc: nn::linear(p / "std_fc", tc.fc_hidden, cfg.plan_dim, Default::default()),
             dropout: tc.dropout,
         }
@@ -312,17 +379,34 @@ impl PlanRecognition {
     pub fn forward(&self, emb: &Tensor, train: bool) -> TanhNormal {
         let (b, t, _) = emb.size3().unwrap_or((1, 1, 1));
         let mut x = if self.pad > 0 {
-            Tensor::cat(&[emb.shallow_clone(), emb.zeros_like().narrow(2, 0, 1).repeat([1, 1, self.pad])], 2)
+            Tensor::cat(
+                &[
+                    emb.shallow_clone(),
+                    emb.zeros_like().narrow(2, 0, 1).repeat([1, 1, self.pad]),
+                ],
+                2,
+            )
         } else {
             emb.shallow_clone()
         };
         let pos = Tensor::arange(t, (Kind::Int64, emb.device()));
-        x = (x + self.positions.forward(&pos).unsqueeze(0).expand([b, t, -1], false)).dropout(self.dropout, train);
+        x = (x + self
+            .positions
+            .forward(&pos)
+            .unsqueeze(0)
+            .expand([b, t, -1], false))
+        .dropout(self.dropout, train);
         for layer in &self.layers {
             x = layer.forward(&x, train);
         }
-        let x = self.fc.forward(&x).mean_dim([1i64].as_slice(), false, Kind::Float);
-        TanhNormal::new(self.mean_fc.forward(&x), self.std_fc.forward(&x).softplus() + 1e-4)
+        let x = self
+            .fc
+            .forward(&x)
+            .mean_dim([1i64].as_slice(), false, Kind::Float);
+        TanhNormal::new(
+            self.mean_fc.forward(&x),
+            self.std_fc.forward(&x).softplus() + 1e-4,
+        )
     }
 }
 
@@ -347,14 +431,20 @@ impl PlanProposal {
     }
 
     pub fn trunk(&self, x: &Tensor) -> Tensor {
-        self.layers.iter().fold(x.shallow_clone(), |x, l| l.forward(&x).silu())
+        self.layers
+            .iter()
+            .fold(x.shallow_clone(), |x, l| l.forward(&x).silu())
     }
 
     pub fn forward(&self, x: &Tensor) -> TanhNormal {
-        let h = self.trunk(x);
+        self.heads(&self.trunk(x))
+    }
+
+    /// The Gaussian heads on a trunk output.
+    pub fn heads(&self, h: &Tensor) -> TanhNormal {
         TanhNormal::new(
-            self.mean.forward(&h).clamp(-9.0, 9.0),
-            self.log_std.forward(&h).clamp(-5.0, 2.0).exp(),
+            self.mean.forward(h).clamp(-9.0, 9.0),
+            self.log_std.forward(h).clamp(-5.0, 2.0).exp(),
         )
     }
 }
@@ -398,7 +488,11 @@ impl ActionDecoder {
         for l in 0..d.rnn_layers {
             let in_l = if l == 0 { input } else { d.rnn_hidden };
             rnn.push(q.var(&format!("weight_ih_l{l}"), &[d.rnn_hidden, in_l], init));
-            rnn.push(q.var(&format!("weight_hh_l{l}"), &[d.rnn_hidden, d.rnn_hidden], init));
+            rnn.push(q.var(
+                &format!("weight_hh_l{l}"),
+                &[d.rnn_hidden, d.rnn_hidden],
+                init,
+            ));
             rnn.push(q.var(&format!("bias_ih_l{l}"), &[d.rnn_hidden], init));
             rnn.push(q.var(&format!("bias_hh_l{l}"), &[d.rnn_hidden], init));
         }
@@ -423,11 +517,27 @@ impl ActionDecoder {
     }
 
     /// `plan` `[B, P]` held over `emb` `[B, T, E]`.
-    pub fn forward(&self, plan: &Tensor, emb: &Tensor, hidden: Option<&Tensor>, train: bool) -> DecoderOut {
+    pub fn forward(
+        &self,
+        plan: &Tensor,
+        emb: &Tensor,
+        hidden: Option<&Tensor>,
+        train: bool,
+    ) -> DecoderOut {
         let (b, t, _) = emb.size3().unwrap_or((1, 1, 1));
-        let input = Tensor::cat(&[plan.unsqueeze(1).expand([b, t, -1], false), emb.shallow_clone()], 2);
-        let h0 = hidden.map_or_else(|| self.initial_hidden(b, emb.device()), Tensor::shallow_clone);
-        let (out, hidden) = input.rnn_relu(&h0, &self.rnn, true, self.layers, 0.0, train, false, true);
+        let input = Tensor::cat(
+            &[
+                plan.unsqueeze(1).expand([b, t, -1], false),
+                emb.shallow_clone(),
+            ],
+            2,
+        );
+        let h0 = hidden.map_or_else(
+            || self.initial_hidden(b, emb.device()),
+            Tensor::shallow_clone,
+        );
+        let (out, hidden) =
+            input.rnn_relu(&h0, &self.rnn, true, self.layers, 0.0, train, false, true);
         let shape = [b, t, CONTINUOUS_DIMS, self.mixtures];
         DecoderOut {
             means: self.mean_fc.forward(&out).view(shape),
@@ -451,14 +561,26 @@ impl ActionDecoder {
             self.log_scale_min,
             (-1.0, 1.0),
         );
-        let target = actions.select(-1, CONTINUOUS_DIMS).gt(0.0).to_kind(Kind::Int64).view([-1]);
-        let ce = out.gripper_logits.view([-1, 2]).cross_entropy_for_logits(&target);
+        let target = actions
+            .select(-1, CONTINUOUS_DIMS)
+            .gt(0.0)
+            .to_kind(Kind::Int64)
+            .view([-1]);
+        let ce = out
+            .gripper_logits
+            .view([-1, 2])
+            .cross_entropy_for_logits(&target);
         (nll, ce)
     }
 
     /// Samples `[B, T, 7]` actions (gripper ±1 by the larger logit).
     pub fn sample(&self, out: &DecoderOut) -> Tensor {
-        let continuous = dist::logistic_mixture_sample(&out.means, &out.log_scales, &out.logits, self.log_scale_min);
+        let continuous = dist::logistic_mixture_sample(
+            &out.means,
+            &out.log_scales,
+            &out.logits,
+            self.log_scale_min,
+        );
         let gripper = out.gripper_logits.argmax(-1, true).to_kind(Kind::Float) * 2.0 - 1.0;
         Tensor::cat(&[continuous, gripper], -1)
     }
@@ -482,7 +604,10 @@ impl CriticMlp {
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        let h = self.layers.iter().fold(x.shallow_clone(), |x, l| l.forward(&x).silu());
+        let h = self
+            .layers
+            .iter()
+            .fold(x.shallow_clone(), |x, l| l.forward(&x).silu());
         self.out.forward(&h).squeeze_dim(-1)
     }
 }
@@ -513,8 +638,19 @@ impl Lmp {
         let m = &cfg.model;
         Self {
             goal_encoder: GoalEncoder::new(&(p / "goal_encoder"), e, m),
-            plan_recognition: PlanRecognition::new(&(p / "plan_recognition"), e, cfg.data.max_window as i64, m),
-            plan_proposal: PlanProposal::new(&(p / "plan_proposal"), e + m.goal_dim, m.plan_dim, m.prior_layers, m.prior_hidden),
+            plan_recognition: PlanRecognition::new(
+                &(p / "plan_recognition"),
+                e,
+                cfg.data.max_window as i64,
+                m,
+            ),
+            plan_proposal: PlanProposal::new(
+                &(p / "plan_proposal"),
+                e + m.goal_dim,
+                m.plan_dim,
+                m.prior_layers,
+                m.prior_hidden,
+            ),
             action_decoder: ActionDecoder::new(&(p / "action_decoder"), m.plan_dim + e, m),
             perceptual,
         }
@@ -522,8 +658,13 @@ impl Lmp {
 
     /// The prior from embeddings of the current and the goal observation.
     pub fn prior(&self, current_emb: &Tensor, goal_emb: &Tensor) -> TanhNormal {
-        self.plan_proposal
-            .forward(&Tensor::cat(&[current_emb.shallow_clone(), self.goal_encoder.forward(goal_emb)], -1))
+        self.plan_proposal.forward(&Tensor::cat(
+            &[
+                current_emb.shallow_clone(),
+                self.goal_encoder.forward(goal_emb),
+            ],
+            -1,
+        ))
     }
 
     /// The training objective on a window batch: `obs` `[B, T, ..]`, `actions` `[B, T, 7]`.
@@ -538,7 +679,8 @@ impl Lmp {
             .action_decoder
             .forward(&plan, &emb.narrow(1, 0, t - 1), None, train);
         let (action_nll, gripper_ce) = self.action_decoder.loss(&out, &actions.narrow(1, 0, t - 1));
-        let total = kl_balanced * cfg.lmp.kl_beta + &action_nll + &gripper_ce * cfg.lmp.gripper_weight;
+        let total =
+            kl_balanced * cfg.lmp.kl_beta + &action_nll + &gripper_ce * cfg.lmp.gripper_weight;
         LmpLosses {
             total,
             kl,

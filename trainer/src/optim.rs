@@ -20,8 +20,14 @@ pub struct Adam {
 
 impl Adam {
     pub fn new(name: &str, params: Vec<Tensor>, lr: f64) -> Self {
-        let exp_avg = params.iter().map(|p| tch::no_grad(|| p.zeros_like())).collect();
-        let exp_avg_sq = params.iter().map(|p| tch::no_grad(|| p.zeros_like())).collect();
+        let exp_avg = params
+            .iter()
+            .map(|p| tch::no_grad(|| p.zeros_like()))
+            .collect();
+        let exp_avg_sq = params
+            .iter()
+            .map(|p| tch::no_grad(|| p.zeros_like()))
+            .collect();
         Self {
             name: name.to_owned(),
             params,
@@ -48,7 +54,12 @@ impl Adam {
     /// Scales gradients so that their joint L2 norm is at most `max_norm`; returns the norm
     /// before clipping.
     pub fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
-        let grads: Vec<Tensor> = self.params.iter().map(Tensor::grad).filter(Tensor::defined).collect();
+        let grads: Vec<Tensor> = self
+            .params
+            .iter()
+            .map(Tensor::grad)
+            .filter(Tensor::defined)
+            .collect();
         if grads.is_empty() {
             return 0.0;
         }
@@ -73,7 +84,12 @@ impl Adam {
         let step_size = -self.lr / bias1;
         let bias2_sqrt = bias2.sqrt();
         tch::no_grad(|| {
-            for ((p, m), v) in self.params.iter_mut().zip(&mut self.exp_avg).zip(&mut self.exp_avg_sq) {
+            for ((p, m), v) in self
+                .params
+                .iter_mut()
+                .zip(&mut self.exp_avg)
+                .zip(&mut self.exp_avg_sq)
+            {
                 let g = p.grad();
                 if !g.defined() {
                     continue;
@@ -111,15 +127,32 @@ impl Adam {
     }
 
     /// Restores what [`Adam::state`] saved; every tensor must be there with the right shape.
-    pub fn load_state(&mut self, saved: &std::collections::HashMap<String, Tensor>) -> Result<(), String> {
-        let get = |k: String| saved.get(&k).ok_or_else(|| format!("optimizer state lacks {k}"));
+    pub fn load_state(
+        &mut self,
+        saved: &std::collections::HashMap<String, Tensor>,
+    ) -> Result<(), String> {
+        let get = |k: String| {
+            saved
+                .get(&k)
+                .ok_or_else(|| format!("optimizer state lacks {k}"))
+        };
         let steps = get(format!("{}.steps", self.name))?.int64_value(&[0]);
         tch::no_grad(|| {
-            for (i, (m, v)) in self.exp_avg.iter_mut().zip(&mut self.exp_avg_sq).enumerate() {
+            for (i, (m, v)) in self
+                .exp_avg
+                .iter_mut()
+                .zip(&mut self.exp_avg_sq)
+                .enumerate()
+            {
                 for (dst, key) in [(m, "exp_avg"), (v, "exp_avg_sq")] {
                     let src = get(format!("{}.{i}.{key}", self.name))?;
                     if src.size() != dst.size() {
-                        return Err(format!("{}.{i}.{key} has shape {:?}, expected {:?}", self.name, src.size(), dst.size()));
+                        return Err(format!(
+                            "{}.{i}.{key} has shape {:?}, expected {:?}",
+                            self.name,
+                            src.size(),
+                            dst.size()
+                        ));
                     }
                     dst.copy_(src);
                 }
@@ -158,7 +191,11 @@ mod tests {
         for expected in [0.9, 0.8] {
             let loss = (&p * 2.0).sum(tch::Kind::Float);
             opt.minimize(&loss, None);
-            assert!((p.double_value(&[0]) - expected).abs() < 1e-6, "{}", p.double_value(&[0]));
+            assert!(
+                (p.double_value(&[0]) - expected).abs() < 1e-6,
+                "{}",
+                p.double_value(&[0])
+            );
         }
         // The state round-trips.
         let saved: std::collections::HashMap<_, _> = opt.state().into_iter().collect();
@@ -177,6 +214,8 @@ mod tests {
         let norm = opt.clip_grad_norm(1.0);
         assert!((norm - 5.0).abs() < 1e-5);
         let g = p.grad();
-        assert!((g.double_value(&[0]) - 0.6).abs() < 1e-4 && (g.double_value(&[1]) - 0.8).abs() < 1e-4);
+        assert!(
+            (g.double_value(&[0]) - 0.6).abs() < 1e-4 && (g.double_value(&[1]) - 0.8).abs() < 1e-4
+        );
     }
 }

@@ -15,7 +15,10 @@ pub struct Spans {
 impl Spans {
     /// The episode holding frame `frame` and its inclusive last frame.
     pub fn episode_end(&self, frame: usize) -> usize {
-        let i = self.spans.partition_point(|&(s, _)| s <= frame).saturating_sub(1);
+        let i = self
+            .spans
+            .partition_point(|&(s, _)| s <= frame)
+            .saturating_sub(1);
         let (s, n) = self.spans[i];
         s + n - 1
     }
@@ -103,7 +106,10 @@ impl GoalSampler {
         all_frames: usize,
     ) -> Goal {
         if rng.chance(self.knn_prob) {
-            let valid: Vec<usize> = neighbours.iter().filter_map(|&n| usize::try_from(n).ok()).collect();
+            let valid: Vec<usize> = neighbours
+                .iter()
+                .filter_map(|&n| usize::try_from(n).ok())
+                .collect();
             let frame = if valid.is_empty() {
                 rng.below(all_frames)
             } else {
@@ -117,7 +123,9 @@ impl GoalSampler {
         }
         let k = rng.geometric(self.geometric_p);
         let stride = last - start;
-        let frame = start.saturating_add(stride.saturating_mul(k)).min(spans.episode_end(start));
+        let frame = start
+            .saturating_add(stride.saturating_mul(k))
+            .min(spans.episode_end(start));
         Goal {
             frame,
             offset: Some(k),
@@ -198,7 +206,9 @@ mod tests {
             knn_prob: 0.1,
         };
         let n = 20_000;
-        let pos = (0..n).filter(|_| g.sample(&mut rng, &s, 30, 40, &[5], 70).reward == 1.0).count();
+        let pos = (0..n)
+            .filter(|_| g.sample(&mut rng, &s, 30, 40, &[5], 70).reward == 1.0)
+            .count();
         assert!((pos as f64 / n as f64 - 0.27).abs() < 0.015);
     }
 }

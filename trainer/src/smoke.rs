@@ -68,6 +68,10 @@ pub fn run(
         config: serde_json::json!({ "layers": [4, 16, 1], "activation": "tanh", "lr": 1e-2 }),
         metrics: serde_json::json!({ "first_loss": first_loss, "last_loss": last_loss }),
         saved_ns: taco_proto::now_ns(),
+        dataset: None,
+        observation: None,
+        action: None,
+        init_from: None,
     };
     let checkpoint = Checkpoint::save(dir, &vs, meta)?;
 

@@ -56,6 +56,10 @@ fn load_refuses_a_network_of_another_shape() {
         config: serde_json::Value::Null,
         metrics: serde_json::Value::Null,
         saved_ns: 0,
+        dataset: None,
+        observation: None,
+        action: None,
+        init_from: None,
     };
     let ckpt = Checkpoint::save(dir.path(), &vs, meta).unwrap();
     let mut other = nn::VarStore::new(Device::Cpu);

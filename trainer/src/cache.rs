@@ -1,0 +1,626 @@
+//! The training cache: a derived dataset decoded once into flat arrays that libtorch
+//! memory-maps (`Tensor::from_file`), so a batch is a gather from the page cache and 9 hours of
+//! 15 Hz play (≈ 35 GB of 128² + 84² frames) streams from disk instead of filling memory.
+//!
+//! ```text
+//! <cache root>/<key>/meta.json        what is here: episodes as frame ranges, arrays, stats
+//!                   <modality>.u8     rgb frames, [N, H, W, 3] uint8, resized to the config
+//!                   <modality>.i16    depth frames, [N, H, W] int16 millimetres
+//!                   robot_obs.f32     [N, 15]     scene_obs.f32 [N, S]   actions.f32 [N, 7]
+//!                   knn.i64           [N, k] hard-negative neighbours (built on first use)
+//! ```
+//! The key hashes `stats.json` (which records every derived episode's source hash) with the
+//! image modalities, their sizes and the action frame: a re-derived dataset or another size
+//! gets a new cache, the same one is reused. A cache is built in a temporary directory and
+//! renamed into place, so a killed build leaves nothing that looks complete.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::os::unix::fs::FileExt;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use taco_dataset::derived::{self, DerivedItem, DerivedStats, STATS_FILE};
+use taco_proto::{CompressedImage, RawImage, WireMessage};
+use tch::{Device, Kind, Tensor};
+
+use crate::config::{ModalityKind, TrainConfig};
+use crate::sampler::Spans;
+
+const CACHE_VERSION: u32 = 1;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CacheError {
+    #[error("{0} has no stats.json: derive the dataset first (`taco derive`)")]
+    NotDerived(PathBuf),
+    #[error("{path}: {reason}")]
+    Io { path: PathBuf, reason: String },
+    #[error("episode {episode}: {reason}")]
+    Episode { episode: String, reason: String },
+    #[error("the dataset has no usable episodes: {0}")]
+    Empty(String),
+    #[error("cache {path} is damaged ({reason}); delete it to rebuild")]
+    Damaged { path: PathBuf, reason: String },
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> CacheError + '_ {
+    move |e| CacheError::Io {
+        path: path.to_owned(),
+        reason: e.to_string(),
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CacheEpisode {
+    pub id: String,
+    pub start: usize,
+    pub frames: usize,
+}
+
+/// One flat array: `[frames, shape..]` of `dtype` (`u8`, `i16`, `f32`, `i64`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CacheArray {
+    pub file: String,
+    pub dtype: String,
+    pub shape: Vec<i64>,
+}
+
+/// Mean and std per dimension (from `stats.json`), for normalising low-dimensional inputs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Normalisation {
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CacheMeta {
+    pub version: u32,
+    pub key: String,
+    pub source: PathBuf,
+    pub dataset: String,
+    pub rate_hz: u32,
+    /// SHA-256 of the `stats.json` the cache was built from: the dataset's identity.
+    pub stats_sha256: String,
+    pub frames: usize,
+    pub episodes: Vec<CacheEpisode>,
+    pub arrays: BTreeMap<String, CacheArray>,
+    pub normalisation: BTreeMap<String, Normalisation>,
+    pub action_frame: String,
+    pub scene_obs_fields: Vec<String>,
+}
+
+/// An open cache: every array memory-mapped.
+#[derive(Debug)]
+pub struct Cache {
+    pub dir: PathBuf,
+    pub meta: CacheMeta,
+    pub arrays: BTreeMap<String, Tensor>,
+    pub spans: Spans,
+}
+
+/// `<dataset>/derived/<rate>hz`, given that directory, the dataset directory or its derived/.
+pub fn derived_dir(path: &Path, rate_hz: u32) -> Result<PathBuf, CacheError> {
+    for candidate in [
+        path.to_owned(),
+        path.join(format!("{rate_hz}hz")),
+        path.join("derived").join(format!("{rate_hz}hz")),
+    ] {
+        if candidate.join(STATS_FILE).is_file() {
+            return Ok(candidate);
+        }
+    }
+    Err(CacheError::NotDerived(path.to_owned()))
+}
+
+fn stream_of(kind: ModalityKind) -> Option<String> {
+    match kind {
+        ModalityKind::Rgb(cam) => Some(format!("{cam}/rgb")),
+        ModalityKind::Depth(cam) => Some(format!("{cam}/depth")),
+        _ => None,
+    }
+}
+
+/// The image modalities a config needs, with their sizes, in config order.
+fn image_specs(cfg: &TrainConfig) -> Vec<(String, ModalityKind, u32, u32)> {
+    cfg.modality_kinds()
+        .into_iter()
+        .filter(|(_, k)| k.is_image())
+        .map(|(name, kind)| {
+            let (h, w) = cfg.image(&name).map_or((128, 128), |i| (i.height, i.width));
+            (name, kind, h, w)
+        })
+        .collect()
+}
+
+fn cache_key(stats_bytes: &[u8], cfg: &TrainConfig) -> String {
+    let mut h = Sha256::new();
+    h.update(CACHE_VERSION.to_le_bytes());
+    h.update(stats_bytes);
+    for (name, _, height, width) in image_specs(cfg) {
+        h.update(format!("|{name}:{height}x{width}").as_bytes());
+    }
+    h.update(format!("|actions:{}", cfg.data.action_frame).as_bytes());
+    let digest = h.finalize();
+    digest.iter().take(8).map(|b| format!("{b:02x}")).collect()
+}
+
+impl Cache {
+    /// Opens the cache of `derived` for `cfg` under `root`, building it first when missing.
+    /// `progress(done_steps, total_steps)` is called while building.
+    pub fn build_or_open(
+        derived: &Path,
+        root: &Path,
+        cfg: &TrainConfig,
+        mut progress: impl FnMut(u64, u64),
+    ) -> Result<Self, CacheError> {
+        let stats_path = derived.join(STATS_FILE);
+        let stats_bytes = std::fs::read(&stats_path).map_err(io(&stats_path))?;
+        let key = cache_key(&stats_bytes, cfg);
+        let dir = root.join(&key);
+        if dir.join("meta.json").is_file() {
+            return Self::open(&dir);
+        }
+        let stats = DerivedStats::read(&stats_path)
+            .map_err(|e| CacheError::Io {
+                path: stats_path.clone(),
+                reason: e.to_string(),
+            })?
+            .ok_or_else(|| CacheError::NotDerived(derived.to_owned()))?;
+        std::fs::create_dir_all(root).map_err(io(root))?;
+        let tmp = root.join(format!(".build-{key}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+        let built = build(
+            derived,
+            &tmp,
+            &stats,
+            &stats_bytes,
+            &key,
+            cfg,
+            &mut progress,
+        );
+        match built {
+            Ok(()) => {
+                if std::fs::rename(&tmp, &dir).is_err() {
+                    // Another process finished the same cache first: use theirs.
+                    let _ = std::fs::remove_dir_all(&tmp);
+                }
+                Self::open(&dir)
+            }
+            Err(e) => {
+                let _ = std::fs::remove_dir_all(&tmp);
+                Err(e)
+            }
+        }
+    }
+
+    pub fn open(dir: &Path) -> Result<Self, CacheError> {
+        let meta_path = dir.join("meta.json");
+        let bytes = std::fs::read(&meta_path).map_err(io(&meta_path))?;
+        let damaged = |reason: String| CacheError::Damaged {
+            path: dir.to_owned(),
+            reason,
+        };
+        let meta: CacheMeta = serde_json::from_slice(&bytes).map_err(|e| damaged(e.to_string()))?;
+        if meta.version != CACHE_VERSION {
+            return Err(damaged(format!(
+                "version {} (expected {CACHE_VERSION})",
+                meta.version
+            )));
+        }
+        let mut arrays = BTreeMap::new();
+        for (name, a) in &meta.arrays {
+            arrays.insert(
+                name.clone(),
+                map_array(dir, a, meta.frames).map_err(damaged)?,
+            );
+        }
+        let spans = Spans {
+            spans: meta.episodes.iter().map(|e| (e.start, e.frames)).collect(),
+        };
+        Ok(Self {
+            dir: dir.to_owned(),
+            meta,
+            arrays,
+            spans,
+        })
+    }
+
+    pub fn array(&self, name: &str) -> Option<&Tensor> {
+        self.arrays.get(name)
+    }
+
+    /// Width of a low-dimensional array (0 when absent).
+    pub fn dim(&self, name: &str) -> i64 {
+        self.meta
+            .arrays
+            .get(name)
+            .and_then(|a| a.shape.first().copied())
+            .unwrap_or(0)
+    }
+
+    /// The hard-negative neighbours, computed and stored on first use.
+    pub fn knn(
+        &mut self,
+        k: usize,
+        margin: usize,
+        progress: impl FnMut(usize, usize),
+    ) -> Result<Tensor, CacheError> {
+        let name = format!("knn_k{k}_m{margin}");
+        if let Some(t) = self.arrays.get(&name) {
+            return Ok(t.shallow_clone());
+        }
+        let obs = self
+            .arrays
+            .get("robot_obs")
+            .ok_or_else(|| CacheError::Damaged {
+                path: self.dir.clone(),
+                reason: "no robot_obs".into(),
+            })?;
+        let table = crate::knn::neighbours(obs, &self.spans, k, margin, progress);
+        let file = format!("{name}.i64");
+        let path = self.dir.join(&file);
+        let tmp = self.dir.join(format!(".{file}.tmp"));
+        let values: Vec<i64> =
+            Vec::<i64>::try_from(table.view([-1])).map_err(|e| CacheError::Io {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?;
+        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(&tmp, bytes)
+            .and_then(|()| std::fs::rename(&tmp, &path))
+            .map_err(io(&path))?;
+        let array = CacheArray {
+            file,
+            dtype: "i64".into(),
+            shape: vec![k as i64],
+        };
+        self.meta.arrays.insert(name.clone(), array);
+        write_meta(&self.dir, &self.meta)?;
+        self.arrays.insert(name, table.shallow_clone());
+        Ok(table)
+    }
+}
+
+fn kind_of(dtype: &str) -> Option<(Kind, usize)> {
+    Some(match dtype {
+        "u8" => (Kind::Uint8, 1),
+        "i16" => (Kind::Int16, 2),
+        "f32" => (Kind::Float, 4),
+        "i64" => (Kind::Int64, 8),
+        _ => return None,
+    })
+}
+
+fn map_array(dir: &Path, a: &CacheArray, frames: usize) -> Result<Tensor, String> {
+    let (kind, bytes) = kind_of(&a.dtype).ok_or_else(|| format!("unknown dtype {}", a.dtype))?;
+    let per_frame: i64 = a.shape.iter().product();
+    let numel = per_frame * frames as i64;
+    let path = dir.join(&a.file);
+    let len = std::fs::metadata(&path)
+        .map_err(|e| format!("{}: {e}", a.file))?
+        .len();
+    if len != numel as u64 * bytes as u64 {
+        return Err(format!(
+            "{} has {len} bytes, expected {}",
+            a.file,
+            numel as u64 * bytes as u64
+        ));
+    }
+    let path_str = path
+        .to_str()
+        .ok_or_else(|| format!("{} is not UTF-8", path.display()))?;
+    let t = Tensor::f_from_file(path_str, false, numel, (kind, Device::Cpu))
+        .map_err(|e| e.to_string())?;
+    let mut shape = vec![frames as i64];
+    shape.extend(&a.shape);
+    Ok(t.view(shape.as_slice()))
+}
+
+fn write_meta(dir: &Path, meta: &CacheMeta) -> Result<(), CacheError> {
+    let path = dir.join("meta.json");
+    let tmp = dir.join(".meta.json.tmp");
+    let json = serde_json::to_vec_pretty(meta).map_err(|e| CacheError::Io {
+        path: path.clone(),
+        reason: e.to_string(),
+    })?;
+    std::fs::write(&tmp, json)
+        .and_then(|()| std::fs::rename(&tmp, &path))
+        .map_err(io(&path))
+}
+
+fn f32_bytes(values: &[f32]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// One image modality being written: frames go straight to their offset in the file.
+struct ImageSink {
+    name: String,
+    stream: String,
+    depth: bool,
+    height: u32,
+    width: u32,
+    file: File,
+    path: PathBuf,
+    frame_bytes: u64,
+    written: Vec<bool>,
+}
+
+/// Decodes a frame to the modality's size: rgb → `H·W·3` bytes, depth → `H·W` i16 LE bytes.
+fn decode_frame(
+    encoding: &str,
+    data: &[u8],
+    depth: bool,
+    width: u32,
+    height: u32,
+) -> Result<Vec<u8>, String> {
+    let (w, h, pixels, raw_encoding) = if encoding == RawImage::ENCODING {
+        let img = taco_proto::decode::<RawImage>(encoding, data).map_err(|e| e.to_string())?;
+        (img.width, img.height, img.data.to_vec(), img.encoding)
+    } else if encoding == CompressedImage::ENCODING {
+        let img =
+            taco_proto::decode::<CompressedImage>(encoding, data).map_err(|e| e.to_string())?;
+        let decoded = image::load_from_memory(&img.data).map_err(|e| e.to_string())?;
+        if depth {
+            let d = decoded.to_luma16();
+            let (w, h) = d.dimensions();
+            let bytes = d.as_raw().iter().flat_map(|v| v.to_le_bytes()).collect();
+            (w, h, bytes, "16UC1".to_owned())
+        } else {
+            let rgb = decoded.to_rgb8();
+            let (w, h) = rgb.dimensions();
+            (w, h, rgb.into_raw(), "rgb8".to_owned())
+        }
+    } else {
+        return Err(format!("{encoding:?} is not an image"));
+    };
+    if depth {
+        if raw_encoding != "16UC1" || pixels.len() != (w * h * 2) as usize {
+            return Err(format!(
+                "depth frame is {raw_encoding} with {} bytes for {w}×{h}",
+                pixels.len()
+            ));
+        }
+        let mm: Vec<u16> = pixels
+            .chunks_exact(2)
+            .map(|c| u16::from_le_bytes([c[0], c[1]]))
+            .collect();
+        let mut out = Vec::with_capacity((width * height * 2) as usize);
+        for y in 0..height {
+            let sy = (u64::from(y) * u64::from(h) / u64::from(height)) as u32;
+            for x in 0..width {
+                let sx = (u64::from(x) * u64::from(w) / u64::from(width)) as u32;
+                let v = mm[(sy * w + sx) as usize].min(i16::MAX as u16) as i16;
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        Ok(out)
+    } else {
+        if raw_encoding != "rgb8" || pixels.len() != (w * h * 3) as usize {
+            return Err(format!(
+                "colour frame is {raw_encoding} with {} bytes for {w}×{h}",
+                pixels.len()
+            ));
+        }
+        if (w, h) == (width, height) {
+            return Ok(pixels);
+        }
+        let img = image::RgbImage::from_raw(w, h, pixels).ok_or("frame size mismatch")?;
+        Ok(
+            image::imageops::resize(&img, width, height, image::imageops::FilterType::Triangle)
+                .into_raw(),
+        )
+    }
+}
+
+fn build(
+    derived: &Path,
+    out: &Path,
+    stats: &DerivedStats,
+    stats_bytes: &[u8],
+    key: &str,
+    cfg: &TrainConfig,
+    progress: &mut impl FnMut(u64, u64),
+) -> Result<(), CacheError> {
+    let action_field = if cfg.data.action_frame == "gripper" {
+        "rel_actions_gripper"
+    } else {
+        "rel_actions_world"
+    };
+    let mut sinks = Vec::new();
+    for (name, kind, height, width) in image_specs(cfg) {
+        let depth = matches!(kind, ModalityKind::Depth(_));
+        let ext = if depth { "i16" } else { "u8" };
+        let path = out.join(format!("{name}.{ext}"));
+        let file = File::create(&path).map_err(io(&path))?;
+        sinks.push(ImageSink {
+            stream: stream_of(kind).unwrap_or_default(),
+            name,
+            depth,
+            height,
+            width,
+            file,
+            path,
+            frame_bytes: u64::from(height * width) * if depth { 2 } else { 3 },
+            written: Vec::new(),
+        });
+    }
+    let total: u64 = stats.episodes.values().map(|e| e.steps).sum();
+    let mut done = 0u64;
+    let (mut robot_obs, mut scene_obs, mut actions) =
+        (Vec::<f32>::new(), Vec::<f32>::new(), Vec::<f32>::new());
+    let mut scene_dim: Option<usize> = None;
+    let mut episodes = Vec::new();
+    let mut frames = 0usize;
+    let mut skipped = Vec::new();
+    for id in stats.episodes.keys() {
+        let path = derived.join(format!("{id}.mcap"));
+        if !path.is_file() {
+            skipped.push(format!("{id} (no derived file)"));
+            continue;
+        }
+        let episode_err = |reason: String| CacheError::Episode {
+            episode: id.clone(),
+            reason,
+        };
+        let start = frames;
+        let mut steps: BTreeMap<u64, taco_proto::DerivedStep> = BTreeMap::new();
+        for s in &mut sinks {
+            s.written.clear();
+        }
+        derived::for_each_item(&path, |item| {
+            match item {
+                DerivedItem::Step(step) => {
+                    steps.insert(step.seq, step);
+                }
+                DerivedItem::Frame {
+                    stream,
+                    seq,
+                    encoding,
+                    data,
+                } => {
+                    for s in sinks.iter_mut().filter(|s| s.stream == stream) {
+                        let bytes = decode_frame(encoding, data, s.depth, s.width, s.height)
+                            .map_err(|e| format!("{stream} frame {seq}: {e}"))?;
+                        let offset = (start as u64 + seq) * s.frame_bytes;
+                        s.file
+                            .write_all_at(&bytes, offset)
+                            .map_err(|e| format!("writing {}: {e}", s.path.display()))?;
+                        let i = seq as usize;
+                        if s.written.len() <= i {
+                            s.written.resize(i + 1, false);
+                        }
+                        s.written[i] = true;
+                    }
+                }
+            }
+            Ok(())
+        })
+        .map_err(|e| episode_err(e.to_string()))?;
+        let n = steps.len();
+        if steps.keys().copied().ne(0..n as u64) {
+            return Err(episode_err("step sequence numbers are not 0..n".into()));
+        }
+        for s in &sinks {
+            if let Some(missing) = (0..n).find(|&i| !s.written.get(i).copied().unwrap_or(false)) {
+                return Err(episode_err(format!(
+                    "step {missing} has no camera/{} frame",
+                    s.stream
+                )));
+            }
+        }
+        for step in steps.values() {
+            let rel = if action_field == "rel_actions_gripper" {
+                &step.rel_actions_gripper
+            } else {
+                &step.rel_actions_world
+            };
+            if step.robot_obs.len() != 15 || rel.len() != 7 {
+                return Err(episode_err(format!(
+                    "step {} has the wrong widths",
+                    step.seq
+                )));
+            }
+            let dim = *scene_dim.get_or_insert(step.scene_obs.len());
+            if step.scene_obs.len() != dim {
+                return Err(episode_err(format!(
+                    "step {}: scene_obs width changed",
+                    step.seq
+                )));
+            }
+            robot_obs.extend(step.robot_obs.iter().map(|&v| v as f32));
+            scene_obs.extend(step.scene_obs.iter().map(|&v| v as f32));
+            actions.extend(rel.iter().map(|&v| v as f32));
+        }
+        frames += n;
+        done += n as u64;
+        progress(done, total.max(done));
+        episodes.push(CacheEpisode {
+            id: id.clone(),
+            start,
+            frames: n,
+        });
+    }
+    if frames == 0 {
+        return Err(CacheError::Empty(if skipped.is_empty() {
+            "no derived episodes".into()
+        } else {
+            skipped.join(", ")
+        }));
+    }
+    let mut arrays = BTreeMap::new();
+    for s in &sinks {
+        s.file.sync_all().map_err(io(&s.path))?;
+        let file = s
+            .path
+            .file_name()
+            .map(|f| f.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let shape = if s.depth {
+            vec![i64::from(s.height), i64::from(s.width)]
+        } else {
+            vec![i64::from(s.height), i64::from(s.width), 3]
+        };
+        let dtype = if s.depth { "i16" } else { "u8" };
+        arrays.insert(
+            s.name.clone(),
+            CacheArray {
+                file,
+                dtype: dtype.into(),
+                shape,
+            },
+        );
+    }
+    let scene_dim = scene_dim.unwrap_or(0);
+    let mut floats = vec![("robot_obs", robot_obs, 15usize), ("actions", actions, 7)];
+    if scene_dim > 0 {
+        floats.push(("scene_obs", scene_obs, scene_dim));
+    }
+    for (name, values, dim) in floats {
+        let file = format!("{name}.f32");
+        let path = out.join(&file);
+        std::fs::write(&path, f32_bytes(&values)).map_err(io(&path))?;
+        arrays.insert(
+            name.to_owned(),
+            CacheArray {
+                file,
+                dtype: "f32".into(),
+                shape: vec![dim as i64],
+            },
+        );
+    }
+    let mut normalisation = BTreeMap::new();
+    for field in ["robot_obs", "scene_obs"] {
+        if let Some(f) = stats.fields.get(field) {
+            normalisation.insert(
+                field.to_owned(),
+                Normalisation {
+                    mean: f.mean.clone(),
+                    std: f.std.clone(),
+                },
+            );
+        }
+    }
+    let meta = CacheMeta {
+        version: CACHE_VERSION,
+        key: key.to_owned(),
+        source: derived.to_owned(),
+        dataset: stats.dataset.clone(),
+        rate_hz: stats.rate_hz,
+        stats_sha256: Sha256::digest(stats_bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect(),
+        frames,
+        episodes,
+        arrays,
+        normalisation,
+        action_frame: cfg.data.action_frame.clone(),
+        scene_obs_fields: stats.scene_obs_fields.clone(),
+    };
+    if !skipped.is_empty() {
+        tracing::warn!(skipped = %skipped.join(", "), "episodes left out of the cache");
+    }
+    write_meta(out, &meta)
+}

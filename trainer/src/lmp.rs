@@ -1,0 +1,82 @@
+//! The Play-LMP update: posterior over the window, prior from its first and last frame,
+//! balanced KL, decoder likelihood of the window's actions (the goal frame's action dropped),
+//! one Adam over everything.
+
+use std::collections::BTreeMap;
+
+use tch::Device;
+use tch::nn::VarStore;
+
+use crate::config::{Algorithm, TrainConfig};
+use crate::loader::{Batch, BatchKind};
+use crate::models::{Lmp, ObsDims};
+use crate::optim::Adam;
+use crate::train::{Learner, Metrics, sorted_params};
+
+#[derive(Debug)]
+pub struct LmpLearner {
+    pub vs: VarStore,
+    pub model: Lmp,
+    opt: Adam,
+    cfg: TrainConfig,
+}
+
+impl LmpLearner {
+    pub fn new(cfg: &TrainConfig, dims: &ObsDims, device: Device) -> Self {
+        let vs = VarStore::new(device);
+        let model = Lmp::new(&vs.root(), cfg, dims);
+        let opt = Adam::new("lmp", sorted_params(&vs, ""), cfg.lmp.lr);
+        Self {
+            vs,
+            model,
+            opt,
+            cfg: cfg.clone(),
+        }
+    }
+
+    fn metrics(&self, batch: &Batch, train: bool) -> (tch::Tensor, Metrics) {
+        let l = self
+            .model
+            .losses(&batch.obs, &batch.actions, &self.cfg, train);
+        let m = BTreeMap::from([
+            ("loss".to_owned(), l.total.double_value(&[])),
+            ("kl".to_owned(), l.kl.double_value(&[])),
+            ("action_nll".to_owned(), l.action_nll.double_value(&[])),
+            ("gripper_ce".to_owned(), l.gripper_ce.double_value(&[])),
+        ]);
+        (l.total, m)
+    }
+}
+
+impl Learner for LmpLearner {
+    fn algorithm(&self) -> Algorithm {
+        Algorithm::Lmp
+    }
+
+    fn batch_kind(&self) -> BatchKind {
+        BatchKind::Windows
+    }
+
+    fn step(&mut self, batch: &Batch, _epoch: f64) -> Metrics {
+        let (loss, mut m) = self.metrics(batch, true);
+        self.opt.minimize(&loss, None);
+        m.insert("lr".into(), self.opt.lr);
+        m
+    }
+
+    fn validate(&self, batch: &Batch) -> Metrics {
+        tch::no_grad(|| self.metrics(batch, false).1)
+    }
+
+    fn var_store(&self) -> &VarStore {
+        &self.vs
+    }
+
+    fn var_store_mut(&mut self) -> &mut VarStore {
+        &mut self.vs
+    }
+
+    fn optimizers(&mut self) -> Vec<&mut Adam> {
+        vec![&mut self.opt]
+    }
+}

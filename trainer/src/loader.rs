@@ -1,0 +1,419 @@
+//! Batches from the cache: a [`BatchBuilder`] turns sampled frame indices into tensors (one
+//! gather per modality from the memory-mapped arrays, augmentation, normalisation, padding),
+//! and a [`Loader`] runs one on a background thread with a bounded queue so the update rarely
+//! waits; the time it does wait is measured and reported.
+
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use tch::{Device, Kind, Tensor};
+
+use crate::augment;
+use crate::cache::Cache;
+use crate::config::{ModalityKind, TrainConfig};
+use crate::models::Obs;
+use crate::rng::Rng;
+use crate::sampler::{Goal, GoalSampler, Spans, Window};
+
+/// What a batch holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BatchKind {
+    /// Windows for LMP.
+    Windows,
+    /// Windows with relabeled goals for TACO-RL.
+    WindowsWithGoals,
+    /// One-step transitions with goals for CQL+HER.
+    Transitions,
+}
+
+/// One batch, on the CPU until [`Batch::to_device`].
+#[derive(Debug)]
+pub struct Batch {
+    /// Windows: `[B, T, ..]`. Transitions: `[B, 2, ..]` (s, s').
+    pub obs: Obs,
+    /// Windows: `[B, T, 7]`, padded steps' continuous dims zero. Transitions: `[B, 7]`.
+    pub actions: Tensor,
+    pub goal: Option<Obs>,
+    /// `[B]`, 1 where the goal was reached by the end of the segment.
+    pub reward: Option<Tensor>,
+    pub size: usize,
+}
+
+impl Batch {
+    pub fn to_device(self, device: Device) -> Self {
+        if device == Device::Cpu {
+            return self;
+        }
+        let move_obs = |o: Obs| o.into_iter().map(|t| t.to_device(device)).collect::<Obs>();
+        Self {
+            obs: move_obs(self.obs),
+            actions: self.actions.to_device(device),
+            goal: self.goal.map(move_obs),
+            reward: self.reward.map(|r| r.to_device(device)),
+            size: self.size,
+        }
+    }
+}
+
+#[derive(Debug)]
+enum Source {
+    Rgb {
+        frames: Tensor,
+        pad: i64,
+    },
+    Depth {
+        frames: Tensor,
+        pad: i64,
+        near_m: f64,
+        far_m: f64,
+    },
+    State {
+        values: Tensor,
+        mean: Tensor,
+        std: Tensor,
+    },
+}
+
+/// Samples and assembles batches from one cache and a subset of its episodes.
+#[derive(Debug)]
+pub struct BatchBuilder {
+    kind: BatchKind,
+    sources: Vec<Source>,
+    actions: Tensor,
+    spans: Spans,
+    starts: Vec<usize>,
+    neighbours: Vec<i64>,
+    knn_k: usize,
+    frames: usize,
+    goals: GoalSampler,
+    min_window: usize,
+    max_window: usize,
+    batch_size: usize,
+    jitter: (f64, f64, f64),
+    rng: Rng,
+    pub augment: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LoaderError {
+    #[error("modality {0} is not in the cache")]
+    Missing(String),
+    #[error("no {what} to sample: every selected episode is shorter than {needed} steps")]
+    NoSamples { what: &'static str, needed: usize },
+}
+
+impl BatchBuilder {
+    /// `neighbours`: the `[N, k]` kNN table when goals are relabeled.
+    pub fn new(
+        cache: &Cache,
+        cfg: &TrainConfig,
+        kind: BatchKind,
+        episodes: &[usize],
+        neighbours: Option<&Tensor>,
+        seed: u64,
+    ) -> Result<Self, LoaderError> {
+        let mut sources = Vec::new();
+        for (name, k) in cfg.modality_kinds() {
+            let array = cache
+                .array(&name)
+                .or_else(|| {
+                    (name == "depth")
+                        .then(|| cache.array("depth_static"))
+                        .flatten()
+                })
+                .ok_or_else(|| LoaderError::Missing(name.clone()))?;
+            let pad = cfg.image(&name).map_or(0, |i| i64::from(i.shift_pad));
+            sources.push(match k {
+                ModalityKind::Rgb(_) => Source::Rgb {
+                    frames: array.shallow_clone(),
+                    pad,
+                },
+                ModalityKind::Depth(_) => Source::Depth {
+                    frames: array.shallow_clone(),
+                    pad,
+                    near_m: cfg.data.depth_near_m,
+                    far_m: cfg.data.depth_far_m,
+                },
+                ModalityKind::RobotObs | ModalityKind::SceneObs => {
+                    let norm = cache.meta.normalisation.get(&name);
+                    let dim = array.size()[1] as usize;
+                    let mean: Vec<f32> = norm.map_or(vec![0.0; dim], |n| {
+                        n.mean.iter().map(|&v| v as f32).collect()
+                    });
+                    let std: Vec<f32> = norm.map_or(vec![1.0; dim], |n| {
+                        n.std
+                            .iter()
+                            .map(|&v| if v > 1e-6 { v as f32 } else { 1.0 })
+                            .collect()
+                    });
+                    Source::State {
+                        values: array.shallow_clone(),
+                        mean: Tensor::from_slice(&mean),
+                        std: Tensor::from_slice(&std),
+                    }
+                }
+            });
+        }
+        let actions = cache
+            .array("actions")
+            .ok_or_else(|| LoaderError::Missing("actions".into()))?;
+        let (starts, what, needed) = match kind {
+            BatchKind::Transitions => (cache.spans.transition_starts(episodes), "transitions", 2),
+            _ => (
+                cache.spans.window_starts(episodes, cfg.data.max_window),
+                "windows",
+                cfg.data.max_window,
+            ),
+        };
+        if starts.is_empty() {
+            return Err(LoaderError::NoSamples { what, needed });
+        }
+        let (neighbours, knn_k) = match neighbours {
+            Some(t) => (
+                Vec::<i64>::try_from(t.view([-1])).unwrap_or_default(),
+                t.size()[1] as usize,
+            ),
+            None => (Vec::new(), 0),
+        };
+        Ok(Self {
+            kind,
+            sources,
+            actions: actions.shallow_clone(),
+            spans: cache.spans.clone(),
+            starts,
+            neighbours,
+            knn_k,
+            frames: cache.meta.frames,
+            goals: GoalSampler {
+                geometric_p: cfg.rl.geometric_p,
+                knn_prob: if knn_k > 0 { cfg.rl.knn_prob } else { 0.0 },
+            },
+            min_window: cfg.data.min_window,
+            max_window: cfg.data.max_window,
+            batch_size: if kind == BatchKind::Transitions {
+                cfg.cql_her.batch_size
+            } else {
+                cfg.data.batch_size
+            },
+            jitter: (cfg.data.brightness, cfg.data.contrast, cfg.data.hue),
+            rng: Rng::new(seed),
+            augment: true,
+        })
+    }
+
+    /// Samples in one pass over the data (windows or transitions).
+    pub fn samples(&self) -> usize {
+        self.starts.len()
+    }
+
+    pub fn batch_size(&self) -> usize {
+        self.batch_size
+    }
+
+    fn neighbours_of(&self, frame: usize) -> &[i64] {
+        if self.knn_k == 0 {
+            return &[];
+        }
+        &self.neighbours[frame * self.knn_k..(frame + 1) * self.knn_k]
+    }
+
+    /// Gathers `frames` (flat) of every modality, reshaped to `lead` leading dims.
+    fn gather(&mut self, frames: &[i64], lead: &[i64]) -> Obs {
+        let index = Tensor::from_slice(frames);
+        let n = frames.len();
+        let mut out = Vec::with_capacity(self.sources.len());
+        for i in 0..self.sources.len() {
+            let t = match &self.sources[i] {
+                Source::Rgb { frames, pad } => {
+                    let pad = *pad;
+                    let x = frames
+                        .index_select(0, &index)
+                        .permute([0, 3, 1, 2])
+                        .to_kind(Kind::Float)
+                        / 255.0;
+                    let x = if self.augment {
+                        let (dy, dx) = augment::draw_shifts(&mut self.rng, n, pad as u32);
+                        let (b, c, h) = self.jitter;
+                        let jitter = augment::draw_jitter(&mut self.rng, n, b, c, h);
+                        augment::colour_jitter(&augment::random_shift(&x, pad, &dy, &dx), &jitter)
+                    } else {
+                        x
+                    };
+                    x * 2.0 - 1.0
+                }
+                Source::Depth {
+                    frames,
+                    pad,
+                    near_m,
+                    far_m,
+                } => {
+                    let (pad, near, far) = (*pad, *near_m, *far_m);
+                    let m = frames
+                        .index_select(0, &index)
+                        .to_kind(Kind::Float)
+                        .unsqueeze(1)
+                        / 1000.0;
+                    let x = (m.clamp(near, far) - near) / ((far - near) / 2.0) - 1.0;
+                    if self.augment {
+                        let (dy, dx) = augment::draw_shifts(&mut self.rng, n, pad as u32);
+                        augment::random_shift(&x, pad, &dy, &dx)
+                    } else {
+                        x
+                    }
+                }
+                Source::State { values, mean, std } => {
+                    (values.index_select(0, &index) - mean) / std
+                }
+            };
+            let size = t.size();
+            let shape: Vec<i64> = lead
+                .iter()
+                .copied()
+                .chain(size[1..].iter().copied())
+                .collect();
+            out.push(t.view(shape.as_slice()));
+        }
+        out
+    }
+
+    /// The next batch.
+    pub fn next_batch(&mut self) -> Batch {
+        let b = self.batch_size;
+        match self.kind {
+            BatchKind::Windows | BatchKind::WindowsWithGoals => {
+                let t = self.max_window;
+                let mut frames = Vec::with_capacity(b * t);
+                let mut mask = Vec::with_capacity(b * t * 7);
+                let mut goals: Vec<Goal> = Vec::new();
+                for _ in 0..b {
+                    let start = self.starts[self.rng.below(self.starts.len())];
+                    let len = self.rng.int_in(self.min_window, self.max_window);
+                    let w = Window::new(start, len, t);
+                    frames.extend(w.frames.iter().map(|&f| f as i64));
+                    for j in 0..t {
+                        let keep = if w.is_padding(j) { 0.0f32 } else { 1.0 };
+                        mask.extend([keep, keep, keep, keep, keep, keep, 1.0]);
+                    }
+                    if self.kind == BatchKind::WindowsWithGoals {
+                        let nb: Vec<i64> = self.neighbours_of(w.last()).to_vec();
+                        goals.push(self.goals.sample(
+                            &mut self.rng,
+                            &self.spans,
+                            start,
+                            w.last(),
+                            &nb,
+                            self.frames,
+                        ));
+                    }
+                }
+                let obs = self.gather(&frames, &[b as i64, t as i64]);
+                let actions = self
+                    .actions
+                    .index_select(0, &Tensor::from_slice(&frames))
+                    .view([b as i64, t as i64, 7])
+                    * Tensor::from_slice(&mask).view([b as i64, t as i64, 7]);
+                let (goal, reward) = if goals.is_empty() {
+                    (None, None)
+                } else {
+                    let gf: Vec<i64> = goals.iter().map(|g| g.frame as i64).collect();
+                    let r: Vec<f32> = goals.iter().map(|g| g.reward).collect();
+                    (
+                        Some(self.gather(&gf, &[b as i64])),
+                        Some(Tensor::from_slice(&r)),
+                    )
+                };
+                Batch {
+                    obs,
+                    actions,
+                    goal,
+                    reward,
+                    size: b,
+                }
+            }
+            BatchKind::Transitions => {
+                let mut frames = Vec::with_capacity(2 * b);
+                let mut step = Vec::with_capacity(b);
+                let mut gf = Vec::with_capacity(b);
+                let mut r = Vec::with_capacity(b);
+                for _ in 0..b {
+                    let s = self.starts[self.rng.below(self.starts.len())];
+                    frames.extend([s as i64, s as i64 + 1]);
+                    step.push(s as i64);
+                    let nb: Vec<i64> = self.neighbours_of(s + 1).to_vec();
+                    let g =
+                        self.goals
+                            .sample(&mut self.rng, &self.spans, s, s + 1, &nb, self.frames);
+                    gf.push(g.frame as i64);
+                    // The reference's rule: r = done = [goal == t + 1].
+                    r.push(if g.offset.is_some() && g.frame == s + 1 {
+                        1.0f32
+                    } else {
+                        0.0
+                    });
+                }
+                Batch {
+                    obs: self.gather(&frames, &[b as i64, 2]),
+                    actions: self.actions.index_select(0, &Tensor::from_slice(&step)),
+                    goal: Some(self.gather(&gf, &[b as i64])),
+                    reward: Some(Tensor::from_slice(&r)),
+                    size: b,
+                }
+            }
+        }
+    }
+}
+
+/// A [`BatchBuilder`] on a background thread, `prefetch` batches ahead.
+#[derive(Debug)]
+pub struct Loader {
+    rx: Option<Receiver<Batch>>,
+    handle: Option<JoinHandle<()>>,
+    /// Total time [`Loader::next`] spent waiting for a batch.
+    pub waited: Duration,
+}
+
+impl Loader {
+    pub fn spawn(mut builder: BatchBuilder, prefetch: usize) -> Self {
+        let (tx, rx): (SyncSender<Batch>, _) = sync_channel(prefetch.max(1));
+        let handle = std::thread::Builder::new()
+            .name("taco-loader".into())
+            .spawn(move || {
+                // Stops when the trainer drops the receiver.
+                while tx.send(builder.next_batch()).is_ok() {}
+            })
+            .ok();
+        Self {
+            rx: Some(rx),
+            handle,
+            waited: Duration::ZERO,
+        }
+    }
+
+    /// The next batch; `None` only if the loader thread died.
+    pub fn next(&mut self) -> Option<Batch> {
+        let t0 = Instant::now();
+        let b = self.rx.as_ref()?.recv().ok();
+        self.waited += t0.elapsed();
+        b
+    }
+}
+
+impl Drop for Loader {
+    fn drop(&mut self) {
+        drop(self.rx.take());
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// Splits episodes into (train, validation): the last `fraction` of them in id order (ids
+/// are time-sortable, so validation is the latest play), at least one when there are two.
+pub fn split_episodes(count: usize, fraction: f64) -> (Vec<usize>, Vec<usize>) {
+    if count < 2 || fraction <= 0.0 {
+        return ((0..count).collect(), Vec::new());
+    }
+    let val = ((count as f64 * fraction).ceil() as usize).clamp(1, count - 1);
+    ((0..count - val).collect(), (count - val..count).collect())
+}

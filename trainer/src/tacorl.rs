@@ -1,0 +1,255 @@
+//! The TACO-RL update: CQL on latent plans. Transitions `(s_t, z, s_{t+k−1})` come from
+//! windows with hindsight goals; `z` is a sample of the frozen LMP posterior over the window;
+//! the actor starts as the LMP prior (with copies of its encoders) and clones the posterior
+//! plans for the first `bc_epochs`; the LMP decoder is fine-tuned on the posterior plans.
+
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+use crate::config::{Algorithm, TrainConfig};
+use crate::cql::{ConservativeSamples, Critics, VisualActor, copy_prefix, uniform_actions};
+use crate::loader::{Batch, BatchKind};
+use crate::models::{ActionDecoder, Obs, ObsDims, PerceptualEncoder, PlanRecognition, obs_frame};
+use crate::optim::Adam;
+use crate::train::{Learner, Metrics, sorted_params};
+
+#[derive(Debug)]
+pub struct TacoRlLearner {
+    pub vs: VarStore,
+    /// Frozen LMP encoder and posterior: they turn windows into plan "actions".
+    pub perceptual: PerceptualEncoder,
+    pub plan_recognition: PlanRecognition,
+    pub action_decoder: ActionDecoder,
+    pub actor: VisualActor,
+    pub critics: Critics,
+    actor_opt: Adam,
+    decoder_opt: Adam,
+    cfg: TrainConfig,
+}
+
+impl TacoRlLearner {
+    pub fn new(cfg: &TrainConfig, dims: &ObsDims, device: Device) -> Self {
+        let vs = VarStore::new(device);
+        let root = vs.root();
+        let perceptual = PerceptualEncoder::new(&(&root / "perceptual"), cfg, dims);
+        let e = perceptual.emb_dim;
+        let m = &cfg.model;
+        let plan_recognition = PlanRecognition::new(
+            &(&root / "plan_recognition"),
+            e,
+            cfg.data.max_window as i64,
+            m,
+        );
+        let action_decoder = ActionDecoder::new(&(&root / "action_decoder"), m.plan_dim + e, m);
+        let actor = VisualActor::new(&(&root / "actor"), cfg, dims, m.plan_dim);
+        let critics = Critics::new(&vs, cfg, dims, m.plan_dim);
+        for t in sorted_params(&vs, "perceptual.")
+            .into_iter()
+            .chain(sorted_params(&vs, "plan_recognition."))
+        {
+            let _ = t.set_requires_grad(false);
+        }
+        Self {
+            actor_opt: Adam::new("actor", sorted_params(&vs, "actor."), cfg.rl.actor_lr),
+            decoder_opt: Adam::new(
+                "action_decoder",
+                sorted_params(&vs, "action_decoder."),
+                cfg.rl.decoder_lr,
+            ),
+            vs,
+            perceptual,
+            plan_recognition,
+            action_decoder,
+            actor,
+            critics,
+            cfg: cfg.clone(),
+        }
+    }
+
+    /// Initialises from a trained LMP: encoder, posterior and decoder as they are; the actor
+    /// from the prior with copies of the encoder and goal encoder; the critics' goal encoders
+    /// from the LMP's (their image encoders start fresh).
+    pub fn init_from_lmp(&mut self, lmp: &VarStore) -> Result<(), String> {
+        copy_prefix(
+            &self.vs,
+            &["perceptual.", "actor.perceptual."],
+            lmp,
+            "perceptual.",
+        )?;
+        copy_prefix(&self.vs, &["plan_recognition."], lmp, "plan_recognition.")?;
+        copy_prefix(&self.vs, &["action_decoder."], lmp, "action_decoder.")?;
+        copy_prefix(&self.vs, &["actor.plan_proposal."], lmp, "plan_proposal.")?;
+        copy_prefix(
+            &self.vs,
+            &[
+                "actor.goal_encoder.",
+                "q1.goal_encoder.",
+                "q2.goal_encoder.",
+            ],
+            lmp,
+            "goal_encoder.",
+        )?;
+        self.critics.sync_targets();
+        Ok(())
+    }
+
+    /// Window embeddings and posterior plan samples from the frozen LMP (no gradient).
+    fn posterior_plans(&self, obs: &Obs) -> (Tensor, Tensor) {
+        tch::no_grad(|| {
+            let emb = self.perceptual.forward(obs);
+            let (z, _) = self.plan_recognition.forward(&emb, false).rsample();
+            (emb, z)
+        })
+    }
+
+    fn decoder_loss(
+        &self,
+        emb: &Tensor,
+        actions: &Tensor,
+        z: &Tensor,
+        train: bool,
+    ) -> (Tensor, Tensor) {
+        let t = emb.size()[1];
+        let out = self
+            .action_decoder
+            .forward(z, &emb.narrow(1, 0, t - 1), None, train);
+        self.action_decoder.loss(&out, &actions.narrow(1, 0, t - 1))
+    }
+}
+
+fn goal_and_reward(batch: &Batch) -> (&Obs, &Tensor) {
+    match (&batch.goal, &batch.reward) {
+        (Some(g), Some(r)) => (g, r),
+        // Batches come from a builder of this learner's kind, which always sets both.
+        _ => unreachable!("a TACO-RL batch without goals"),
+    }
+}
+
+impl Learner for TacoRlLearner {
+    fn algorithm(&self) -> Algorithm {
+        Algorithm::Tacorl
+    }
+
+    fn batch_kind(&self) -> BatchKind {
+        BatchKind::WindowsWithGoals
+    }
+
+    fn step(&mut self, batch: &Batch, epoch: f64) -> Metrics {
+        let rl = self.cfg.rl.clone();
+        let mut m = Metrics::new();
+        let (g, reward) = goal_and_reward(batch);
+        let t = batch.obs[0].size()[1];
+        let s = obs_frame(&batch.obs, 0);
+        let s_next = obs_frame(&batch.obs, t - 1);
+        let (emb, z_data) = self.posterior_plans(&batch.obs);
+
+        // 1. Entropy temperature, then the actor: behaviour cloning of the posterior plans
+        //    for the first epochs, Q-maximisation after.
+        let pi = self.actor.dist(&s, g);
+        let (z_pi, logp_pi) = pi.rsample();
+        let alpha = self.critics.alpha_step(&logp_pi, &rl, &mut m);
+        let bc = epoch < rl.bc_epochs;
+        let actor_loss = if bc {
+            (&alpha * &logp_pi - pi.log_prob(&z_data)).mean(Kind::Float)
+        } else {
+            (&alpha * &logp_pi - self.critics.min_q(&s, g, &z_pi)).mean(Kind::Float)
+        };
+        m.insert("actor_loss".into(), actor_loss.double_value(&[]));
+        m.insert(
+            "policy_logp".into(),
+            logp_pi.mean(Kind::Float).double_value(&[]),
+        );
+        m.insert("bc".into(), f64::from(u8::from(bc)));
+
+        // 2.–3. Critics: Bellman targets from π(·|s') and CQL(H) samples.
+        let n = rl.n_action_samples;
+        let b = batch.size as i64;
+        let (target_next, samples) = tch::no_grad(|| {
+            let pi_next = self.actor.dist(&s_next, g);
+            let (z_next, logp_next) = pi_next.rsample();
+            let mut target = self.critics.target_min(&s_next, g, &z_next);
+            if !rl.deterministic_backup {
+                target = target - &alpha * logp_next;
+            }
+            let (random, random_log_density) =
+                uniform_actions(b, n, self.cfg.model.plan_dim, z_data.device());
+            let samples = ConservativeSamples {
+                random,
+                random_log_density,
+                current: pi.detach().sample_n(n),
+                next: pi_next.sample_n(n),
+            };
+            (target, samples)
+        });
+        self.actor_opt.minimize(&actor_loss, Some(rl.clip_grad));
+        self.critics.update(
+            &s,
+            g,
+            &z_data,
+            reward,
+            &target_next,
+            &samples,
+            &rl,
+            rl.discount,
+            &mut m,
+        );
+
+        // 4. Decoder fine-tuning on the posterior plans.
+        if rl.finetune_decoder {
+            let (nll, ce) = self.decoder_loss(&emb, &batch.actions, &z_data, true);
+            let loss = &nll + &ce * self.cfg.lmp.gripper_weight;
+            self.decoder_opt.minimize(&loss, None);
+            m.insert("decoder_nll".into(), nll.double_value(&[]));
+            m.insert("decoder_gripper_ce".into(), ce.double_value(&[]));
+        }
+        m.insert(
+            "positives".into(),
+            reward.mean(Kind::Float).double_value(&[]),
+        );
+        m
+    }
+
+    fn validate(&self, batch: &Batch) -> Metrics {
+        tch::no_grad(|| {
+            let rl = &self.cfg.rl;
+            let (g, reward) = goal_and_reward(batch);
+            let t = batch.obs[0].size()[1];
+            let s = obs_frame(&batch.obs, 0);
+            let s_next = obs_frame(&batch.obs, t - 1);
+            let (emb, z_data) = self.posterior_plans(&batch.obs);
+            let pi_next = self.actor.dist(&s_next, g);
+            let target = self.critics.target_min(&s_next, g, &pi_next.mode());
+            let y = reward * rl.reward_scale + (-reward + 1.0) * rl.discount * target;
+            let q1 = self.critics.q1.q(&self.critics.q1.features(&s, g), &z_data);
+            let pi = self.actor.dist(&s, g);
+            let (nll, ce) = self.decoder_loss(&emb, &batch.actions, &z_data, false);
+            Metrics::from([
+                ("q1_data".to_owned(), q1.mean(Kind::Float).double_value(&[])),
+                (
+                    "q1_bellman".to_owned(),
+                    q1.mse_loss(&y, tch::Reduction::Mean).double_value(&[]),
+                ),
+                (
+                    "actor_data_logp".to_owned(),
+                    pi.log_prob(&z_data).mean(Kind::Float).double_value(&[]),
+                ),
+                ("decoder_nll".to_owned(), nll.double_value(&[])),
+                ("decoder_gripper_ce".to_owned(), ce.double_value(&[])),
+            ])
+        })
+    }
+
+    fn var_store(&self) -> &VarStore {
+        &self.vs
+    }
+
+    fn var_store_mut(&mut self) -> &mut VarStore {
+        &mut self.vs
+    }
+
+    fn optimizers(&mut self) -> Vec<&mut Adam> {
+        let mut v = vec![&mut self.actor_opt, &mut self.decoder_opt];
+        v.extend(self.critics.optimizers());
+        v
+    }
+}

@@ -1,0 +1,624 @@
+//! The training loop shared by the three algorithms: open (or build) the cache, split
+//! episodes, start the prefetching loader, step the [`Learner`], log JSON-lines metrics,
+//! validate, checkpoint, and resume an interrupted run from its latest checkpoint (weights,
+//! optimizer moments and step), losing at most one checkpoint interval.
+//!
+//! ```text
+//! <run dir>/config.toml              the resolved config (a rerun must match it to resume)
+//!           metrics.jsonl            {"split": "train"|"val", "step", losses…, samples_per_s…}
+//!           checkpoints/<algo>-<step>.safetensors | .optim.safetensors | .json
+//!           checkpoints/latest       id of the newest complete checkpoint
+//! ```
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use tch::nn::VarStore;
+use tch::{Device, Tensor};
+
+use crate::cache::{Cache, CacheError};
+use crate::checkpoint::{
+    ActionSpecMeta, Checkpoint, CheckpointError, CheckpointMeta, DatasetRef, ModalitySpec,
+    ObservationSpec,
+};
+use crate::config::{Algorithm, ModalityKind, TrainConfig};
+use crate::cql_her::CqlHerLearner;
+use crate::lmp::LmpLearner;
+use crate::loader::{Batch, BatchBuilder, BatchKind, Loader, LoaderError, split_episodes};
+use crate::models::ObsDims;
+use crate::optim::Adam;
+use crate::rng::Rng;
+use crate::tacorl::TacoRlLearner;
+
+/// Named scalars of one step or validation pass.
+pub type Metrics = BTreeMap<String, f64>;
+
+/// One algorithm's networks, optimizers and update.
+pub trait Learner {
+    fn algorithm(&self) -> Algorithm;
+    fn batch_kind(&self) -> BatchKind;
+    /// One update; `epoch` = samples seen / samples per pass (for the BC warm start).
+    fn step(&mut self, batch: &Batch, epoch: f64) -> Metrics;
+    /// Losses on a held-out batch, no update, no dropout.
+    fn validate(&self, batch: &Batch) -> Metrics;
+    fn var_store(&self) -> &VarStore;
+    fn var_store_mut(&mut self) -> &mut VarStore;
+    fn optimizers(&mut self) -> Vec<&mut Adam>;
+}
+
+/// Variables whose names start with `prefix`, sorted by name (a stable order for optimizers
+/// and target copies).
+pub fn sorted_params(vs: &VarStore, prefix: &str) -> Vec<Tensor> {
+    let mut vars: Vec<(String, Tensor)> = vs
+        .variables()
+        .into_iter()
+        .filter(|(n, _)| n.starts_with(prefix))
+        .collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    vars.into_iter().map(|(_, t)| t).collect()
+}
+
+/// Parameters per top-level module (the first name component), for reports and tests.
+pub fn parameter_counts(vs: &VarStore) -> BTreeMap<String, i64> {
+    let mut out = BTreeMap::new();
+    for (name, t) in vs.variables() {
+        let module = name.split('.').next().unwrap_or("").to_owned();
+        *out.entry(module).or_insert(0) += t.numel() as i64;
+    }
+    out
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Cache(#[from] CacheError),
+    #[error(transparent)]
+    Loader(#[from] LoaderError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("{path}: {reason}")]
+    Io { path: PathBuf, reason: String },
+    #[error(
+        "run {run} was started with another config ({reason}); resume with the same settings or use a new --name"
+    )]
+    ConfigChanged { run: PathBuf, reason: String },
+    #[error("TACO-RL needs a trained LMP: {0}")]
+    Lmp(String),
+    #[error("the loader thread stopped")]
+    LoaderStopped,
+    #[error("training diverged at step {step}: {metric} is {value}")]
+    Diverged {
+        step: u64,
+        metric: String,
+        value: f64,
+    },
+}
+
+fn io_err(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
+    move |e| TrainError::Io {
+        path: path.to_owned(),
+        reason: e.to_string(),
+    }
+}
+
+/// What to train, on what, where.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub algorithm: Algorithm,
+    pub config: TrainConfig,
+    /// A derived directory (`<dataset>/derived/15hz`) or a dataset directory.
+    pub data: PathBuf,
+    /// Where caches live; default `<derived dir>/../../cache` beside the dataset.
+    pub cache_root: Option<PathBuf>,
+    pub run_dir: PathBuf,
+    pub device: Device,
+    /// TACO-RL: an LMP run directory or checkpoint JSON.
+    pub lmp: Option<PathBuf>,
+    /// Overrides the algorithm's `steps`.
+    pub steps: Option<u64>,
+    pub rate_hz: u32,
+}
+
+/// Callbacks for progress and checkpoints (the CLI draws bars and announces on Zenoh).
+pub trait Observer {
+    fn stage(&mut self, _name: &str, _done: u64, _total: u64) {}
+    fn step(&mut self, _step: u64, _total: u64, _metrics: &Metrics) {}
+    fn checkpoint(&mut self, _checkpoint: &Checkpoint) {}
+}
+
+/// An observer that does nothing.
+#[derive(Debug, Default)]
+pub struct Quiet;
+impl Observer for Quiet {}
+
+/// What a run did.
+#[derive(Debug, Clone)]
+pub struct TrainReport {
+    pub algorithm: Algorithm,
+    pub resumed_from: Option<u64>,
+    pub steps: u64,
+    pub checkpoint: Checkpoint,
+    /// Mean training loss (the algorithm's main one) of the first and last log interval.
+    pub first_loss: Option<f64>,
+    pub last_loss: Option<f64>,
+    pub last_val: Option<Metrics>,
+    pub samples_per_s: f64,
+    /// Fraction of wall time the update waited for the loader.
+    pub data_wait_fraction: f64,
+    pub config: TrainConfig,
+}
+
+/// The metric that stands for "the loss" of each algorithm in reports.
+pub fn main_loss(algorithm: Algorithm) -> &'static str {
+    match algorithm {
+        Algorithm::Lmp => "loss",
+        Algorithm::Tacorl | Algorithm::CqlHer => "q1_bellman",
+    }
+}
+
+/// Resolves an LMP reference (run dir, checkpoints dir, or checkpoint JSON) to a checkpoint.
+pub fn resolve_checkpoint(path: &Path) -> Result<Checkpoint, CheckpointError> {
+    let read_latest = |dir: &Path| -> Result<Checkpoint, CheckpointError> {
+        let latest = dir.join("latest");
+        let id = std::fs::read_to_string(&latest).map_err(|source| CheckpointError::Read {
+            path: latest.clone(),
+            source,
+        })?;
+        Checkpoint::open(dir, id.trim())
+    };
+    if path.is_dir() {
+        if path.join("checkpoints").is_dir() {
+            return read_latest(&path.join("checkpoints"));
+        }
+        return read_latest(path);
+    }
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let id = path
+        .file_name()
+        .map(|f| f.to_string_lossy().trim_end_matches(".json").to_owned())
+        .unwrap_or_default();
+    Checkpoint::open(dir, &id)
+}
+
+fn observation_spec(cfg: &TrainConfig, cache: &Cache) -> ObservationSpec {
+    let modalities = cfg
+        .modality_kinds()
+        .into_iter()
+        .map(|(name, kind)| {
+            let (h, w) = cfg.image(&name).map_or((0, 0), |i| (i.height, i.width));
+            let norm = cache.meta.normalisation.get(&name);
+            let (kind_name, camera) = match kind {
+                ModalityKind::Rgb(c) => ("rgb", Some(c.to_owned())),
+                ModalityKind::Depth(c) => ("depth", Some(c.to_owned())),
+                _ => ("state", None),
+            };
+            ModalitySpec {
+                kind: kind_name.into(),
+                camera,
+                height: if kind.is_image() { h } else { 0 },
+                width: if kind.is_image() { w } else { 0 },
+                dim: if kind.is_image() { 0 } else { cache.dim(&name) },
+                mean: if kind.is_image() {
+                    Vec::new()
+                } else {
+                    norm.map(|n| n.mean.clone()).unwrap_or_default()
+                },
+                std: if kind.is_image() {
+                    Vec::new()
+                } else {
+                    norm.map(|n| n.std.clone()).unwrap_or_default()
+                },
+                name,
+            }
+        })
+        .collect();
+    ObservationSpec {
+        modalities,
+        depth_near_m: cfg.data.depth_near_m,
+        depth_far_m: cfg.data.depth_far_m,
+    }
+}
+
+fn derive_params(cache: &Cache) -> serde_json::Value {
+    let path = cache.meta.source.join(taco_dataset::derived::STATS_FILE);
+    taco_dataset::derived::DerivedStats::read(&path)
+        .ok()
+        .flatten()
+        .map_or(serde_json::Value::Null, |s| s.params)
+}
+
+fn build_learner(
+    algorithm: Algorithm,
+    cfg: &TrainConfig,
+    dims: &ObsDims,
+    device: Device,
+) -> Box<dyn Learner> {
+    match algorithm {
+        Algorithm::Lmp => Box::new(LmpLearner::new(cfg, dims, device)),
+        Algorithm::Tacorl => Box::new(TacoRlLearner::new(cfg, dims, device)),
+        Algorithm::CqlHer => Box::new(CqlHerLearner::new(cfg, dims, device)),
+    }
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes)
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .map_err(io_err(path))
+}
+
+/// Keeps the lines of `metrics.jsonl` up to `step` (a resumed run rewrites what followed).
+fn truncate_metrics(path: &Path, step: u64) -> Result<(), TrainError> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let kept: String = text
+        .lines()
+        .filter(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()
+                .and_then(|v| v.get("step")?.as_u64())
+                .is_some_and(|s| s <= step)
+        })
+        .map(|l| format!("{l}\n"))
+        .collect();
+    write_atomic(path, kept.as_bytes())
+}
+
+fn mean_metrics(list: &[Metrics]) -> Metrics {
+    let mut sum: Metrics = BTreeMap::new();
+    for m in list {
+        for (k, v) in m {
+            *sum.entry(k.clone()).or_insert(0.0) += v;
+        }
+    }
+    let n = list.len().max(1) as f64;
+    sum.into_iter().map(|(k, v)| (k, v / n)).collect()
+}
+
+/// Trains to the algorithm's step count, resuming from the run's latest checkpoint.
+pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainReport, TrainError> {
+    let mut cfg = opts.config.clone();
+    let algorithm = opts.algorithm;
+
+    // TACO-RL adopts the architecture and inputs of the LMP it starts from.
+    let lmp_checkpoint = match (algorithm, &opts.lmp) {
+        (Algorithm::Tacorl, Some(path)) => {
+            let ck = resolve_checkpoint(path).map_err(|e| TrainError::Lmp(e.to_string()))?;
+            if ck.meta.model != "lmp" {
+                return Err(TrainError::Lmp(format!(
+                    "{} is a {} checkpoint",
+                    ck.meta_path.display(),
+                    ck.meta.model
+                )));
+            }
+            let lmp_cfg = TrainConfig::from_json(&ck.meta.config)
+                .map_err(|e| TrainError::Lmp(e.to_string()))?;
+            cfg.model = lmp_cfg.model;
+            cfg.data.modalities = lmp_cfg.data.modalities;
+            cfg.data.images = lmp_cfg.data.images;
+            cfg.data.min_window = lmp_cfg.data.min_window;
+            cfg.data.max_window = lmp_cfg.data.max_window;
+            cfg.data.action_frame = lmp_cfg.data.action_frame;
+            Some(ck)
+        }
+        (Algorithm::Tacorl, None) => {
+            return Err(TrainError::Lmp("pass --lmp <run dir or checkpoint>".into()));
+        }
+        _ => None,
+    };
+    let total_steps = opts.steps.unwrap_or(match algorithm {
+        Algorithm::Lmp => cfg.lmp.steps,
+        Algorithm::Tacorl => cfg.rl.steps,
+        Algorithm::CqlHer => cfg.cql_her.steps,
+    });
+
+    // The run directory and its config.
+    let run_dir = &opts.run_dir;
+    let ck_dir = run_dir.join("checkpoints");
+    std::fs::create_dir_all(&ck_dir).map_err(io_err(&ck_dir))?;
+    let config_path = run_dir.join("config.toml");
+    let config_text = format!("# algorithm = {}\n{}", algorithm.name(), cfg.to_toml());
+    let latest = ck_dir
+        .join("latest")
+        .is_file()
+        .then(|| resolve_checkpoint(&ck_dir))
+        .transpose()?;
+    if let Some(ck) = &latest {
+        let saved =
+            TrainConfig::from_json(&ck.meta.config).map_err(|e| TrainError::ConfigChanged {
+                run: run_dir.clone(),
+                reason: e.to_string(),
+            })?;
+        if saved != cfg || ck.meta.model != algorithm.name() {
+            return Err(TrainError::ConfigChanged {
+                run: run_dir.clone(),
+                reason: format!(
+                    "latest checkpoint {} is {} with a different config",
+                    ck.meta.id, ck.meta.model
+                ),
+            });
+        }
+    }
+    write_atomic(&config_path, config_text.as_bytes())?;
+
+    // Data.
+    let derived = crate::cache::derived_dir(&opts.data, opts.rate_hz)?;
+    let cache_root = opts.cache_root.clone().unwrap_or_else(|| {
+        derived
+            .parent()
+            .and_then(Path::parent)
+            .map_or_else(|| derived.join("cache"), |d| d.join("cache"))
+    });
+    let mut cache = Cache::build_or_open(&derived, &cache_root, &cfg, |d, t| {
+        observer.stage("cache", d, t)
+    })?;
+    let (train_eps, val_eps) = split_episodes(cache.meta.episodes.len(), cfg.data.val_fraction);
+    let knn = match algorithm {
+        Algorithm::Lmp => None,
+        _ => Some(cache.knn(cfg.rl.knn_neighbours, cfg.rl.knn_margin, |d, t| {
+            observer.stage("knn", d as u64, t as u64);
+        })?),
+    };
+    let dims = ObsDims {
+        robot_obs: cache.dim("robot_obs"),
+        scene_obs: cache.dim("scene_obs"),
+    };
+
+    // Networks, from the LMP or the latest checkpoint.
+    let resumed_from = latest.as_ref().map(|c| c.meta.step);
+    let seed_for = |stream: u64| Rng::stream(cfg.seed, stream).next_u64() as i64;
+    tch::manual_seed(seed_for(resumed_from.unwrap_or(0)));
+    let mut learner = build_learner(algorithm, &cfg, &dims, opts.device);
+    if let Some(ck) = &latest {
+        ck.load_into(learner.var_store_mut())?;
+        let state: HashMap<String, Tensor> = Tensor::read_safetensors(ck.optim_path())
+            .map_err(|source| CheckpointError::Torch {
+                path: ck.optim_path(),
+                source,
+            })?
+            .into_iter()
+            .collect();
+        for opt in learner.optimizers() {
+            opt.load_state(&state).map_err(|reason| TrainError::Io {
+                path: ck.optim_path(),
+                reason,
+            })?;
+        }
+    } else if let Some(lmp) = &lmp_checkpoint {
+        let mut lmp_vs = VarStore::new(opts.device);
+        let _ = crate::models::Lmp::new(&lmp_vs.root(), &cfg, &dims);
+        lmp.load_into(&mut lmp_vs)?;
+        let mut concrete = TacoRlLearner::new(&cfg, &dims, opts.device);
+        concrete.init_from_lmp(&lmp_vs).map_err(TrainError::Lmp)?;
+        learner = Box::new(concrete);
+    }
+    let metrics_path = run_dir.join("metrics.jsonl");
+    match resumed_from {
+        Some(step) => truncate_metrics(&metrics_path, step)?,
+        None => {
+            let _ = std::fs::remove_file(&metrics_path);
+        }
+    }
+    let mut metrics_file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&metrics_path)
+        .map_err(io_err(&metrics_path))?;
+
+    let kind = learner.batch_kind();
+    let start_step = resumed_from.unwrap_or(0);
+    let builder = BatchBuilder::new(
+        &cache,
+        &cfg,
+        kind,
+        &train_eps,
+        knn.as_ref(),
+        seed_for(1_000_000 + start_step) as u64,
+    )?;
+    let samples_per_pass = builder.samples().max(1) as f64;
+    let batch_size = builder.batch_size();
+    let val_builder = |seed: u64| -> Option<BatchBuilder> {
+        let mut b = BatchBuilder::new(&cache, &cfg, kind, &val_eps, knn.as_ref(), seed).ok()?;
+        b.augment = false;
+        Some(b)
+    };
+    let has_val = !val_eps.is_empty() && val_builder(0).is_some();
+    if !has_val {
+        tracing::warn!(
+            "no validation windows: every held-out episode is too short (or none is held out)"
+        );
+    }
+    let mut loader = Loader::spawn(builder, cfg.data.prefetch);
+
+    let dataset = DatasetRef {
+        name: cache.meta.dataset.clone(),
+        stats_sha256: cache.meta.stats_sha256.clone(),
+        rate_hz: cache.meta.rate_hz,
+        episodes: cache.meta.episodes.len(),
+        frames: cache.meta.frames,
+        derive_params: derive_params(&cache),
+    };
+    let params = &dataset.derive_params;
+    let action = ActionSpecMeta {
+        dim: 7,
+        frame: cfg.data.action_frame.clone(),
+        rate_hz: cache.meta.rate_hz,
+        pos_scale_m: params
+            .get("rel_pos_scale_m")
+            .and_then(serde_json::Value::as_f64)
+            .unwrap_or(0.04),
+        rot_scale_rad: params
+            .get("rel_rot_scale_rad")
+            .and_then(serde_json::Value::as_f64)
+            .unwrap_or(0.1),
+        plan_duration_steps: 15,
+    };
+    let observation = observation_spec(&cfg, &cache);
+
+    let validate = |learner: &dyn Learner, step: u64| -> Option<Metrics> {
+        let mut b = val_builder(seed_for(7) as u64)?;
+        let list: Vec<Metrics> = (0..cfg.run.val_batches.max(1))
+            .map(|_| learner.validate(&b.next_batch().to_device(opts.device)))
+            .collect();
+        let _ = step;
+        Some(mean_metrics(&list))
+    };
+    let write_line = |file: &mut std::fs::File, split: &str, step: u64, m: &Metrics| {
+        let mut line = serde_json::json!({ "split": split, "step": step, "algorithm": algorithm.name(), "time_ns": taco_proto::now_ns() });
+        if let Some(obj) = line.as_object_mut() {
+            for (k, v) in m {
+                obj.insert(k.clone(), serde_json::json!(v));
+            }
+        }
+        let _ = writeln!(file, "{line}");
+        let _ = file.flush();
+    };
+
+    let save = |learner: &mut dyn Learner,
+                step: u64,
+                metrics: &Metrics|
+     -> Result<Checkpoint, TrainError> {
+        let id = format!("{}-{step:08}", algorithm.name().replace('_', "-"));
+        let state: Vec<(String, Tensor)> = learner
+            .optimizers()
+            .iter()
+            .flat_map(|o| o.state())
+            .collect();
+        let meta = CheckpointMeta {
+            id: id.clone(),
+            model: algorithm.name().into(),
+            step,
+            config: cfg.to_json(),
+            metrics: serde_json::json!(metrics),
+            saved_ns: taco_proto::now_ns(),
+            dataset: Some(dataset.clone()),
+            observation: Some(observation.clone()),
+            action: Some(action.clone()),
+            init_from: lmp_checkpoint
+                .as_ref()
+                .map(|c| c.meta_path.display().to_string()),
+        };
+        let ck = Checkpoint::save_with_state(&ck_dir, learner.var_store(), &state, meta)?;
+        write_atomic(&ck_dir.join("latest"), id.as_bytes())?;
+        prune(&ck_dir, cfg.run.keep_checkpoints, &id);
+        Ok(ck)
+    };
+
+    let mut step = start_step;
+    let mut interval: Vec<Metrics> = Vec::new();
+    let mut interval_start = Instant::now();
+    let mut interval_wait = loader.waited;
+    let run_start = Instant::now();
+    let run_wait = loader.waited;
+    let (mut first_loss, mut last_loss, mut last_val) = (None, None, None);
+    let mut last_ck = latest;
+    let main = main_loss(algorithm);
+    while step < total_steps {
+        let batch = loader
+            .next()
+            .ok_or(TrainError::LoaderStopped)?
+            .to_device(opts.device);
+        let epoch = step as f64 * batch_size as f64 / samples_per_pass;
+        let m = learner.step(&batch, epoch);
+        step += 1;
+        if let Some((k, v)) = m.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(TrainError::Diverged {
+                step,
+                metric: k.clone(),
+                value: *v,
+            });
+        }
+        interval.push(m);
+        if step % cfg.run.log_every == 0 || step == total_steps {
+            let elapsed = interval_start.elapsed().as_secs_f64().max(1e-9);
+            let waited = (loader.waited - interval_wait).as_secs_f64();
+            let mut mean = mean_metrics(&interval);
+            mean.insert(
+                "samples_per_s".into(),
+                interval.len() as f64 * batch_size as f64 / elapsed,
+            );
+            mean.insert("data_wait_fraction".into(), waited / elapsed);
+            mean.insert("epoch".into(), epoch);
+            let loss_key = if algorithm == Algorithm::Lmp {
+                "loss"
+            } else {
+                "q1_bellman"
+            };
+            if let Some(v) = mean.get(loss_key) {
+                first_loss.get_or_insert(*v);
+                last_loss = Some(*v);
+            }
+            write_line(&mut metrics_file, "train", step, &mean);
+            observer.step(step, total_steps, &mean);
+            interval.clear();
+            interval_start = Instant::now();
+            interval_wait = loader.waited;
+        }
+        if has_val && (step % cfg.run.val_every == 0 || step == total_steps) {
+            if let Some(v) = validate(learner.as_ref(), step) {
+                write_line(&mut metrics_file, "val", step, &v);
+                last_val = Some(v);
+            }
+        }
+        if step % cfg.run.checkpoint_every == 0 || step == total_steps {
+            let mut figures = last_val.clone().unwrap_or_default();
+            if let Some(l) = last_loss {
+                figures.insert(format!("train_{main}"), l);
+            }
+            let ck = save(learner.as_mut(), step, &figures)?;
+            observer.checkpoint(&ck);
+            last_ck = Some(ck);
+        }
+    }
+    let checkpoint = match last_ck {
+        Some(c) => c,
+        None => {
+            let ck = save(learner.as_mut(), step, &Metrics::new())?;
+            observer.checkpoint(&ck);
+            ck
+        }
+    };
+    let wall = run_start.elapsed().as_secs_f64().max(1e-9);
+    let done = step - start_step;
+    Ok(TrainReport {
+        algorithm,
+        resumed_from,
+        steps: step,
+        checkpoint,
+        first_loss,
+        last_loss,
+        last_val,
+        samples_per_s: done as f64 * batch_size as f64 / wall,
+        data_wait_fraction: (loader.waited - run_wait).as_secs_f64() / wall,
+        config: cfg,
+    })
+}
+
+/// Deletes all but the newest `keep` checkpoints (0 keeps all); never `current`.
+fn prune(dir: &Path, keep: usize, current: &str) {
+    if keep == 0 {
+        return;
+    }
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    let mut ids: Vec<String> = entries
+        .filter_map(|e| {
+            e.ok()?
+                .file_name()
+                .to_str()?
+                .strip_suffix(".json")
+                .map(str::to_owned)
+        })
+        .collect();
+    ids.sort();
+    let excess = ids.len().saturating_sub(keep);
+    for id in ids.into_iter().take(excess).filter(|i| i != current) {
+        for ext in ["json", "safetensors", "optim.safetensors"] {
+            let _ = std::fs::remove_file(dir.join(format!("{id}.{ext}")));
+        }
+    }
+}
