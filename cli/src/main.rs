@@ -7,6 +7,8 @@
 mod bench;
 mod demo;
 mod machine;
+#[cfg(feature = "torch")]
+mod train;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -46,7 +48,11 @@ enum Command {
     Derive(taco_collector::derive::DeriveArgs),
     /// Serve a dataset over Zenoh, mirror one, or list its catalog.
     Dataset(Box<DatasetCommand>),
-    /// Train LMP, TACO-RL or CQL+HER.
+    /// Train LMP, TACO-RL or CQL+HER on a derived dataset (checkpoints announced on Zenoh).
+    #[cfg(feature = "torch")]
+    Train(Box<train::TrainArgs>),
+    /// Train LMP, TACO-RL or CQL+HER (this build has no libtorch).
+    #[cfg(not(feature = "torch"))]
     Train(Pending),
     /// Serve a checkpoint to robots over Zenoh.
     Serve(Pending),
@@ -145,7 +151,15 @@ fn main() -> ExitCode {
         Command::Collect(cmd) => run_async(|| collect(*cmd)),
         Command::Derive(args) => derive(&args),
         Command::Dataset(cmd) => run_async(|| dataset(*cmd)),
-        Command::Train(_) => return not_built("train", "training (trainer/)", 6),
+        #[cfg(feature = "torch")]
+        Command::Train(args) => run_async(|| train::run(*args)),
+        #[cfg(not(feature = "torch"))]
+        Command::Train(_) => {
+            eprintln!(
+                "taco train: this build has no libtorch; rebuild with the default `torch` feature"
+            );
+            return ExitCode::from(EXIT_NOT_BUILT);
+        }
         Command::Serve(_) => return not_built("serve", "the policy server (policy-server/)", 7),
         Command::Eval(_) => return not_built("eval", "evaluation (sim/)", 7),
         Command::Web(_) => return not_built("web", "the dashboard (web/)", 8),

@@ -49,3 +49,8 @@ pub fn select_device(pref: DevicePreference) -> Result<Device, String> {
         }
     }
 }
+
+/// Sets libtorch's intra-op thread count (the default is one per core).
+pub fn set_threads(threads: i32) {
+    tch::set_num_threads(threads.max(1));
+}

@@ -22,6 +22,7 @@ pub mod knn;
 pub mod lmp;
 pub mod loader;
 pub mod models;
+pub mod node;
 pub mod optim;
 pub mod rng;
 pub mod sampler;
