@@ -386,6 +386,8 @@ impl TrainConfig {
         c.preset = "cpu".into();
         c.data.images.insert("rgb_static".into(), image(64, 3));
         c.data.images.insert("rgb_gripper".into(), image(48, 2));
+        c.data.images.insert("depth_static".into(), image(64, 3));
+        c.data.images.insert("depth_gripper".into(), image(48, 2));
         c.data.batch_size = 32;
         c.model.vision = VisionConfig {
             channels: [16, 32, 32],

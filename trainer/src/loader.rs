@@ -38,6 +38,12 @@ pub struct Batch {
     /// `[B]`, 1 where the goal was reached by the end of the segment.
     pub reward: Option<Tensor>,
     pub size: usize,
+    /// The cache frames behind `obs`, flat (`[B·T]` or `[B·2]`), for inspection and tests.
+    pub frames: Vec<i64>,
+    /// Real (unpadded) length of each window; 2 for transitions.
+    pub lens: Vec<usize>,
+    /// The goal frame of each sample (empty without goals).
+    pub goal_frames: Vec<i64>,
 }
 
 impl Batch {
@@ -51,7 +57,7 @@ impl Batch {
             actions: self.actions.to_device(device),
             goal: self.goal.map(move_obs),
             reward: self.reward.map(|r| r.to_device(device)),
-            size: self.size,
+            ..self
         }
     }
 }
@@ -286,10 +292,12 @@ impl BatchBuilder {
                 let mut frames = Vec::with_capacity(b * t);
                 let mut mask = Vec::with_capacity(b * t * 7);
                 let mut goals: Vec<Goal> = Vec::new();
+                let mut lens = Vec::with_capacity(b);
                 for _ in 0..b {
                     let start = self.starts[self.rng.below(self.starts.len())];
                     let len = self.rng.int_in(self.min_window, self.max_window);
                     let w = Window::new(start, len, t);
+                    lens.push(len);
                     frames.extend(w.frames.iter().map(|&f| f as i64));
                     for j in 0..t {
                         let keep = if w.is_padding(j) { 0.0f32 } else { 1.0 };
@@ -313,13 +321,13 @@ impl BatchBuilder {
                     .index_select(0, &Tensor::from_slice(&frames))
                     .view([b as i64, t as i64, 7])
                     * Tensor::from_slice(&mask).view([b as i64, t as i64, 7]);
+                let goal_frames: Vec<i64> = goals.iter().map(|g| g.frame as i64).collect();
                 let (goal, reward) = if goals.is_empty() {
                     (None, None)
                 } else {
-                    let gf: Vec<i64> = goals.iter().map(|g| g.frame as i64).collect();
                     let r: Vec<f32> = goals.iter().map(|g| g.reward).collect();
                     (
-                        Some(self.gather(&gf, &[b as i64])),
+                        Some(self.gather(&goal_frames, &[b as i64])),
                         Some(Tensor::from_slice(&r)),
                     )
                 };
@@ -329,6 +337,9 @@ impl BatchBuilder {
                     goal,
                     reward,
                     size: b,
+                    frames,
+                    lens,
+                    goal_frames,
                 }
             }
             BatchKind::Transitions => {
@@ -358,6 +369,9 @@ impl BatchBuilder {
                     goal: Some(self.gather(&gf, &[b as i64])),
                     reward: Some(Tensor::from_slice(&r)),
                     size: b,
+                    frames,
+                    lens: vec![2; b],
+                    goal_frames: gf,
                 }
             }
         }

@@ -1,109 +1,256 @@
-//! Training end to end on a small generated dataset: the simulator's scripted operator plays
-//! for a few minutes, the collector's derivation makes it 15 Hz, and LMP, then TACO-RL from
-//! that LMP, then CQL+HER train for a few hundred steps. Losses must fall, checkpoints must
-//! reload, and an interrupted run must resume where its checkpoint left it.
+//! Training end to end on a small generated dataset (see `common`): LMP, then TACO-RL from
+//! that LMP, and CQL+HER train for a few hundred steps and their losses fall; checkpoints
+//! reload into identical networks; runs are deterministic per seed on the CPU; an interrupted
+//! run resumes from its latest checkpoint.
 
 #![allow(clippy::unwrap_used)] // a test fails loudly by design
 
-use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+mod common;
 
-use taco_trainer::config::{Algorithm, TrainConfig};
-use taco_trainer::train::{self, Quiet, RunOptions};
+use std::path::Path;
 
-/// 4 simulated minutes of play, derived at 15 Hz with a 64² static and 48² gripper camera.
-fn dataset() -> &'static Path {
-    static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| {
-        let root = tempfile::tempdir().unwrap().keep();
-        let args = taco_sim::generate::GenerateArgs {
-            minutes: 4.0,
-            seed: 3,
-            out: root.clone(),
-            dataset: "play".into(),
-            robot: "r1".into(),
-            start_unix_s: Some(1_765_000_000),
-            episode_s: vec![40.0, 70.0],
-        };
-        taco_sim::generate::generate(&args, |_, _| {}).unwrap();
-        let layout = taco_dataset::layout::DatasetLayout::new(&root, "play").unwrap();
-        let config = taco_collector::derive::DeriveConfig {
-            resize: [
-                ("static".to_owned(), (64, 64)),
-                ("gripper".to_owned(), (48, 48)),
-            ]
-            .into(),
-            ..Default::default()
-        };
-        taco_collector::derive::derive_dataset(&layout, &config, |_, _, _| {}).unwrap();
-        root.join("play")
-    })
+use taco_trainer::checkpoint::Checkpoint;
+use taco_trainer::config::Algorithm;
+use taco_trainer::models::{Lmp, ObsDims};
+use taco_trainer::tacorl::TacoRlLearner;
+use taco_trainer::train::{self, Quiet, TrainError, resolve_checkpoint};
+use tch::nn::VarStore;
+
+/// (first, last) value of `key` over the run's train lines, and whether val lines exist.
+fn curve(run: &Path, key: &str) -> (f64, f64, bool) {
+    let text = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let train: Vec<f64> = lines
+        .iter()
+        .filter(|l| l["split"] == "train")
+        .map(|l| l[key].as_f64().unwrap_or_else(|| panic!("no {key} in {l}")))
+        .collect();
+    let val = lines.iter().any(|l| l["split"] == "val");
+    (train[0], train[train.len() - 1], val)
 }
 
-fn options(algorithm: Algorithm, config: TrainConfig, run_dir: &Path) -> RunOptions {
-    RunOptions {
-        algorithm,
-        config,
-        data: dataset().to_owned(),
-        cache_root: Some(run_dir.join("cache")),
-        run_dir: run_dir.join(algorithm.name()),
-        device: tch::Device::Cpu,
-        lmp: None,
-        steps: None,
-        rate_hz: 15,
+const DIMS: ObsDims = ObsDims {
+    robot_obs: 15,
+    scene_obs: 24,
+};
+
+#[test]
+fn lmp_then_tacorl_learn_from_images() {
+    let _serial = common::serial();
+    let dir = tempfile::tempdir().unwrap();
+    let sets = [
+        "lmp.steps=300",
+        "run.log_every=20",
+        "run.val_every=100",
+        "run.checkpoint_every=100",
+    ];
+    let lmp_cfg = common::config("cpu", &sets);
+    let lmp = train::train(
+        &common::options(Algorithm::Lmp, lmp_cfg.clone(), dir.path(), "lmp"),
+        &mut Quiet,
+    )
+    .unwrap();
+    let (first, last, has_val) = curve(&dir.path().join("lmp"), "loss");
+    assert!(
+        last < first * 0.5,
+        "LMP loss did not fall: {first} → {last}"
+    );
+    assert!(has_val);
+    let (kl0, _, _) = curve(&dir.path().join("lmp"), "kl");
+    assert!(kl0.is_finite());
+    assert_eq!(lmp.steps, 300);
+    assert!(
+        lmp.data_wait_fraction < 0.5,
+        "the loader was the bottleneck: {}",
+        lmp.data_wait_fraction
+    );
+
+    // The checkpoint rebuilds the network from its own config and reloads bit-exactly.
+    let ck = resolve_checkpoint(&dir.path().join("lmp")).unwrap();
+    assert_eq!(ck.meta.step, 300);
+    assert_eq!(ck.meta.model, "lmp");
+    let obs = ck.meta.observation.as_ref().unwrap();
+    assert_eq!(obs.modalities[0].name, "rgb_static");
+    assert_eq!(
+        (obs.modalities[0].height, obs.modalities[0].width),
+        (64, 64)
+    );
+    assert_eq!(ck.meta.action.as_ref().unwrap().pos_scale_m, 0.04);
+    assert_eq!(ck.meta.dataset.as_ref().unwrap().name, "play");
+    let cfg = taco_trainer::TrainConfig::from_json(&ck.meta.config).unwrap();
+    assert_eq!(cfg, lmp_cfg);
+    let mut vs = VarStore::new(tch::Device::Cpu);
+    let _ = Lmp::new(&vs.root(), &cfg, &DIMS);
+    ck.load_into(&mut vs).unwrap();
+    let saved = tch::Tensor::read_safetensors(&ck.weights).unwrap();
+    let vars = vs.variables();
+    for (name, t) in &saved {
+        assert!(vars[name].equal(t), "{name} differs after reload");
     }
-}
 
-fn cpu_config(sets: &[&str]) -> TrainConfig {
-    let sets: Vec<String> = sets.iter().map(|s| (*s).to_owned()).collect();
-    TrainConfig::resolve("cpu", None, &sets).unwrap()
+    // TACO-RL starts from it: the actor is the prior, the encoders are copies.
+    let mut init = TacoRlLearner::new(&cfg, &DIMS, tch::Device::Cpu);
+    init.init_from_lmp(&vs).unwrap();
+    let tv = init.vs.variables();
+    for (name, t) in &vars {
+        if let Some(rest) = name.strip_prefix("plan_proposal.") {
+            assert!(
+                tv[&format!("actor.plan_proposal.{rest}")].equal(t),
+                "{name}"
+            );
+        }
+        if let Some(rest) = name.strip_prefix("perceptual.") {
+            assert!(tv[&format!("actor.perceptual.{rest}")].equal(t), "{name}");
+            assert!(tv[name].equal(t), "{name}");
+        }
+        if let Some(rest) = name.strip_prefix("goal_encoder.") {
+            assert!(
+                tv[&format!("target_q1.goal_encoder.{rest}")].equal(t),
+                "{name}"
+            );
+        }
+    }
+
+    let rl_cfg = common::config(
+        "cpu",
+        &[
+            "rl.steps=240",
+            "rl.bc_epochs=0.3",
+            "run.log_every=20",
+            "run.val_every=120",
+            "run.checkpoint_every=120",
+        ],
+    );
+    let mut opts = common::options(Algorithm::Tacorl, rl_cfg, dir.path(), "tacorl");
+    opts.lmp = Some(dir.path().join("lmp"));
+    let rl = train::train(&opts, &mut Quiet).unwrap();
+    assert_eq!(rl.steps, 240);
+    let run = dir.path().join("tacorl");
+    let (b0, b1, has_val) = curve(&run, "q1_bellman");
+    assert!(b1 < b0, "TACO-RL Bellman error did not fall: {b0} → {b1}");
+    assert!(has_val);
+    let (d0, d1, _) = curve(&run, "decoder_nll");
+    assert!(d1 < d0 + 0.5, "decoder fine-tuning diverged: {d0} → {d1}");
+    // The behaviour-cloning warm start ended and the actor then maximised Q.
+    let (bc0, bc1, _) = curve(&run, "bc");
+    assert!(bc0 > 0.5 && bc1 == 0.0, "bc {bc0} → {bc1}");
+    // About 27 % of goals are positives (0.9 × 0.3).
+    let (p0, _, _) = curve(&run, "positives");
+    assert!((0.0..=0.7).contains(&p0));
+    let tck = resolve_checkpoint(&run).unwrap();
+    assert_eq!(tck.meta.model, "tacorl");
+    assert!(
+        tck.meta
+            .init_from
+            .as_deref()
+            .unwrap()
+            .ends_with("lmp-00000300.json")
+    );
 }
 
 #[test]
-fn lmp_then_tacorl_learn() {
-    tch::set_num_threads(2);
+fn cql_her_learns_from_state() {
+    let _serial = common::serial();
     let dir = tempfile::tempdir().unwrap();
-    let lmp_cfg = cpu_config(&[
-        "lmp.steps=300",
-        "run.log_every=25",
-        "run.val_every=100",
-        "run.checkpoint_every=100",
-    ]);
-    let t0 = std::time::Instant::now();
-    let lmp = train::train(&options(Algorithm::Lmp, lmp_cfg, dir.path()), &mut Quiet).unwrap();
-    eprintln!(
-        "lmp: {:?} → {:?} in {:?}, {:.1} samples/s, wait {:.3}",
-        lmp.first_loss,
-        lmp.last_loss,
-        t0.elapsed(),
-        lmp.samples_per_s,
-        lmp.data_wait_fraction
+    let cfg = common::config(
+        "state",
+        &[
+            "cql_her.steps=300",
+            "rl.bc_epochs=0.2",
+            "run.log_every=20",
+            "run.val_every=150",
+        ],
     );
-    let (first, last) = (lmp.first_loss.unwrap(), lmp.last_loss.unwrap());
+    let report = train::train(
+        &common::options(Algorithm::CqlHer, cfg, dir.path(), "cql"),
+        &mut Quiet,
+    )
+    .unwrap();
+    assert_eq!(report.steps, 300);
+    let (b0, b1, _) = curve(&dir.path().join("cql"), "q1_bellman");
+    assert!(b1 < b0, "CQL+HER Bellman error did not fall: {b0} → {b1}");
+    let (a0, a1, _) = curve(&dir.path().join("cql"), "alpha");
     assert!(
-        last < first - 1.0,
-        "LMP loss did not fall: {first} → {last}"
+        a0 > 0.0 && a1 > 0.0 && a1 != a0,
+        "entropy temperature not tuned: {a0} → {a1}"
     );
+}
 
-    let rl_cfg = cpu_config(&[
-        "rl.steps=200",
-        "rl.bc_epochs=0.5",
-        "run.log_every=25",
-        "run.val_every=100",
-        "run.checkpoint_every=100",
-    ]);
-    let mut opts = options(Algorithm::Tacorl, rl_cfg, dir.path());
-    opts.lmp = Some(dir.path().join("lmp"));
-    let t0 = std::time::Instant::now();
-    let rl = train::train(&opts, &mut Quiet).unwrap();
-    eprintln!(
-        "tacorl: {:?} → {:?} in {:?}, {:.1} samples/s, val {:?}",
-        rl.first_loss,
-        rl.last_loss,
-        t0.elapsed(),
-        rl.samples_per_s,
-        rl.last_val
+fn weights(ck: &Checkpoint) -> Vec<(String, tch::Tensor)> {
+    let mut w = tch::Tensor::read_safetensors(&ck.weights).unwrap();
+    w.sort_by(|a, b| a.0.cmp(&b.0));
+    w
+}
+
+#[test]
+fn runs_are_deterministic_and_resume() {
+    let _serial = common::serial();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = common::config(
+        "state",
+        &[
+            "run.checkpoint_every=20",
+            "run.log_every=10",
+            "run.val_every=20",
+            "seed=5",
+        ],
     );
-    let metrics = std::fs::read_to_string(dir.path().join("tacorl/metrics.jsonl")).unwrap();
-    eprintln!("{}", metrics.lines().last().unwrap());
+    let opts = |name: &str, steps: u64| {
+        let mut o = common::options(Algorithm::Lmp, cfg.clone(), dir.path(), name);
+        o.steps = Some(steps);
+        o
+    };
+    let a = train::train(&opts("a", 60), &mut Quiet).unwrap();
+    let b = train::train(&opts("b", 60), &mut Quiet).unwrap();
+    let (wa, wb) = (weights(&a.checkpoint), weights(&b.checkpoint));
+    assert_eq!(wa.len(), wb.len());
+    for ((na, ta), (_, tb)) in wa.iter().zip(&wb) {
+        assert!(
+            ta.equal(tb),
+            "{na} differs between two runs with the same seed"
+        );
+    }
+
+    // Interrupted after the checkpoint at 40, then run again to 60: it resumes from 40
+    // with the optimizer state, and the metrics continue without duplicates.
+    let first = train::train(&opts("c", 40), &mut Quiet).unwrap();
+    assert_eq!(first.resumed_from, None);
+    let resumed = train::train(&opts("c", 60), &mut Quiet).unwrap();
+    assert_eq!(resumed.resumed_from, Some(40));
+    assert_eq!(resumed.steps, 60);
+    let text = std::fs::read_to_string(dir.path().join("c/metrics.jsonl")).unwrap();
+    let steps: Vec<u64> = text
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|l| l["split"] == "train")
+        .map(|l| l["step"].as_u64().unwrap())
+        .collect();
+    assert_eq!(steps, vec![10, 20, 30, 40, 50, 60]);
+    let state = tch::Tensor::read_safetensors(resumed.checkpoint.optim_path()).unwrap();
+    let adam_steps = state
+        .iter()
+        .find(|(n, _)| n == "lmp.steps")
+        .unwrap()
+        .1
+        .int64_value(&[0]);
+    assert_eq!(adam_steps, 60, "Adam's step count did not carry over");
+
+    // Resuming with another config is refused rather than mixing two runs.
+    let mut other = opts("c", 80);
+    other.config.lmp.lr *= 2.0;
+    assert!(matches!(
+        train::train(&other, &mut Quiet),
+        Err(TrainError::ConfigChanged { .. })
+    ));
+
+    // TACO-RL without an LMP says what it needs.
+    let err = train::train(
+        &common::options(Algorithm::Tacorl, cfg.clone(), dir.path(), "t"),
+        &mut Quiet,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("--lmp"), "{err}");
 }
