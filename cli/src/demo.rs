@@ -2,7 +2,8 @@
 //! and reports what it measured. It grows with every service: today it exercises the wire
 //! protocol over real Zenoh sessions on loopback, the scripted operator driving the simulator
 //! through the teleop service (with camera snapshots) while the collector records its
-//! episodes, their derivation to 15 Hz, the libtorch setup, and the schemas.
+//! episodes, their derivation to 15 Hz, brief LMP and TACO-RL training on them, and the
+//! schemas.
 //! Every figure printed is measured in this run; a failed check makes the demo fail.
 
 use std::path::PathBuf;
@@ -318,36 +319,88 @@ fn derive_stage(out: &std::path::Path) -> anyhow::Result<taco_collector::derive:
     Ok(report)
 }
 
+/// Progress of one training run in the demo.
 #[cfg(feature = "torch")]
-fn torch_stage(out: &std::path::Path) -> anyhow::Result<String> {
-    let steps = 300;
-    let pb = bar(steps, "libtorch");
-    pb.set_message("tiny network, Adam");
-    let report = taco_trainer::smoke::run(steps, &out.join("checkpoints"), |_, loss| {
-        pb.inc(1);
-        pb.set_message(format!("loss {loss:.4}"));
-    })?;
-    pb.finish_with_message(format!("loss {:.4}", report.last_loss));
-    ensure!(
-        report.last_loss < report.first_loss,
-        "the smoke network did not learn"
-    );
-    ensure!(
-        report.reload_identical,
-        "the reloaded checkpoint differs from the trained network"
-    );
-    Ok(format!(
-        "trained {} steps, loss {:.4} -> {:.4}; {} reloaded bit-identically",
-        report.steps,
-        report.first_loss,
-        report.last_loss,
-        report.checkpoint.weights.display()
-    ))
+struct TrainBar(ProgressBar);
+
+#[cfg(feature = "torch")]
+impl taco_trainer::train::Observer for TrainBar {
+    fn step(&mut self, step: u64, total: u64, m: &taco_trainer::train::Metrics) {
+        self.0.set_length(total);
+        self.0.set_position(step);
+        if let Some((k, v)) = m
+            .get_key_value("loss")
+            .or_else(|| m.get_key_value("q1_bellman"))
+        {
+            self.0.set_message(format!("{k} {v:.3}"));
+        }
+    }
+}
+
+/// `taco train lmp`, then `taco train tacorl` from it, briefly (the `state` preset) on the
+/// demo's recordings.
+#[cfg(feature = "torch")]
+fn train_stage(out: &std::path::Path) -> anyhow::Result<Vec<String>> {
+    use taco_trainer::config::{Algorithm, TrainConfig};
+    use taco_trainer::train::{self, RunOptions};
+    let runs = out.join("runs");
+    let device = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
+        .map_err(anyhow::Error::msg)?;
+    let sets = [
+        "run.log_every=20",
+        "run.val_every=100",
+        "run.checkpoint_every=100",
+    ]
+    .map(str::to_owned);
+    let mut lines = Vec::new();
+    for (algorithm, name, steps) in [
+        (Algorithm::Lmp, "demo-lmp", 300),
+        (Algorithm::Tacorl, "demo-tacorl", 200),
+    ] {
+        // Each demo trains afresh on what the dataset now holds.
+        let run_dir = runs.join(name);
+        let _ = std::fs::remove_dir_all(&run_dir);
+        let opts = RunOptions {
+            algorithm,
+            config: TrainConfig::resolve("state", None, &sets)?,
+            data: out.join("data").join(DEMO_DATASET),
+            cache_root: Some(out.join("cache")),
+            run_dir: run_dir.clone(),
+            device,
+            lmp: (algorithm == Algorithm::Tacorl).then(|| runs.join("demo-lmp")),
+            steps: Some(steps),
+            rate_hz: 15,
+        };
+        let mut pb = TrainBar(bar(steps, algorithm.name()));
+        let report = train::train(&opts, &mut pb)
+            .with_context(|| format!("training {}", algorithm.name()))?;
+        pb.0.finish_and_clear();
+        let (first, last) = (
+            report.first_loss.unwrap_or(f64::NAN),
+            report.last_loss.unwrap_or(f64::NAN),
+        );
+        if algorithm == Algorithm::Lmp {
+            ensure!(
+                last < first,
+                "LMP did not learn on the demo data: loss {first:.3} -> {last:.3}"
+            );
+        }
+        lines.push(format!(
+            "{:<7} {} steps, {} {first:.3} -> {last:.3}, {:.0} samples/s, {:.1}% waiting for data; {}",
+            algorithm.name(),
+            report.steps,
+            train::main_loss(algorithm),
+            report.samples_per_s,
+            100.0 * report.data_wait_fraction,
+            report.checkpoint.meta_path.display()
+        ));
+    }
+    Ok(lines)
 }
 
 #[cfg(not(feature = "torch"))]
-fn torch_stage(_: &std::path::Path) -> anyhow::Result<String> {
-    Ok("skipped: built without the `torch` feature".into())
+fn train_stage(_: &std::path::Path) -> anyhow::Result<Vec<String>> {
+    Ok(vec!["skipped: built without the `torch` feature".into()])
 }
 
 pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
@@ -411,7 +464,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
     );
 
     let out = args.out.clone();
-    let torch = tokio::task::spawn_blocking(move || torch_stage(&out)).await??;
+    let trained = tokio::task::spawn_blocking(move || train_stage(&out)).await??;
 
     let schemas = crate::write_schemas_to(&args.out.join("schemas"))?;
 
@@ -461,12 +514,17 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
             .join("derived/15hz")
             .display()
     );
-    println!("  libtorch  {torch}");
+    for (i, line) in trained.iter().enumerate() {
+        println!(
+            "{} {line}",
+            if i == 0 { "  train    " } else { "           " }
+        );
+    }
     println!(
         "  schemas   {schemas} message schemas in {}",
         args.out.join("schemas").display()
     );
-    println!("  not yet   trainer models (6), serving (7), dashboard (8)");
+    println!("  not yet   serving and evaluation (7), dashboard (8)");
     if !args.exit {
         tracing::debug!("no long-running services yet; exiting");
     }

@@ -54,3 +54,13 @@ pub fn select_device(pref: DevicePreference) -> Result<Device, String> {
 pub fn set_threads(threads: i32) {
     tch::set_num_threads(threads.max(1));
 }
+
+/// libtorch's intra-op thread count.
+pub fn threads() -> i32 {
+    tch::get_num_threads()
+}
+
+/// Seeds libtorch's global generator.
+pub fn manual_seed(seed: i64) {
+    tch::manual_seed(seed);
+}

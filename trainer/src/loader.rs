@@ -1,7 +1,9 @@
-//! Batches from the cache: a [`BatchBuilder`] turns sampled frame indices into tensors (one
-//! gather per modality from the memory-mapped arrays, augmentation, normalisation, padding),
-//! and a [`Loader`] runs one on a background thread with a bounded queue so the update rarely
-//! waits; the time it does wait is measured and reported.
+//! Batches from the cache: a [`BatchBuilder`] samples frame indices and gathers them (one
+//! `index_select` per modality from the memory-mapped arrays, padding, normalised state,
+//! augmentation drawn), and a [`Loader`] runs one on a background thread with a bounded queue
+//! so the update rarely waits; the time it does wait is measured and reported. The image
+//! arithmetic (conversion, shift, jitter) runs in [`RawBatch::finish`] on the training device,
+//! so that the loader thread stays light and never competes with the update for the cores.
 
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
@@ -46,22 +48,6 @@ pub struct Batch {
     pub goal_frames: Vec<i64>,
 }
 
-impl Batch {
-    pub fn to_device(self, device: Device) -> Self {
-        if device == Device::Cpu {
-            return self;
-        }
-        let move_obs = |o: Obs| o.into_iter().map(|t| t.to_device(device)).collect::<Obs>();
-        Self {
-            obs: move_obs(self.obs),
-            actions: self.actions.to_device(device),
-            goal: self.goal.map(move_obs),
-            reward: self.reward.map(|r| r.to_device(device)),
-            ..self
-        }
-    }
-}
-
 #[derive(Debug)]
 enum Source {
     Rgb {
@@ -79,6 +65,130 @@ enum Source {
         mean: Tensor,
         std: Tensor,
     },
+}
+
+/// One modality of a [`RawBatch`]: gathered frames and the augmentation drawn for them.
+#[derive(Debug)]
+enum RawPart {
+    /// `[N, H, W, 3]` uint8.
+    Rgb {
+        pixels: Tensor,
+        pad: i64,
+        shifts: Option<(Vec<i64>, Vec<i64>)>,
+        jitter: Option<Vec<[f32; 3]>>,
+    },
+    /// `[N, H, W]` int16 millimetres.
+    Depth {
+        mm: Tensor,
+        pad: i64,
+        shifts: Option<(Vec<i64>, Vec<i64>)>,
+        near_m: f64,
+        far_m: f64,
+    },
+    /// `[N, D]` normalised.
+    State(Tensor),
+}
+
+impl RawPart {
+    /// Converts and augments on `device`, then reshapes to `lead` leading dims.
+    fn finish(self, device: Device, lead: &[i64]) -> Tensor {
+        let shape = |t: &Tensor| -> Vec<i64> {
+            lead.iter()
+                .copied()
+                .chain(t.size()[1..].iter().copied())
+                .collect()
+        };
+        match self {
+            Self::Rgb {
+                pixels,
+                pad,
+                shifts,
+                jitter,
+            } => {
+                let x = pixels.to_device(device);
+                // NCHW, contiguous: the layout the convolutions are fastest on.
+                let x = match &shifts {
+                    Some((dy, dx)) => augment::shift_nhwc(&x, pad, dy, dx),
+                    None => x.permute([0, 3, 1, 2]).contiguous(),
+                }
+                .to_kind(Kind::Float);
+                let (n, c, h, w) = x.size4().unwrap_or((0, 0, 0, 0));
+                let out = match &jitter {
+                    Some(f) => {
+                        // [0, 255] → jitter → [0, 1] clamp → [−1, 1], in one affine map.
+                        let (a, d) = augment::jitter_affine(&x, f);
+                        let d = d * (2.0 / 255.0) - 1.0;
+                        let mut y = d.unsqueeze(-1).baddbmm(
+                            &(a * (2.0 / 255.0)),
+                            &x.view([n, c, h * w]),
+                            1.0,
+                            1.0,
+                        );
+                        let _ = y.clamp_(-1.0, 1.0);
+                        y.view([n, c, h, w])
+                    }
+                    None => x * (2.0 / 255.0) - 1.0,
+                };
+                out.view(shape(&out).as_slice())
+            }
+            Self::Depth {
+                mm,
+                pad,
+                shifts,
+                near_m,
+                far_m,
+            } => {
+                let x = mm.to_device(device).unsqueeze(-1);
+                let x = match &shifts {
+                    Some((dy, dx)) => augment::shift_nhwc(&x, pad, dy, dx),
+                    None => x.permute([0, 3, 1, 2]),
+                };
+                let m = x.to_kind(Kind::Float) / 1000.0;
+                let out = (m.clamp(near_m, far_m) - near_m) / ((far_m - near_m) / 2.0) - 1.0;
+                out.view(shape(&out).as_slice())
+            }
+            Self::State(t) => {
+                let t = t.to_device(device);
+                t.view(shape(&t).as_slice())
+            }
+        }
+    }
+}
+
+fn finish_parts(parts: Vec<RawPart>, device: Device, lead: &[i64]) -> Obs {
+    parts.into_iter().map(|p| p.finish(device, lead)).collect()
+}
+
+/// A batch as the loader thread leaves it: frames gathered from the cache (uint8/int16),
+/// augmentation drawn but not applied. [`RawBatch::finish`] turns it into a [`Batch`] on the
+/// training device.
+#[derive(Debug)]
+pub struct RawBatch {
+    parts: Vec<RawPart>,
+    lead: Vec<i64>,
+    goal: Option<Vec<RawPart>>,
+    actions: Tensor,
+    reward: Option<Tensor>,
+    size: usize,
+    frames: Vec<i64>,
+    lens: Vec<usize>,
+    goal_frames: Vec<i64>,
+}
+
+impl RawBatch {
+    pub fn finish(self, device: Device) -> Batch {
+        let goal_lead = [self.size as i64];
+        Batch {
+            obs: finish_parts(self.parts, device, &self.lead),
+            actions: self.actions.to_device(device),
+            goal: self.goal.map(|g| finish_parts(g, device, &goal_lead)),
+            reward: self.reward.map(|r| r.to_device(device)),
+            size: self.size,
+            frames: self.frames,
+            lens: self.lens,
+            goal_frames: self.goal_frames,
+        }
+    }
 }
 
 /// Samples and assembles batches from one cache and a subset of its episodes.
@@ -224,29 +334,30 @@ impl BatchBuilder {
         &self.neighbours[frame * self.knn_k..(frame + 1) * self.knn_k]
     }
 
-    /// Gathers `frames` (flat) of every modality, reshaped to `lead` leading dims.
-    fn gather(&mut self, frames: &[i64], lead: &[i64]) -> Obs {
+    /// Gathers `frames` of every modality from the cache and draws their augmentation.
+    fn gather(&mut self, frames: &[i64]) -> Vec<RawPart> {
         let index = Tensor::from_slice(frames);
         let n = frames.len();
         let mut out = Vec::with_capacity(self.sources.len());
         for i in 0..self.sources.len() {
-            let t = match &self.sources[i] {
+            let part = match &self.sources[i] {
                 Source::Rgb { frames, pad } => {
-                    let pad = *pad;
-                    let x = frames
-                        .index_select(0, &index)
-                        .permute([0, 3, 1, 2])
-                        .to_kind(Kind::Float)
-                        / 255.0;
-                    let x = if self.augment {
-                        let (dy, dx) = augment::draw_shifts(&mut self.rng, n, pad as u32);
+                    let (pixels, pad) = (frames.index_select(0, &index), *pad);
+                    let (shifts, jitter) = if self.augment {
                         let (b, c, h) = self.jitter;
-                        let jitter = augment::draw_jitter(&mut self.rng, n, b, c, h);
-                        augment::colour_jitter(&augment::random_shift(&x, pad, &dy, &dx), &jitter)
+                        (
+                            Some(augment::draw_shifts(&mut self.rng, n, pad as u32)),
+                            Some(augment::draw_jitter(&mut self.rng, n, b, c, h)),
+                        )
                     } else {
-                        x
+                        (None, None)
                     };
-                    x * 2.0 - 1.0
+                    RawPart::Rgb {
+                        pixels,
+                        pad,
+                        shifts,
+                        jitter,
+                    }
                 }
                 Source::Depth {
                     frames,
@@ -254,37 +365,35 @@ impl BatchBuilder {
                     near_m,
                     far_m,
                 } => {
-                    let (pad, near, far) = (*pad, *near_m, *far_m);
-                    let m = frames
-                        .index_select(0, &index)
-                        .to_kind(Kind::Float)
-                        .unsqueeze(1)
-                        / 1000.0;
-                    let x = (m.clamp(near, far) - near) / ((far - near) / 2.0) - 1.0;
-                    if self.augment {
-                        let (dy, dx) = augment::draw_shifts(&mut self.rng, n, pad as u32);
-                        augment::random_shift(&x, pad, &dy, &dx)
-                    } else {
-                        x
+                    let (mm, pad, near_m, far_m) =
+                        (frames.index_select(0, &index), *pad, *near_m, *far_m);
+                    let shifts = self
+                        .augment
+                        .then(|| augment::draw_shifts(&mut self.rng, n, pad as u32));
+                    RawPart::Depth {
+                        mm,
+                        pad,
+                        shifts,
+                        near_m,
+                        far_m,
                     }
                 }
                 Source::State { values, mean, std } => {
-                    (values.index_select(0, &index) - mean) / std
+                    RawPart::State((values.index_select(0, &index) - mean) / std)
                 }
             };
-            let size = t.size();
-            let shape: Vec<i64> = lead
-                .iter()
-                .copied()
-                .chain(size[1..].iter().copied())
-                .collect();
-            out.push(t.view(shape.as_slice()));
+            out.push(part);
         }
         out
     }
 
-    /// The next batch.
+    /// The next batch, finished on the CPU.
     pub fn next_batch(&mut self) -> Batch {
+        self.next_raw().finish(Device::Cpu)
+    }
+
+    /// The next batch as gathered (see [`RawBatch::finish`]).
+    pub fn next_raw(&mut self) -> RawBatch {
         let b = self.batch_size;
         match self.kind {
             BatchKind::Windows | BatchKind::WindowsWithGoals => {
@@ -315,26 +424,28 @@ impl BatchBuilder {
                         ));
                     }
                 }
-                let obs = self.gather(&frames, &[b as i64, t as i64]);
+                let parts = self.gather(&frames);
+                let shape = [b as i64, t as i64, 7];
                 let actions = self
                     .actions
                     .index_select(0, &Tensor::from_slice(&frames))
-                    .view([b as i64, t as i64, 7])
-                    * Tensor::from_slice(&mask).view([b as i64, t as i64, 7]);
+                    .view(shape)
+                    * Tensor::from_slice(&mask).view(shape);
                 let goal_frames: Vec<i64> = goals.iter().map(|g| g.frame as i64).collect();
                 let (goal, reward) = if goals.is_empty() {
                     (None, None)
                 } else {
                     let r: Vec<f32> = goals.iter().map(|g| g.reward).collect();
                     (
-                        Some(self.gather(&goal_frames, &[b as i64])),
+                        Some(self.gather(&goal_frames)),
                         Some(Tensor::from_slice(&r)),
                     )
                 };
-                Batch {
-                    obs,
-                    actions,
+                RawBatch {
+                    parts,
+                    lead: vec![b as i64, t as i64],
                     goal,
+                    actions,
                     reward,
                     size: b,
                     frames,
@@ -363,10 +474,11 @@ impl BatchBuilder {
                         0.0
                     });
                 }
-                Batch {
-                    obs: self.gather(&frames, &[b as i64, 2]),
+                RawBatch {
+                    parts: self.gather(&frames),
+                    lead: vec![b as i64, 2],
+                    goal: Some(self.gather(&gf)),
                     actions: self.actions.index_select(0, &Tensor::from_slice(&step)),
-                    goal: Some(self.gather(&gf, &[b as i64])),
                     reward: Some(Tensor::from_slice(&r)),
                     size: b,
                     frames,
@@ -381,7 +493,7 @@ impl BatchBuilder {
 /// A [`BatchBuilder`] on a background thread, `prefetch` batches ahead.
 #[derive(Debug)]
 pub struct Loader {
-    rx: Option<Receiver<Batch>>,
+    rx: Option<Receiver<RawBatch>>,
     handle: Option<JoinHandle<()>>,
     /// Total time [`Loader::next`] spent waiting for a batch.
     pub waited: Duration,
@@ -389,12 +501,16 @@ pub struct Loader {
 
 impl Loader {
     pub fn spawn(mut builder: BatchBuilder, prefetch: usize) -> Self {
-        let (tx, rx): (SyncSender<Batch>, _) = sync_channel(prefetch.max(1));
+        let (tx, rx): (SyncSender<RawBatch>, _) = sync_channel(prefetch.max(1));
         let handle = std::thread::Builder::new()
             .name("taco-loader".into())
             .spawn(move || {
+                // One intra-op thread here: the update owns the cores. OpenMP's thread count
+                // is per calling thread, so this leaves the trainer's untouched, and an
+                // oversubscribed OpenMP team (spinning workers) would slow both sides.
+                tch::set_num_threads(1);
                 // Stops when the trainer drops the receiver.
-                while tx.send(builder.next_batch()).is_ok() {}
+                while tx.send(builder.next_raw()).is_ok() {}
             })
             .ok();
         Self {
@@ -404,8 +520,8 @@ impl Loader {
         }
     }
 
-    /// The next batch; `None` only if the loader thread died.
-    pub fn next(&mut self) -> Option<Batch> {
+    /// The next batch, gathered; `None` only if the loader thread died.
+    pub fn next(&mut self) -> Option<RawBatch> {
         let t0 = Instant::now();
         let b = self.rx.as_ref()?.recv().ok();
         self.waited += t0.elapsed();

@@ -229,7 +229,7 @@ fn derive_params(cache: &Cache) -> serde_json::Value {
         .map_or(serde_json::Value::Null, |s| s.params)
 }
 
-fn build_learner(
+pub fn build_learner(
     algorithm: Algorithm,
     cfg: &TrainConfig,
     dims: &ObsDims,
@@ -362,6 +362,16 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
             observer.stage("knn", d as u64, t as u64);
         })?),
     };
+    if let Some(ck) = &latest {
+        let trained_on = ck.meta.dataset.as_ref().map(|d| d.stats_sha256.as_str());
+        if trained_on != Some(cache.meta.stats_sha256.as_str()) {
+            return Err(TrainError::ConfigChanged {
+                run: run_dir.clone(),
+                reason: "the dataset changed since its latest checkpoint (stats.json differs)"
+                    .into(),
+            });
+        }
+    }
     let dims = ObsDims {
         robot_obs: cache.dim("robot_obs"),
         scene_obs: cache.dim("scene_obs"),
@@ -461,7 +471,7 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
     let validate = |learner: &dyn Learner, step: u64| -> Option<Metrics> {
         let mut b = val_builder(seed_for(7) as u64)?;
         let list: Vec<Metrics> = (0..cfg.run.val_batches.max(1))
-            .map(|_| learner.validate(&b.next_batch().to_device(opts.device)))
+            .map(|_| learner.validate(&b.next_raw().finish(opts.device)))
             .collect();
         let _ = step;
         Some(mean_metrics(&list))
@@ -520,7 +530,7 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
         let batch = loader
             .next()
             .ok_or(TrainError::LoaderStopped)?
-            .to_device(opts.device);
+            .finish(opts.device);
         let epoch = step as f64 * batch_size as f64 / samples_per_pass;
         let m = learner.step(&batch, epoch);
         step += 1;

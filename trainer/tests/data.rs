@@ -241,7 +241,7 @@ fn windows_pad_goals_reward_and_validation_repeats() {
         2,
     );
     for _ in 0..3 {
-        assert_eq!(loader.next().unwrap().size, 48);
+        assert_eq!(loader.next().unwrap().finish(tch::Device::Cpu).size, 48);
     }
     drop(loader);
 }

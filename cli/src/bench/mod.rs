@@ -13,6 +13,8 @@ use taco_proto::{RawImage, RobotState, WireMessage, examples};
 mod derive;
 mod record;
 mod teleop;
+#[cfg(feature = "torch")]
+mod train;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 enum Name {
@@ -31,6 +33,10 @@ enum Name {
     Record,
     /// Derivation raw → 15 Hz against just reading the raw file.
     Derive,
+    /// LMP and TACO-RL updates (cpu and paper presets) against the same model in PyTorch, and
+    /// fed by the prefetching loader against a batch in memory.
+    #[cfg(feature = "torch")]
+    Train,
 }
 
 #[derive(Debug, clap::Args)]
@@ -422,6 +428,11 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
             record::cases(args.scale)
                 .await
                 .context("record benchmark")?,
+        ),
+        #[cfg(feature = "torch")]
+        Name::Train => (
+            "train",
+            train::cases(args.scale).context("train benchmark")?,
         ),
         Name::Derive => (
             "derive",

@@ -1,0 +1,235 @@
+//! `taco bench train`: samples/s of one LMP and one TACO-RL update (past the BC warm start,
+//! so the actor maximises Q through both critics) for the `cpu` and `paper` presets, against
+//! the same networks and update written in PyTorch (`bench/train_torch.py`, run with the full
+//! torch wheel of `make bench-setup`) at the same batch size and thread count, in the same run.
+//! Both sides time the update on a batch already in memory; taco's update is then timed again
+//! fed by its prefetching loader from the memory-mapped cache, reporting how long it waited.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context as _, ensure};
+use serde_json::{Value, json};
+use taco_trainer::cache::Cache;
+use taco_trainer::config::{Algorithm, TrainConfig};
+use taco_trainer::loader::{BatchBuilder, BatchKind, Loader};
+use taco_trainer::models::ObsDims;
+use taco_trainer::train::build_learner;
+
+use super::Case;
+
+/// The benchmark interpreter (`make bench-setup` installs it).
+fn python() -> anyhow::Result<PathBuf> {
+    let p = PathBuf::from(".venv-bench/bin/python");
+    ensure!(
+        p.is_file(),
+        "{} is missing: run `make bench-setup` (installs the full torch 2.13 wheel for the PyTorch baseline)",
+        p.display()
+    );
+    Ok(p)
+}
+
+fn dataset(dir: &Path, scale: f64) -> anyhow::Result<PathBuf> {
+    let args = taco_sim::generate::GenerateArgs {
+        minutes: (2.0 * scale).max(1.0),
+        seed: 11,
+        out: dir.to_owned(),
+        dataset: "bench".into(),
+        robot: "r1".into(),
+        start_unix_s: Some(1_797_206_400),
+        episode_s: vec![30.0, 45.0],
+    };
+    taco_sim::generate::generate(&args, |_, _| {}).context("generating play")?;
+    let layout = taco_dataset::DatasetLayout::new(dir, "bench")?;
+    let config = taco_collector::derive::DeriveConfig {
+        resize: [
+            ("static".to_owned(), (128, 128)),
+            ("gripper".to_owned(), (84, 84)),
+        ]
+        .into(),
+        ..Default::default()
+    };
+    taco_collector::derive::derive_dataset(&layout, &config, |_, _, _| {}).context("deriving")?;
+    Ok(layout.derived_dir(15))
+}
+
+struct Measured {
+    update_samples_per_s: f64,
+    loader_samples_per_s: f64,
+    wait_fraction: f64,
+    torch: Value,
+}
+
+fn measure(
+    derived: &Path,
+    cache_root: &Path,
+    preset: &str,
+    algorithm: Algorithm,
+    steps: usize,
+    threads: i32,
+) -> anyhow::Result<Measured> {
+    let cfg = TrainConfig::preset(preset)?;
+    let mut cache = Cache::build_or_open(derived, cache_root, &cfg, |_, _| {})?;
+    let episodes: Vec<usize> = (0..cache.meta.episodes.len()).collect();
+    let (kind, knn) = match algorithm {
+        Algorithm::Lmp => (BatchKind::Windows, None),
+        _ => (
+            BatchKind::WindowsWithGoals,
+            Some(cache.knn(32, 15, |_, _| {})?),
+        ),
+    };
+    let dims = ObsDims {
+        robot_obs: cache.dim("robot_obs"),
+        scene_obs: cache.dim("scene_obs"),
+    };
+    tch_seed();
+    let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
+        .map_err(anyhow::Error::msg)?;
+    let mut learner = build_learner(algorithm, &cfg, &dims, cpu);
+    let mut builder = BatchBuilder::new(&cache, &cfg, kind, &episodes, knn.as_ref(), 1)?;
+    // The update on a batch in memory (augmented, as in training).
+    let batch = builder.next_batch();
+    // Past the behaviour-cloning epochs: the full Q-maximising update.
+    let epoch = 1e9;
+    for _ in 0..2 {
+        learner.step(&batch, epoch);
+    }
+    let t = Instant::now();
+    for _ in 0..steps {
+        learner.step(&batch, epoch);
+    }
+    let update_s = t.elapsed().as_secs_f64();
+    let b = batch.size as f64;
+
+    let mut loader = Loader::spawn(builder, cfg.data.prefetch);
+    let _ = loader.next();
+    let waited0 = loader.waited;
+    let t = Instant::now();
+    for _ in 0..steps {
+        let batch = loader.next().context("loader stopped")?.finish(cpu);
+        learner.step(&batch, epoch);
+    }
+    let loader_s = t.elapsed().as_secs_f64();
+    ensure!(
+        taco_trainer::device::threads() == threads,
+        "the loader changed the trainer's thread count"
+    );
+    let waited = (loader.waited - waited0).as_secs_f64();
+    drop(loader);
+
+    let cfg_path = cache_root.join(format!("{preset}.json"));
+    std::fs::write(&cfg_path, serde_json::to_vec(&cfg.to_json())?)?;
+    let out = std::process::Command::new(python()?)
+        .arg("bench/train_torch.py")
+        .arg("--config")
+        .arg(&cfg_path)
+        .args([
+            "--algorithm",
+            algorithm.name(),
+            "--steps",
+            &steps.to_string(),
+            "--threads",
+            &threads.to_string(),
+        ])
+        .args([
+            "--robot-obs",
+            &dims.robot_obs.to_string(),
+            "--scene-obs",
+            &dims.scene_obs.to_string(),
+        ])
+        .output()
+        .context("running bench/train_torch.py")?;
+    ensure!(
+        out.status.success(),
+        "bench/train_torch.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let torch: Value =
+        serde_json::from_slice(&out.stdout).context("bench/train_torch.py printed no JSON")?;
+    Ok(Measured {
+        update_samples_per_s: steps as f64 * b / update_s,
+        loader_samples_per_s: steps as f64 * b / loader_s,
+        wait_fraction: waited / loader_s,
+        torch,
+    })
+}
+
+fn tch_seed() {
+    taco_trainer::device::manual_seed(0);
+}
+
+pub fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
+    let py = python()?;
+    let dir = tempfile::tempdir()?;
+    let derived = dataset(dir.path(), scale)?;
+    let threads = taco_trainer::device::threads();
+    let mut cases = Vec::new();
+    let mut runs = Vec::new();
+    let plan: [(&str, Algorithm, f64, &'static str, &'static str); 4] = [
+        (
+            "cpu",
+            Algorithm::Lmp,
+            30.0,
+            "LMP update, cpu preset",
+            "LMP update, cpu preset, fed by the loader",
+        ),
+        (
+            "cpu",
+            Algorithm::Tacorl,
+            20.0,
+            "TACO-RL update, cpu preset",
+            "TACO-RL update, cpu preset, fed by the loader",
+        ),
+        (
+            "paper",
+            Algorithm::Lmp,
+            3.0,
+            "LMP update, paper preset",
+            "LMP update, paper preset, fed by the loader",
+        ),
+        (
+            "paper",
+            Algorithm::Tacorl,
+            3.0,
+            "TACO-RL update, paper preset",
+            "TACO-RL update, paper preset, fed by the loader",
+        ),
+    ];
+    for (preset, algorithm, steps, name, fed) in plan {
+        let steps = ((steps * scale).round() as usize).max(2);
+        let t = Instant::now();
+        let m = measure(&derived, dir.path(), preset, algorithm, steps, threads)
+            .with_context(|| format!("{preset} {}", algorithm.name()))?;
+        let torch_sps = m.torch["samples_per_s"].as_f64().unwrap_or(f64::NAN);
+        cases.push(Case {
+            name,
+            unit: "samples/s",
+            taco: m.update_samples_per_s,
+            baseline_name: "PyTorch, same networks and update",
+            baseline: torch_sps,
+            lower_is_better: false,
+        });
+        cases.push(Case {
+            name: fed,
+            unit: "samples/s",
+            taco: m.loader_samples_per_s,
+            baseline_name: "the same update on a batch in memory",
+            baseline: m.update_samples_per_s,
+            lower_is_better: false,
+        });
+        runs.push(json!({
+            "preset": preset, "algorithm": algorithm.name(), "steps": steps,
+            "taco_update_samples_per_s": m.update_samples_per_s,
+            "taco_with_loader_samples_per_s": m.loader_samples_per_s,
+            "loader_wait_fraction": m.wait_fraction,
+            "pytorch": m.torch,
+            "speedup_vs_pytorch": m.update_samples_per_s / torch_sps,
+            "wall_s": t.elapsed().as_secs_f64(),
+        }));
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    Ok((
+        json!({ "threads": threads, "python": py.display().to_string(), "runs": runs }),
+        cases,
+    ))
+}
