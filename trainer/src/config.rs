@@ -571,7 +571,7 @@ impl TrainConfig {
             return bad("model.transformer.dropout must be in [0, 1)".into());
         }
         let rl = &self.rl;
-        if !(0.0 < rl.geometric_p && rl.geometric_p <= 1.0) || !(0.0..=1.0).contains(&rl.knn_prob) {
+        if !(0.0 < rl.geometric_p && rl.geometric_p <= 1.0 && (0.0..=1.0).contains(&rl.knn_prob)) {
             return bad("rl.geometric_p must be in (0, 1] and rl.knn_prob in [0, 1]".into());
         }
         if !(0.0..=1.0).contains(&rl.tau) || !(0.0..1.0).contains(&rl.discount) {

@@ -197,7 +197,7 @@ impl Learner for CqlHerLearner {
             let (a_next, logp_next) = self.actor.rsample(&s_next, g);
             let mut target = self.critics.target_min(&s_next, g, &a_next);
             if !self.cfg.cql_her.deterministic_backup {
-                target = target - &alpha * logp_next;
+                target -= &alpha * logp_next;
             }
             let (continuous, _) = uniform_actions(b, n, CONTINUOUS_DIMS, a_data.device());
             let gripper = Tensor::randint(2, [b, n, 1], (Kind::Float, a_data.device())) * 2.0 - 1.0;

@@ -495,7 +495,7 @@ impl BatchBuilder {
 pub struct Loader {
     rx: Option<Receiver<RawBatch>>,
     handle: Option<JoinHandle<()>>,
-    /// Total time [`Loader::next`] spent waiting for a batch.
+    /// Total time [`Loader::recv`] spent waiting for a batch.
     pub waited: Duration,
 }
 
@@ -521,7 +521,7 @@ impl Loader {
     }
 
     /// The next batch, gathered; `None` only if the loader thread died.
-    pub fn next(&mut self) -> Option<RawBatch> {
+    pub fn recv(&mut self) -> Option<RawBatch> {
         let t0 = Instant::now();
         let b = self.rx.as_ref()?.recv().ok();
         self.waited += t0.elapsed();

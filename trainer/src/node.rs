@@ -107,7 +107,7 @@ fn answer(
     latest: &Latest,
     hashes: &Mutex<HashMap<String, CheckpointAnnouncement>>,
     id: Option<String>,
-    file: Option<String>,
+    file: Option<&str>,
     range: Option<FileRange>,
 ) -> Result<Answer, (ErrorCode, String)> {
     let Some(id) = id else {
@@ -122,7 +122,7 @@ fn answer(
         crate::CheckpointError::BadId(_) => (ErrorCode::BadRequest, e.to_string()),
         _ => (ErrorCode::NotFound, format!("no checkpoint {id:?}")),
     })?;
-    match file.as_deref() {
+    match file {
         None => {
             if let Some(a) = hashes.lock().ok().and_then(|h| h.get(&id).cloned()) {
                 return Ok(Answer::Announcement(a));
@@ -197,7 +197,7 @@ pub async fn serve(
         let (dir, name, latest, hashes) =
             (dir.clone(), name.to_owned(), latest.clone(), hashes.clone());
         let result = tokio::task::spawn_blocking(move || {
-            answer(&dir, &name, &latest, &hashes, id, file, range)
+            answer(&dir, &name, &latest, &hashes, id, file.as_deref(), range)
         })
         .await
         .unwrap_or_else(|e| Err((ErrorCode::Internal, e.to_string())));

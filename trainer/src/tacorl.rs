@@ -169,7 +169,7 @@ impl Learner for TacoRlLearner {
             let (z_next, logp_next) = pi_next.rsample();
             let mut target = self.critics.target_min(&s_next, g, &z_next);
             if !rl.deterministic_backup {
-                target = target - &alpha * logp_next;
+                target -= &alpha * logp_next;
             }
             let (random, random_log_density) =
                 uniform_actions(b, n, self.cfg.model.plan_dim, z_data.device());

@@ -353,7 +353,7 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
             .map_or_else(|| derived.join("cache"), |d| d.join("cache"))
     });
     let mut cache = Cache::build_or_open(&derived, &cache_root, &cfg, |d, t| {
-        observer.stage("cache", d, t)
+        observer.stage("cache", d, t);
     })?;
     let (train_eps, val_eps) = split_episodes(cache.meta.episodes.len(), cfg.data.val_fraction);
     let knn = match algorithm {
@@ -528,7 +528,7 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
     let main = main_loss(algorithm);
     while step < total_steps {
         let batch = loader
-            .next()
+            .recv()
             .ok_or(TrainError::LoaderStopped)?
             .finish(opts.device);
         let epoch = step as f64 * batch_size as f64 / samples_per_pass;
@@ -567,11 +567,12 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
             interval_start = Instant::now();
             interval_wait = loader.waited;
         }
-        if has_val && (step % cfg.run.val_every == 0 || step == total_steps) {
-            if let Some(v) = validate(learner.as_ref(), step) {
-                write_line(&mut metrics_file, "val", step, &v);
-                last_val = Some(v);
-            }
+        if has_val
+            && (step % cfg.run.val_every == 0 || step == total_steps)
+            && let Some(v) = validate(learner.as_ref(), step)
+        {
+            write_line(&mut metrics_file, "val", step, &v);
+            last_val = Some(v);
         }
         if step % cfg.run.checkpoint_every == 0 || step == total_steps {
             let mut figures = last_val.clone().unwrap_or_default();

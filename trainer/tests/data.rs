@@ -3,7 +3,7 @@
 //! with the frames they name, validation batches are repeatable, augmentation changes images
 //! but not their layout.
 
-#![allow(clippy::unwrap_used)] // a test fails loudly by design
+#![allow(clippy::unwrap_used, clippy::needless_range_loop)] // a test fails loudly; indices name frames
 
 mod common;
 
@@ -241,7 +241,7 @@ fn windows_pad_goals_reward_and_validation_repeats() {
         2,
     );
     for _ in 0..3 {
-        assert_eq!(loader.next().unwrap().finish(tch::Device::Cpu).size, 48);
+        assert_eq!(loader.recv().unwrap().finish(tch::Device::Cpu).size, 48);
     }
     drop(loader);
 }

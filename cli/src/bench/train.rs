@@ -102,11 +102,11 @@ fn measure(
     let b = batch.size as f64;
 
     let mut loader = Loader::spawn(builder, cfg.data.prefetch);
-    let _ = loader.next();
+    let _ = loader.recv();
     let waited0 = loader.waited;
     let t = Instant::now();
     for _ in 0..steps {
-        let batch = loader.next().context("loader stopped")?.finish(cpu);
+        let batch = loader.recv().context("loader stopped")?.finish(cpu);
         learner.step(&batch, epoch);
     }
     let loader_s = t.elapsed().as_secs_f64();
