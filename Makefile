@@ -2,10 +2,14 @@
 SHELL := /bin/bash
 CARGO ?= cargo
 
-.PHONY: setup test lint fmt demo bench clean-venv
+.PHONY: setup bench-setup test lint fmt demo bench clean-venv
 
 setup:
 	@scripts/setup.sh
+
+# The PyTorch baseline of `taco bench train` (the full torch wheel, .venv-bench/).
+bench-setup:
+	@scripts/bench-setup.sh
 
 # Everything CI runs: formatting, lints, the whole test suite.
 test: setup
@@ -24,13 +28,14 @@ demo: setup
 	$(CARGO) run -p taco -- demo $(DEMO_ARGS)
 
 # Benchmarks are measured in release builds; each reports its baseline from the same run.
-bench: setup
+bench: setup bench-setup
 	$(CARGO) run --release -p taco -- bench proto --json
 	$(CARGO) run --release -p taco -- bench bus --json
 	$(CARGO) run --release -p taco -- bench sim --json
 	$(CARGO) run --release -p taco -- bench teleop --json
 	$(CARGO) run --release -p taco -- bench record --json
 	$(CARGO) run --release -p taco -- bench derive --json
+	$(CARGO) run --release -p taco -- bench train --json
 
 clean-venv:
-	rm -rf .venv .cargo/config.toml
+	rm -rf .venv .venv-bench .cargo/config.toml

@@ -340,16 +340,7 @@ async fn dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
             let timeout = args.remote.timeout().map_err(anyhow::Error::msg)?;
             let layout = taco_dataset::DatasetLayout::new(&args.to, &args.remote.dataset)?;
             let bus = open_bus(&args.remote.bus).await?;
-            let mut remote = ZenohRemote::new(bus.clone(), &args.remote.dataset, timeout)?;
-            let pb = progress_bar("pull", "{bytes}/{total_bytes} {bytes_per_sec} {msg}");
-            let report = taco_collector::pull::pull(&mut remote, &layout, |p| {
-                pb.set_length(p.bytes_total);
-                pb.set_position(p.bytes_done);
-                pb.set_message(p.file.to_owned());
-            })
-            .await
-            .with_context(|| format!("pulling {} (rerun to resume)", args.remote.dataset))?;
-            pb.finish_and_clear();
+            let report = pull_into(&bus, &layout, timeout).await?;
             println!(
                 "{} files: {} fetched, {} unchanged; {:.1} MB fetched, {:.1} MB resumed, \
                  {} fetched again after a bad checksum; {} local files not on the remote; \
@@ -367,6 +358,28 @@ async fn dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// Mirrors `layout`'s dataset from the dataset service on `bus`, with a progress bar.
+async fn pull_into(
+    bus: &taco_bus::Bus,
+    layout: &taco_dataset::DatasetLayout,
+    timeout: std::time::Duration,
+) -> anyhow::Result<taco_collector::pull::PullReport> {
+    use anyhow::Context as _;
+    let dataset = layout.name().to_owned();
+    let mut remote =
+        taco_collector::dataset_node::ZenohRemote::new(bus.clone(), &dataset, timeout)?;
+    let pb = progress_bar("pull", "{bytes}/{total_bytes} {bytes_per_sec} {msg}");
+    let report = taco_collector::pull::pull(&mut remote, layout, |p| {
+        pb.set_length(p.bytes_total);
+        pb.set_position(p.bytes_done);
+        pb.set_message(p.file.to_owned());
+    })
+    .await
+    .with_context(|| format!("pulling {dataset} (rerun to resume)"))?;
+    pb.finish_and_clear();
+    Ok(report)
 }
 
 async fn sim(cmd: SimCommand) -> anyhow::Result<()> {

@@ -52,6 +52,13 @@ pub struct TrainArgs {
     /// libtorch intra-op threads (default: one per core).
     #[arg(long)]
     pub threads: Option<i32>,
+    /// First mirror the dataset from the dataset service into `--data` (`<root>/<dataset>`),
+    /// as `taco dataset pull` does: verified, resumable, unchanged files kept.
+    #[arg(long)]
+    pub pull: bool,
+    /// Seconds to wait for each reply of the dataset service (with `--pull`).
+    #[arg(long, default_value_t = 10.0)]
+    pub pull_timeout_s: f64,
     /// Do not announce or serve checkpoints on Zenoh.
     #[arg(long)]
     pub no_announce: bool,
@@ -130,10 +137,43 @@ pub async fn run(args: TrainArgs) -> anyhow::Result<()> {
         rate_hz: args.rate_hz,
     };
 
-    let bus = if args.no_announce {
+    let bus = if args.no_announce && !args.pull {
         None
     } else {
         Some(crate::open_bus(&args.bus).await?)
+    };
+    if let (true, Some(bus)) = (args.pull, &bus) {
+        let (root, dataset) = match (
+            args.data.parent(),
+            args.data.file_name().and_then(|n| n.to_str()),
+        ) {
+            (Some(root), Some(name)) => (root.to_owned(), name.to_owned()),
+            _ => anyhow::bail!("--pull needs --data <root>/<dataset>"),
+        };
+        anyhow::ensure!(
+            args.pull_timeout_s.is_finite() && args.pull_timeout_s > 0.0,
+            "--pull-timeout-s must be positive"
+        );
+        let layout = taco_dataset::DatasetLayout::new(&root, &dataset)?;
+        let report = crate::pull_into(
+            bus,
+            &layout,
+            std::time::Duration::from_secs_f64(args.pull_timeout_s),
+        )
+        .await?;
+        println!(
+            "pulled {dataset}: {} files fetched, {} unchanged ({:.1} MB)",
+            report.fetched,
+            report.unchanged,
+            report.bytes_fetched as f64 / 1e6
+        );
+    }
+    let bus = match bus {
+        Some(b) if args.no_announce => {
+            b.close().await?;
+            None
+        }
+        other => other,
     };
     let latest: node::Latest = Arc::new(Mutex::new(None));
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<Checkpoint>();

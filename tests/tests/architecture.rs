@@ -46,7 +46,9 @@ fn metadata() -> Value {
 }
 
 /// `crate -> (folder, allowed workspace deps)` from the table in ARCHITECTURE.md.
-fn table() -> BTreeMap<String, (String, BTreeSet<String>)> {
+/// Per crate: (folder, crates it may depend on, crates only its tests may depend on — those
+/// after `tests:` in the "may depend on" cell).
+fn table() -> BTreeMap<String, (String, BTreeSet<String>, BTreeSet<String>)> {
     let text =
         std::fs::read_to_string(taco_tests::workspace_root().join("ARCHITECTURE.md")).unwrap();
     let ticked = |cell: &str| -> Vec<String> {
@@ -62,9 +64,12 @@ fn table() -> BTreeMap<String, (String, BTreeSet<String>)> {
         assert_eq!(cells.len(), 4, "malformed table row: {line}");
         let folder = ticked(cells[0]).pop().unwrap();
         let krate = ticked(cells[1]).pop().unwrap();
-        let deps = ticked(cells[3]).into_iter().collect();
+        let (normal, dev) = cells[3].split_once("tests:").unwrap_or((cells[3], ""));
+        let deps = ticked(normal).into_iter().collect();
+        let dev_deps = ticked(dev).into_iter().collect();
         assert!(
-            rows.insert(krate.clone(), (folder, deps)).is_none(),
+            rows.insert(krate.clone(), (folder, deps, dev_deps))
+                .is_none(),
             "{krate} listed twice"
         );
     }
@@ -80,6 +85,8 @@ struct Graph {
     normal: BTreeMap<String, Vec<String>>,
     /// Workspace crate name -> names of its workspace dependencies of any kind.
     workspace_deps: BTreeMap<String, BTreeSet<String>>,
+    /// Workspace crate name -> names of its normal and build workspace dependencies.
+    workspace_normal_deps: BTreeMap<String, BTreeSet<String>>,
     /// Workspace crate name -> manifest folder relative to the root.
     folders: BTreeMap<String, String>,
     ids: BTreeMap<String, String>,
@@ -117,10 +124,12 @@ fn graph() -> Graph {
     let members: BTreeSet<String> = member_ids.iter().map(|id| names[id].clone()).collect();
     let mut normal = BTreeMap::new();
     let mut workspace_deps = BTreeMap::new();
+    let mut workspace_normal_deps = BTreeMap::new();
     for node in m["resolve"]["nodes"].as_array().unwrap() {
         let id = node["id"].as_str().unwrap().to_owned();
         let mut n = Vec::new();
         let mut ws = BTreeSet::new();
+        let mut ws_normal = BTreeSet::new();
         for d in node["deps"].as_array().unwrap() {
             let pkg = d["pkg"].as_str().unwrap().to_owned();
             let kinds = d["dep_kinds"].as_array().unwrap();
@@ -129,6 +138,9 @@ fn graph() -> Graph {
                 .any(|k| k["kind"].is_null() || k["kind"] == "build")
             {
                 n.push(pkg.clone());
+                if member_ids.contains(&pkg) {
+                    ws_normal.insert(names[&pkg].clone());
+                }
             }
             if member_ids.contains(&pkg) {
                 ws.insert(names[&pkg].clone());
@@ -136,6 +148,7 @@ fn graph() -> Graph {
         }
         if member_ids.contains(&id) {
             workspace_deps.insert(names[&id].clone(), ws);
+            workspace_normal_deps.insert(names[&id].clone(), ws_normal);
         }
         normal.insert(id, n);
     }
@@ -144,6 +157,7 @@ fn graph() -> Graph {
         names,
         normal,
         workspace_deps,
+        workspace_normal_deps,
         folders,
         ids,
     }
@@ -174,17 +188,23 @@ fn every_crate_is_in_the_table_and_follows_it() {
         listed, g.members,
         "ARCHITECTURE.md's table and the workspace disagree"
     );
-    for (krate, (folder, allowed)) in &t {
+    for (krate, (folder, allowed, tests_only)) in &t {
         assert_eq!(
             &g.folders[krate], folder,
             "{krate} lives in {}, the table says {folder}",
             g.folders[krate]
         );
-        let actual = &g.workspace_deps[krate];
-        let extra: Vec<_> = actual.difference(allowed).collect();
+        let normal = &g.workspace_normal_deps[krate];
+        let extra: Vec<_> = normal.difference(allowed).collect();
         assert!(
             extra.is_empty(),
             "{krate} depends on {extra:?}, which ARCHITECTURE.md does not allow"
+        );
+        let any: BTreeSet<String> = allowed.union(tests_only).cloned().collect();
+        let extra: Vec<_> = g.workspace_deps[krate].difference(&any).collect();
+        assert!(
+            extra.is_empty(),
+            "{krate}'s tests depend on {extra:?}, which ARCHITECTURE.md does not allow"
         );
     }
 }

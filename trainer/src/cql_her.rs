@@ -225,6 +225,8 @@ impl Learner for CqlHerLearner {
             "positives".into(),
             reward.mean(Kind::Float).double_value(&[]),
         );
+        m.insert("lr_actor".into(), self.actor_opt.lr);
+        m.insert("lr_critic".into(), self.critics.q1_opt.lr);
         m
     }
 

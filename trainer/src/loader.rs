@@ -502,17 +502,27 @@ pub struct Loader {
 impl Loader {
     pub fn spawn(mut builder: BatchBuilder, prefetch: usize) -> Self {
         let (tx, rx): (SyncSender<RawBatch>, _) = sync_channel(prefetch.max(1));
+        let (ready_tx, ready_rx) = sync_channel::<()>(1);
+        let threads = tch::get_num_threads();
         let handle = std::thread::Builder::new()
             .name("taco-loader".into())
             .spawn(move || {
-                // One intra-op thread here: the update owns the cores. OpenMP's thread count
-                // is per calling thread, so this leaves the trainer's untouched, and an
-                // oversubscribed OpenMP team (spinning workers) would slow both sides.
+                // One intra-op thread for the gathers here, so that they never start an OpenMP
+                // team competing with the update's. (OpenMP's count is per thread; libtorch also
+                // sets MKL's, which is process-wide: the spawner restores it below.)
+                // libtorch initialises a thread's count lazily, at its first parallel op, from
+                // the process-wide value: initialise first, then set, so that it sticks.
+                let _ = tch::get_num_threads();
                 tch::set_num_threads(1);
+                let _ = ready_tx.send(());
                 // Stops when the trainer drops the receiver.
                 while tx.send(builder.next_raw()).is_ok() {}
             })
             .ok();
+        if handle.is_some() {
+            let _ = ready_rx.recv();
+        }
+        tch::set_num_threads(threads);
         Self {
             rx: Some(rx),
             handle,

@@ -81,8 +81,11 @@ impl Adam {
         let t = self.steps as i32;
         let bias1 = 1.0 - self.beta1.powi(t);
         let bias2 = 1.0 - self.beta2.powi(t);
+        // p ← p − lr/bias1 · m / (√v / √bias2 + ε), with the step folded into the
+        // denominator so that the update needs no temporary beyond √v and g².
         let step_size = -self.lr / bias1;
-        let bias2_sqrt = bias2.sqrt();
+        let scale = 1.0 / (bias2.sqrt() * step_size);
+        let eps = self.eps / step_size;
         tch::no_grad(|| {
             for ((p, m), v) in self
                 .params
@@ -95,10 +98,11 @@ impl Adam {
                     continue;
                 }
                 let _ = m.lerp_(&g, 1.0 - self.beta1);
-                let _ = v.g_mul_scalar_(self.beta2);
-                let _ = v.addcmul_(&(&g * (1.0 - self.beta2)), &g);
-                let denom = v.sqrt() / bias2_sqrt + self.eps;
-                let _ = p.addcdiv_(&(&*m * step_size), &denom);
+                let _ = v.lerp_(&g.square(), 1.0 - self.beta2);
+                let mut denom = v.sqrt();
+                let _ = denom.g_mul_scalar_(scale);
+                let _ = denom.g_add_scalar_(eps);
+                let _ = p.addcdiv_(m, &denom);
             }
         });
     }

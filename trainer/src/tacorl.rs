@@ -206,6 +206,9 @@ impl Learner for TacoRlLearner {
             "positives".into(),
             reward.mean(Kind::Float).double_value(&[]),
         );
+        m.insert("lr_actor".into(), self.actor_opt.lr);
+        m.insert("lr_critic".into(), self.critics.q1_opt.lr);
+        m.insert("lr_decoder".into(), self.decoder_opt.lr);
         m
     }
 

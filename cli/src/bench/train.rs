@@ -94,12 +94,27 @@ fn measure(
     for _ in 0..2 {
         learner.step(&batch, epoch);
     }
-    let t = Instant::now();
-    for _ in 0..steps {
-        learner.step(&batch, epoch);
-    }
-    let update_s = t.elapsed().as_secs_f64();
     let b = batch.size as f64;
+    let cfg_path = cache_root.join(format!("{preset}.json"));
+    std::fs::write(&cfg_path, serde_json::to_vec(&cfg.to_json())?)?;
+    // Alternating rounds, best of each side: this VM's speed drifts by ±15 % over a minute.
+    let (mut update_sps, mut torch_best): (f64, Option<Value>) = (0.0, None);
+    for _ in 0..ROUNDS {
+        let t = Instant::now();
+        for _ in 0..steps {
+            learner.step(&batch, epoch);
+        }
+        update_sps = update_sps.max(steps as f64 * b / t.elapsed().as_secs_f64());
+        let torch = run_torch(&cfg_path, algorithm, steps, threads, &dims)?;
+        let sps = |v: &Option<Value>| {
+            v.as_ref()
+                .and_then(|v| v["samples_per_s"].as_f64())
+                .unwrap_or(0.0)
+        };
+        if torch["samples_per_s"].as_f64().unwrap_or(0.0) > sps(&torch_best) {
+            torch_best = Some(torch);
+        }
+    }
 
     let mut loader = Loader::spawn(builder, cfg.data.prefetch);
     let _ = loader.recv();
@@ -116,13 +131,30 @@ fn measure(
     );
     let waited = (loader.waited - waited0).as_secs_f64();
     drop(loader);
+    let torch = torch_best.context("no PyTorch round ran")?;
+    Ok(Measured {
+        update_samples_per_s: update_sps,
+        loader_samples_per_s: steps as f64 * b / loader_s,
+        wait_fraction: waited / loader_s,
+        torch,
+    })
+}
 
-    let cfg_path = cache_root.join(format!("{preset}.json"));
-    std::fs::write(&cfg_path, serde_json::to_vec(&cfg.to_json())?)?;
+/// Rounds of (taco, PyTorch) per case.
+const ROUNDS: usize = 3;
+
+/// One run of the PyTorch twin; its JSON line.
+fn run_torch(
+    cfg_path: &Path,
+    algorithm: Algorithm,
+    steps: usize,
+    threads: i32,
+    dims: &ObsDims,
+) -> anyhow::Result<Value> {
     let out = std::process::Command::new(python()?)
         .arg("bench/train_torch.py")
         .arg("--config")
-        .arg(&cfg_path)
+        .arg(cfg_path)
         .args([
             "--algorithm",
             algorithm.name(),
@@ -144,14 +176,7 @@ fn measure(
         "bench/train_torch.py failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let torch: Value =
-        serde_json::from_slice(&out.stdout).context("bench/train_torch.py printed no JSON")?;
-    Ok(Measured {
-        update_samples_per_s: steps as f64 * b / update_s,
-        loader_samples_per_s: steps as f64 * b / loader_s,
-        wait_fraction: waited / loader_s,
-        torch,
-    })
+    serde_json::from_slice(&out.stdout).context("bench/train_torch.py printed no JSON")
 }
 
 fn tch_seed() {
