@@ -240,11 +240,12 @@ impl Cache {
             .unwrap_or(0)
     }
 
-    /// The hard-negative neighbours, computed and stored on first use.
+    /// The hard-negative neighbours, computed on `device` and stored on first use.
     pub fn knn(
         &mut self,
         k: usize,
         margin: usize,
+        device: Device,
         progress: impl FnMut(usize, usize),
     ) -> Result<Tensor, CacheError> {
         let name = format!("knn_k{k}_m{margin}");
@@ -258,7 +259,7 @@ impl Cache {
                 path: self.dir.clone(),
                 reason: "no robot_obs".into(),
             })?;
-        let table = crate::knn::neighbours(obs, &self.spans, k, margin, progress);
+        let table = crate::knn::neighbours(obs, &self.spans, k, margin, device, progress);
         let file = format!("{name}.i64");
         let path = self.dir.join(&file);
         let tmp = self.dir.join(format!(".{file}.tmp"));

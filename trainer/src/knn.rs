@@ -8,21 +8,23 @@
 //! (often leaving none on slow motions), we drop the window first and keep the `k` nearest
 //! outside it.
 
-use tch::{Kind, Tensor};
+use tch::{Device, Kind, Tensor};
 
 use crate::sampler::Spans;
 
-/// `[N, k]` int64 neighbour frames, nearest first, −1 where fewer than `k` exist.
+/// `[N, k]` int64 neighbour frames (on the CPU), nearest first, −1 where fewer than `k` exist.
+/// The distances are computed on `device`: quadratic in the frames, 44 s for 100 k frames on
+/// 2 CPU cores (≈ 17 min for 9 hours at 15 Hz, once per cache), seconds on a GPU.
 pub fn neighbours(
     robot_obs: &Tensor,
     spans: &Spans,
     k: usize,
     margin: usize,
+    device: Device,
     mut progress: impl FnMut(usize, usize),
 ) -> Tensor {
-    let obs = robot_obs.to_kind(Kind::Float);
+    let obs = robot_obs.to_kind(Kind::Float).to_device(device);
     let n = obs.size()[0];
-    let device = obs.device();
     let mut first = Vec::with_capacity(n as usize);
     let mut last = Vec::with_capacity(n as usize);
     for &(s, len) in &spans.spans {
@@ -36,8 +38,10 @@ pub fn neighbours(
     let sq = obs
         .square()
         .sum_dim_intlist([1i64].as_slice(), false, Kind::Float);
-    let columns = Tensor::arange(n, (Kind::Int64, device)).unsqueeze(0);
+    let obs_t = obs.tr().contiguous();
     let kk = (k as i64).min(n);
+    let offsets = Tensor::arange_start(-(margin as i64), margin as i64 + 1, (Kind::Int64, device))
+        .unsqueeze(0);
     // About 64 Mi distances per block.
     let block = ((64i64 << 20) / n.max(1)).clamp(1, 4096);
     let mut out = Vec::new();
@@ -45,16 +49,16 @@ pub fn neighbours(
     while b0 < n {
         let len = block.min(n - b0);
         let q = obs.narrow(0, b0, len);
-        let d = sq.narrow(0, b0, len).unsqueeze(1) + sq.unsqueeze(0) - q.matmul(&obs.tr()) * 2.0;
-        let rows = Tensor::arange_start(b0, b0 + len, (Kind::Int64, device));
-        let lo = (&rows - margin as i64)
-            .maximum(&first.narrow(0, b0, len))
-            .unsqueeze(1);
-        let hi = (&rows + margin as i64)
-            .minimum(&last.narrow(0, b0, len))
-            .unsqueeze(1);
-        let inside = columns.ge_tensor(&lo).logical_and(&columns.le_tensor(&hi));
-        let d = d.masked_fill(&inside, f64::INFINITY);
+        // |q|² + |x|² − 2 q·x in one matrix product with the sum as its bias.
+        let bias = sq.narrow(0, b0, len).unsqueeze(1) + sq.unsqueeze(0);
+        let mut d = bias.addmm(&(q * -2.0), &obs_t);
+        // The excluded window of each query: its own episode's frames within ±margin (the
+        // clamp repeats the episode's edge frames, which are inside the window anyway).
+        let rows = Tensor::arange_start(b0, b0 + len, (Kind::Int64, device)).unsqueeze(1);
+        let lo = first.narrow(0, b0, len).unsqueeze(1);
+        let hi = last.narrow(0, b0, len).unsqueeze(1);
+        let inside = (&rows + &offsets).maximum(&lo).minimum(&hi);
+        let _ = d.scatter_value_(1, &inside, f64::INFINITY);
         let (values, index) = d.topk(kk, 1, false, true);
         let mut index = index.masked_fill(&values.isinf(), -1);
         if kk < k as i64 {
@@ -66,7 +70,7 @@ pub fn neighbours(
                 1,
             );
         }
-        out.push(index);
+        out.push(index.to_device(Device::Cpu));
         b0 += len;
         progress(b0 as usize, n as usize);
     }
@@ -99,7 +103,7 @@ mod tests {
         }
         let obs = Tensor::from_slice(&data).view([n as i64, 5]);
         let (k, margin) = (8, 15);
-        let got = neighbours(&obs, &spans, k, margin, |_, _| {});
+        let got = neighbours(&obs, &spans, k, margin, Device::Cpu, |_, _| {});
         assert_eq!(got.size(), [n as i64, k as i64]);
         let episode = |i: usize| usize::from(i >= 60);
         for q in 0..n {
@@ -141,8 +145,8 @@ mod tests {
         let spans = Spans {
             spans: vec![(0, 10)],
         };
-        let obs = Tensor::arange(10, (Kind::Float, tch::Device::Cpu)).view([10, 1]);
-        let got = neighbours(&obs, &spans, 4, 6, |_, _| {});
+        let obs = Tensor::arange(10, (Kind::Float, Device::Cpu)).view([10, 1]);
+        let got = neighbours(&obs, &spans, 4, 6, Device::Cpu, |_, _| {});
         // Frame 0 can only use 7..=9; frame 5 has none outside ±6 within 0..=9... except none.
         let row0: Vec<i64> = (0..4).map(|c| got.int64_value(&[0, c])).collect();
         assert_eq!(row0, vec![7, 8, 9, -1]);

@@ -358,9 +358,14 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
     let (train_eps, val_eps) = split_episodes(cache.meta.episodes.len(), cfg.data.val_fraction);
     let knn = match algorithm {
         Algorithm::Lmp => None,
-        _ => Some(cache.knn(cfg.rl.knn_neighbours, cfg.rl.knn_margin, |d, t| {
-            observer.stage("knn", d as u64, t as u64);
-        })?),
+        _ => Some(cache.knn(
+            cfg.rl.knn_neighbours,
+            cfg.rl.knn_margin,
+            opts.device,
+            |d, t| {
+                observer.stage("knn", d as u64, t as u64);
+            },
+        )?),
     };
     if let Some(ck) = &latest {
         let trained_on = ck.meta.dataset.as_ref().map(|d| d.stats_sha256.as_str());

@@ -125,7 +125,7 @@ fn windows_pad_goals_reward_and_validation_repeats() {
         ],
     );
     let mut cache = Cache::build_or_open(&common::derived(), dir.path(), &cfg, |_, _| {}).unwrap();
-    let knn = cache.knn(32, 15, |_, _| {}).unwrap();
+    let knn = cache.knn(32, 15, tch::Device::Cpu, |_, _| {}).unwrap();
     let episodes: Vec<usize> = (0..cache.meta.episodes.len()).collect();
     let mut b = BatchBuilder::new(
         &cache,

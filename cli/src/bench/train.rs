@@ -75,7 +75,15 @@ fn measure(
         Algorithm::Lmp => (BatchKind::Windows, None),
         _ => (
             BatchKind::WindowsWithGoals,
-            Some(cache.knn(32, 15, |_, _| {})?),
+            Some(
+                cache.knn(
+                    32,
+                    15,
+                    taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
+                        .map_err(anyhow::Error::msg)?,
+                    |_, _| {},
+                )?,
+            ),
         ),
     };
     let dims = ObsDims {
