@@ -25,7 +25,7 @@ fn help_lists_every_subcommand() {
 
 #[test]
 fn subcommands_not_built_yet_say_so_and_fail() {
-    for sub in ["train", "serve", "eval", "web"] {
+    for sub in ["serve", "eval", "web"] {
         let out = taco().args([sub, "--some-flag", "x"]).output().unwrap();
         assert_eq!(out.status.code(), Some(3), "taco {sub}");
         let err = String::from_utf8(out.stderr).unwrap();
@@ -122,12 +122,18 @@ fn demo_runs_to_its_end_and_exits() {
     assert!(stdout.contains("3 malformed samples skipped"), "{stdout}");
     assert!(dir.path().join("schemas/taco.RobotState.json").exists());
     assert!(dir.path().join("schemas/foxglove.RawImage.fds").exists());
-    assert!(
-        dir.path()
-            .join("checkpoints/smoke-000300.safetensors")
-            .exists()
-    );
-    assert!(dir.path().join("checkpoints/smoke-000300.json").exists());
+    // LMP, then TACO-RL from it, trained on the demo's recordings, with their checkpoints.
+    for (run, id) in [
+        ("demo-lmp", "lmp-00000300"),
+        ("demo-tacorl", "tacorl-00000200"),
+    ] {
+        let dir = dir.path().join("runs").join(run).join("checkpoints");
+        let latest = std::fs::read_to_string(dir.join("latest")).unwrap();
+        assert_eq!(latest.trim(), id);
+        assert!(dir.join(format!("{id}.safetensors")).exists());
+    }
+    assert!(stdout.contains("lmp     300 steps, loss"), "{stdout}");
+    assert!(stdout.contains("tacorl  200 steps, q1_bellman"), "{stdout}");
     // The simulator ran with the operator and left PNG snapshots of both cameras.
     for cam in ["static", "gripper"] {
         for kind in ["rgb", "depth"] {

@@ -462,9 +462,15 @@ impl TrainConfig {
             }
             merge(&mut value, patch);
         }
-        let config: Self = value
+        let mut config: Self = value
             .try_into()
             .map_err(|e: toml::de::Error| ConfigError::Schema(e.to_string()))?;
+        // `depth` is the static camera's depth.
+        for m in &mut config.data.modalities {
+            if m == "depth" {
+                "depth_static".clone_into(m);
+            }
+        }
         config.validate()?;
         Ok(config)
     }
