@@ -662,5 +662,12 @@ mod tests {
             TrainConfig::resolve("paper", None, &["lr".into()]),
             Err(ConfigError::BadSet(_))
         ));
+        let depth = TrainConfig::resolve(
+            "cpu",
+            None,
+            &["data.modalities=[\"rgb_static\",\"depth\"]".into()],
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(depth.data.modalities, ["rgb_static", "depth_static"]);
     }
 }
