@@ -120,7 +120,7 @@ fn windows_pad_goals_reward_and_validation_repeats() {
     let cfg = common::config(
         "cpu",
         &[
-            "data.modalities=[\"rgb_static\",\"robot_obs\"]",
+            "data.modalities=[\"rgb_static\",\"robot_obs\",\"depth\"]",
             "data.batch_size=48",
         ],
     );
@@ -141,6 +141,21 @@ fn windows_pad_goals_reward_and_validation_repeats() {
     let (bs, t) = (48, 16);
     assert_eq!(batch.obs[0].size(), [bs, t, 3, 64, 64]);
     assert_eq!(batch.obs[1].size(), [bs, t, 15]);
+    // Depth: one channel, metres scaled from [0, 2] to [−1, 1].
+    assert_eq!(batch.obs[2].size(), [bs, t, 1, 64, 64]);
+    let mm = cache
+        .array("depth_static")
+        .unwrap()
+        .get(batch.frames[0])
+        .to_kind(Kind::Float);
+    let expected = (mm / 1000.0).clamp(0.0, 2.0) - 1.0;
+    assert!(
+        (batch.obs[2].get(0).get(0).get(0) - expected)
+            .abs()
+            .max()
+            .double_value(&[])
+            < 1e-6
+    );
     assert_eq!(batch.actions.size(), [bs, t, 7]);
     let actions = cache.array("actions").unwrap();
     let reward = rows(batch.reward.as_ref().unwrap());
