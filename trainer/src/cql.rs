@@ -11,6 +11,22 @@ use crate::models::{CriticMlp, GoalEncoder, Obs, ObsDims, PerceptualEncoder, Pla
 use crate::optim::{Adam, soft_update};
 use crate::train::{Metrics, sorted_params};
 
+/// `[embedding(s), goal_encoder(embedding(g))]`: what every actor and critic conditions on.
+pub fn state_goal_features(
+    perceptual: &PerceptualEncoder,
+    goal_encoder: &GoalEncoder,
+    s: &Obs,
+    g: &Obs,
+) -> Tensor {
+    Tensor::cat(
+        &[
+            perceptual.forward(s),
+            goal_encoder.forward(&perceptual.forward(g)),
+        ],
+        -1,
+    )
+}
+
 /// π(z | s, g) with its own encoders: the TACO-RL actor (initialised from the LMP prior).
 #[derive(Debug)]
 pub struct VisualActor {
@@ -38,13 +54,7 @@ impl VisualActor {
     }
 
     pub fn features(&self, s: &Obs, g: &Obs) -> Tensor {
-        Tensor::cat(
-            &[
-                self.perceptual.forward(s),
-                self.goal_encoder.forward(&self.perceptual.forward(g)),
-            ],
-            -1,
-        )
+        state_goal_features(&self.perceptual, &self.goal_encoder, s, g)
     }
 
     pub fn dist(&self, s: &Obs, g: &Obs) -> TanhNormal {
@@ -79,13 +89,7 @@ impl VisualCritic {
 
     /// `[B, F]` state-and-goal features.
     pub fn features(&self, s: &Obs, g: &Obs) -> Tensor {
-        Tensor::cat(
-            &[
-                self.perceptual.forward(s),
-                self.goal_encoder.forward(&self.perceptual.forward(g)),
-            ],
-            -1,
-        )
+        state_goal_features(&self.perceptual, &self.goal_encoder, s, g)
     }
 
     /// Q for `a` `[B, A]` → `[B]`, or `[B, N, A]` → `[B, N]`.

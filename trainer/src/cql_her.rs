@@ -7,7 +7,7 @@ use tch::nn::{self, Module, VarStore};
 use tch::{Device, Kind, Tensor};
 
 use crate::config::{Algorithm, TrainConfig};
-use crate::cql::{ConservativeSamples, Critics, uniform_actions};
+use crate::cql::{ConservativeSamples, Critics, state_goal_features, uniform_actions};
 use crate::loader::{Batch, BatchKind};
 use crate::models::{
     CONTINUOUS_DIMS, GoalEncoder, Obs, ObsDims, PerceptualEncoder, PlanProposal, obs_frame,
@@ -48,13 +48,7 @@ impl FlatActor {
     }
 
     fn trunk(&self, s: &Obs, g: &Obs) -> Tensor {
-        let f = Tensor::cat(
-            &[
-                self.perceptual.forward(s),
-                self.goal_encoder.forward(&self.perceptual.forward(g)),
-            ],
-            -1,
-        );
+        let f = state_goal_features(&self.perceptual, &self.goal_encoder, s, g);
         self.policy.trunk(&f)
     }
 
