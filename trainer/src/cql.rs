@@ -7,7 +7,9 @@ use tch::{Kind, Tensor};
 
 use crate::config::{RlConfig, TrainConfig};
 use crate::dist::{self, TanhNormal};
-use crate::models::{CriticMlp, GoalEncoder, Obs, ObsDims, PerceptualEncoder, PlanProposal};
+use crate::models::{
+    CriticMlp, GoalEncoder, Obs, ObsDims, PerceptualEncoder, PlanProposal, state_goal_encoders,
+};
 use crate::optim::{Adam, soft_update};
 use crate::train::{Metrics, sorted_params};
 
@@ -37,11 +39,11 @@ pub struct VisualActor {
 
 impl VisualActor {
     pub fn new(p: &nn::Path<'_>, cfg: &TrainConfig, dims: &ObsDims, output: i64) -> Self {
-        let perceptual = PerceptualEncoder::new(&(p / "perceptual"), cfg, dims);
+        let (perceptual, goal_encoder) = state_goal_encoders(p, cfg, dims);
         let e = perceptual.emb_dim;
         let m = &cfg.model;
         Self {
-            goal_encoder: GoalEncoder::new(&(p / "goal_encoder"), e, m),
+            goal_encoder,
             plan_proposal: PlanProposal::new(
                 &(p / "plan_proposal"),
                 e + m.goal_dim,
@@ -72,11 +74,11 @@ pub struct VisualCritic {
 
 impl VisualCritic {
     pub fn new(p: &nn::Path<'_>, cfg: &TrainConfig, dims: &ObsDims, action: i64) -> Self {
-        let perceptual = PerceptualEncoder::new(&(p / "perceptual"), cfg, dims);
+        let (perceptual, goal_encoder) = state_goal_encoders(p, cfg, dims);
         let e = perceptual.emb_dim;
         let m = &cfg.model;
         Self {
-            goal_encoder: GoalEncoder::new(&(p / "goal_encoder"), e, m),
+            goal_encoder,
             q: CriticMlp::new(
                 &(p / "q"),
                 e + m.goal_dim + action,

@@ -11,6 +11,7 @@ use crate::cql::{ConservativeSamples, Critics, state_goal_features, uniform_acti
 use crate::loader::{Batch, BatchKind};
 use crate::models::{
     CONTINUOUS_DIMS, GoalEncoder, Obs, ObsDims, PerceptualEncoder, PlanProposal, obs_frame,
+    state_goal_encoders,
 };
 use crate::optim::Adam;
 use crate::train::{Learner, Metrics, sorted_params};
@@ -29,11 +30,11 @@ pub struct FlatActor {
 
 impl FlatActor {
     pub fn new(p: &nn::Path<'_>, cfg: &TrainConfig, dims: &ObsDims) -> Self {
-        let perceptual = PerceptualEncoder::new(&(p / "perceptual"), cfg, dims);
+        let (perceptual, goal_encoder) = state_goal_encoders(p, cfg, dims);
         let e = perceptual.emb_dim;
         let m = &cfg.model;
         Self {
-            goal_encoder: GoalEncoder::new(&(p / "goal_encoder"), e, m),
+            goal_encoder,
             policy: PlanProposal::new(
                 &(p / "policy"),
                 e + m.goal_dim,
@@ -151,10 +152,8 @@ impl CqlHerLearner {
 }
 
 fn parts(batch: &Batch) -> (Obs, Obs, &Obs, &Tensor) {
-    match (&batch.goal, &batch.reward) {
-        (Some(g), Some(r)) => (obs_frame(&batch.obs, 0), obs_frame(&batch.obs, 1), g, r),
-        _ => unreachable!("a CQL+HER batch without goals"),
-    }
+    let (g, r) = batch.goal_and_reward();
+    (obs_frame(&batch.obs, 0), obs_frame(&batch.obs, 1), g, r)
 }
 
 impl Learner for CqlHerLearner {

@@ -159,6 +159,19 @@ fn finish_parts(parts: Vec<RawPart>, device: Device, lead: &[i64]) -> Obs {
     parts.into_iter().map(|p| p.finish(device, lead)).collect()
 }
 
+impl Batch {
+    /// The relabeled goal and reward of a batch with goals (TACO-RL, CQL+HER).
+    ///
+    /// # Panics
+    /// On a `Windows` batch: learners get batches of their own kind, which always carry both.
+    pub fn goal_and_reward(&self) -> (&Obs, &Tensor) {
+        match (&self.goal, &self.reward) {
+            (Some(g), Some(r)) => (g, r),
+            _ => unreachable!("a batch without goals given to a goal-conditioned learner"),
+        }
+    }
+}
+
 /// A batch as the loader thread leaves it: frames gathered from the cache (uint8/int16),
 /// augmentation drawn but not applied. [`RawBatch::finish`] turns it into a [`Batch`] on the
 /// training device.
@@ -316,6 +329,11 @@ impl BatchBuilder {
             rng: Rng::new(seed),
             augment: true,
         })
+    }
+
+    /// Restarts the sampling stream (validation draws the same batches every pass).
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = Rng::new(seed);
     }
 
     /// Samples in one pass over the data (windows or transitions).

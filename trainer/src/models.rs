@@ -266,6 +266,18 @@ impl GoalEncoder {
     }
 }
 
+/// The observation encoder and goal encoder every network conditions on, under
+/// `<p>/perceptual` and `<p>/goal_encoder`.
+pub fn state_goal_encoders(
+    p: &nn::Path<'_>,
+    cfg: &TrainConfig,
+    dims: &ObsDims,
+) -> (PerceptualEncoder, GoalEncoder) {
+    let perceptual = PerceptualEncoder::new(&(p / "perceptual"), cfg, dims);
+    let goal_encoder = GoalEncoder::new(&(p / "goal_encoder"), perceptual.emb_dim, &cfg.model);
+    (perceptual, goal_encoder)
+}
+
 /// A post-LN transformer encoder layer with a ReLU FFN (PyTorch's defaults).
 #[derive(Debug)]
 struct EncoderLayer {
@@ -633,11 +645,11 @@ pub struct LmpLosses {
 
 impl Lmp {
     pub fn new(p: &nn::Path<'_>, cfg: &TrainConfig, dims: &ObsDims) -> Self {
-        let perceptual = PerceptualEncoder::new(&(p / "perceptual"), cfg, dims);
+        let (perceptual, goal_encoder) = state_goal_encoders(p, cfg, dims);
         let e = perceptual.emb_dim;
         let m = &cfg.model;
         Self {
-            goal_encoder: GoalEncoder::new(&(p / "goal_encoder"), e, m),
+            goal_encoder,
             plan_recognition: PlanRecognition::new(
                 &(p / "plan_recognition"),
                 e,

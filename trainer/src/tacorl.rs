@@ -117,14 +117,6 @@ impl TacoRlLearner {
     }
 }
 
-fn goal_and_reward(batch: &Batch) -> (&Obs, &Tensor) {
-    match (&batch.goal, &batch.reward) {
-        (Some(g), Some(r)) => (g, r),
-        // Batches come from a builder of this learner's kind, which always sets both.
-        _ => unreachable!("a TACO-RL batch without goals"),
-    }
-}
-
 impl Learner for TacoRlLearner {
     fn algorithm(&self) -> Algorithm {
         Algorithm::Tacorl
@@ -137,7 +129,7 @@ impl Learner for TacoRlLearner {
     fn step(&mut self, batch: &Batch, epoch: f64) -> Metrics {
         let rl = self.cfg.rl.clone();
         let mut m = Metrics::new();
-        let (g, reward) = goal_and_reward(batch);
+        let (g, reward) = batch.goal_and_reward();
         let t = batch.obs[0].size()[1];
         let s = obs_frame(&batch.obs, 0);
         let s_next = obs_frame(&batch.obs, t - 1);
@@ -215,7 +207,7 @@ impl Learner for TacoRlLearner {
     fn validate(&self, batch: &Batch) -> Metrics {
         tch::no_grad(|| {
             let rl = &self.cfg.rl;
-            let (g, reward) = goal_and_reward(batch);
+            let (g, reward) = batch.goal_and_reward();
             let t = batch.obs[0].size()[1];
             let s = obs_frame(&batch.obs, 0);
             let s_next = obs_frame(&batch.obs, t - 1);

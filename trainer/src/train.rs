@@ -435,13 +435,16 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
     )?;
     let samples_per_pass = builder.samples().max(1) as f64;
     let batch_size = builder.batch_size();
-    let val_builder = |seed: u64| -> Option<BatchBuilder> {
-        let mut b = BatchBuilder::new(&cache, &cfg, kind, &val_eps, knn.as_ref(), seed).ok()?;
+    // Built once (it copies the kNN table) and reseeded before each pass, so that every
+    // validation sees the same batches.
+    let val_seed = seed_for(7) as u64;
+    let mut val_builder = (!val_eps.is_empty())
+        .then(|| BatchBuilder::new(&cache, &cfg, kind, &val_eps, knn.as_ref(), val_seed).ok())
+        .flatten();
+    if let Some(b) = &mut val_builder {
         b.augment = false;
-        Some(b)
-    };
-    let has_val = !val_eps.is_empty() && val_builder(0).is_some();
-    if !has_val {
+    }
+    if val_builder.is_none() {
         tracing::warn!(
             "no validation windows: every held-out episode is too short (or none is held out)"
         );
@@ -473,12 +476,12 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
     };
     let observation = observation_spec(&cfg, &cache);
 
-    let validate = |learner: &dyn Learner, step: u64| -> Option<Metrics> {
-        let mut b = val_builder(seed_for(7) as u64)?;
+    let mut validate = |learner: &dyn Learner| -> Option<Metrics> {
+        let b = val_builder.as_mut()?;
+        b.reseed(val_seed);
         let list: Vec<Metrics> = (0..cfg.run.val_batches.max(1))
             .map(|_| learner.validate(&b.next_raw().finish(opts.device)))
             .collect();
-        let _ = step;
         Some(mean_metrics(&list))
     };
     let write_line = |file: &mut std::fs::File, split: &str, step: u64, m: &Metrics| {
@@ -557,12 +560,7 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
             );
             mean.insert("data_wait_fraction".into(), waited / elapsed);
             mean.insert("epoch".into(), epoch);
-            let loss_key = if algorithm == Algorithm::Lmp {
-                "loss"
-            } else {
-                "q1_bellman"
-            };
-            if let Some(v) = mean.get(loss_key) {
+            if let Some(v) = mean.get(main) {
                 first_loss.get_or_insert(*v);
                 last_loss = Some(*v);
             }
@@ -572,9 +570,8 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
             interval_start = Instant::now();
             interval_wait = loader.waited;
         }
-        if has_val
-            && (step % cfg.run.val_every == 0 || step == total_steps)
-            && let Some(v) = validate(learner.as_ref(), step)
+        if (step % cfg.run.val_every == 0 || step == total_steps)
+            && let Some(v) = validate(learner.as_ref())
         {
             write_line(&mut metrics_file, "val", step, &v);
             last_val = Some(v);

@@ -71,28 +71,20 @@ fn measure(
     let cfg = TrainConfig::preset(preset)?;
     let mut cache = Cache::build_or_open(derived, cache_root, &cfg, |_, _| {})?;
     let episodes: Vec<usize> = (0..cache.meta.episodes.len()).collect();
+    let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
+        .map_err(anyhow::Error::msg)?;
     let (kind, knn) = match algorithm {
         Algorithm::Lmp => (BatchKind::Windows, None),
         _ => (
             BatchKind::WindowsWithGoals,
-            Some(
-                cache.knn(
-                    32,
-                    15,
-                    taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
-                        .map_err(anyhow::Error::msg)?,
-                    |_, _| {},
-                )?,
-            ),
+            Some(cache.knn(32, 15, cpu, |_, _| {})?),
         ),
     };
     let dims = ObsDims {
         robot_obs: cache.dim("robot_obs"),
         scene_obs: cache.dim("scene_obs"),
     };
-    tch_seed();
-    let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
-        .map_err(anyhow::Error::msg)?;
+    taco_trainer::device::manual_seed(0);
     let mut learner = build_learner(algorithm, &cfg, &dims, cpu);
     let mut builder = BatchBuilder::new(&cache, &cfg, kind, &episodes, knn.as_ref(), 1)?;
     // The update on a batch in memory (augmented, as in training).
@@ -185,10 +177,6 @@ fn run_torch(
         String::from_utf8_lossy(&out.stderr)
     );
     serde_json::from_slice(&out.stdout).context("bench/train_torch.py printed no JSON")
-}
-
-fn tch_seed() {
-    taco_trainer::device::manual_seed(0);
 }
 
 pub fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
