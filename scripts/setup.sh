@@ -11,7 +11,7 @@ python=${PYTHON:-python3}
 venv=$root/.venv
 # Everything pip installs, pinned. Changing this list changes the stamp and re-runs pip.
 torch_pkgs=(torch==2.13.0 nvidia-cuda-runtime==13.0.96 nvidia-cuda-cupti==13.0.85)
-py_pkgs=(eclipse-zenoh==1.10.2 mcap==1.6.0 mcap-protobuf-support==0.6.0 numpy==2.4.6 protobuf==7.37.0)
+py_pkgs=(cbor2==6.3.0 eclipse-zenoh==1.10.2 mcap==1.6.0 mcap-protobuf-support==0.6.0 numpy==2.4.6 protobuf==7.37.0)
 stamp_text="torch: ${torch_pkgs[*]} | py: ${py_pkgs[*]}"
 stamp=$venv/.taco-setup-stamp
 
@@ -43,7 +43,7 @@ fi
 for f in libtorch_cpu.so libc10.so; do
   [ -f "$libtorch/lib/$f" ] || { echo "setup: $libtorch/lib/$f is missing; delete .venv and re-run" >&2; exit 1; }
 done
-"$venv/bin/python" -c 'import zenoh, mcap, mcap_protobuf, numpy' \
+"$venv/bin/python" -c 'import cbor2, zenoh, mcap, mcap_protobuf, numpy' \
   || { echo "setup: the Python interop packages do not import; delete .venv and re-run" >&2; exit 1; }
 
 # Cargo: LIBTORCH for torch-sys, and an rpath so that binaries and tests run without

@@ -54,10 +54,14 @@ enum Command {
     /// Train LMP, TACO-RL or CQL+HER (this build has no libtorch).
     #[cfg(not(feature = "torch"))]
     Train(Pending),
-    /// Serve a checkpoint to robots over Zenoh.
+    /// Serve a checkpoint to robots over Zenoh: request/reply and closed loop.
+    #[cfg(feature = "torch")]
+    Serve(Box<taco_policy_server::ServeArgs>),
+    /// Serve a checkpoint (this build has no libtorch).
+    #[cfg(not(feature = "torch"))]
     Serve(Pending),
-    /// Evaluate a served policy in the simulator.
-    Eval(Pending),
+    /// Evaluate served policies in the simulator with the paper's protocols.
+    Eval(Box<taco_sim::eval_node::EvalArgs>),
     /// Browser dashboard.
     Web(Pending),
     /// Run the whole pipeline on this machine, with progress, and report what it measured.
@@ -160,8 +164,16 @@ fn main() -> ExitCode {
             );
             return ExitCode::from(EXIT_NOT_BUILT);
         }
-        Command::Serve(_) => return not_built("serve", "the policy server (policy-server/)", 7),
-        Command::Eval(_) => return not_built("eval", "evaluation (sim/)", 7),
+        #[cfg(feature = "torch")]
+        Command::Serve(args) => run_async(|| serve(*args)),
+        #[cfg(not(feature = "torch"))]
+        Command::Serve(_) => {
+            eprintln!(
+                "taco serve: this build has no libtorch; rebuild with the default `torch` feature"
+            );
+            return ExitCode::from(EXIT_NOT_BUILT);
+        }
+        Command::Eval(args) => run_async(|| eval(*args)),
         Command::Web(_) => return not_built("web", "the dashboard (web/)", 8),
         Command::Demo(args) => run_async(|| demo::run(args)),
         Command::Bench(args) => run_async(|| bench::run(args)),
@@ -380,6 +392,29 @@ async fn pull_into(
     .with_context(|| format!("pulling {dataset} (rerun to resume)"))?;
     pb.finish_and_clear();
     Ok(report)
+}
+
+#[cfg(feature = "torch")]
+async fn serve(args: taco_policy_server::ServeArgs) -> anyhow::Result<()> {
+    let report = taco_policy_server::node::run(args, ctrl_c()).await?;
+    eprintln!(
+        "serve: {} requests ({} refused), {} checkpoint swaps, {} closed loops",
+        report.requests, report.errors, report.swaps, report.closed_loops
+    );
+    Ok(())
+}
+
+async fn eval(args: taco_sim::eval_node::EvalArgs) -> anyhow::Result<()> {
+    let bar = progress_bar("eval", "{pos}/{len} {msg}");
+    let report = taco_sim::eval_node::run(args, |what, done, total| {
+        bar.set_length(total);
+        bar.set_position(done);
+        bar.set_message(what.to_owned());
+    })
+    .await?;
+    bar.finish_and_clear();
+    println!("{}", report.markdown);
+    Ok(())
 }
 
 async fn sim(cmd: SimCommand) -> anyhow::Result<()> {

@@ -278,32 +278,8 @@ pub fn relative_actions(prev: &Target, cur: &Target, scale: (f64, f64)) -> RelAc
     }
 }
 
-/// `scene_obs` of a scene state and the names of its values: every joint position, every
-/// light (0/1), then every object's position and euler xyz, in the order the state lists them.
-pub fn scene_obs(s: &SceneState) -> (Vec<String>, Vec<f64>) {
-    let mut names = Vec::new();
-    let mut values = Vec::new();
-    for j in &s.joints {
-        names.push(format!("joint/{}", j.name));
-        values.push(j.position);
-    }
-    for l in &s.lights {
-        names.push(format!("light/{}", l.name));
-        values.push(if l.on { 1.0 } else { 0.0 });
-    }
-    for o in &s.objects {
-        let p = o.base_from_object.pos_m;
-        let e = euler_xyz_from_quat(o.base_from_object.quat_xyzw);
-        for (axis, v) in ["x", "y", "z", "roll", "pitch", "yaw"]
-            .iter()
-            .zip(p.iter().chain(&e))
-        {
-            names.push(format!("{}/{axis}", o.name));
-            values.push(*v);
-        }
-    }
-    (names, values)
-}
+/// `scene_obs` of a scene state: defined once in proto, shared with serving.
+pub use taco_proto::conventions::scene_obs;
 
 /// The camera stream of a raw topic: `taco/r1/camera/static/rgb` → `static/rgb`.
 pub fn camera_stream(topic: &str) -> Option<&str> {

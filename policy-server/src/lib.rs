@@ -1,5 +1,24 @@
 //! Serves taco checkpoints to robots over Zenoh, closed loop or request/reply.
 //!
-//! Not built yet: this crate is a placeholder in the workspace so that the crate map and the
-//! dependency rules hold from the start. Its work is issue 7; `taco` reports the
-//! subcommand as not available until then.
+//! - [`model`]: a checkpoint rebuilt from its stored config and loaded for inference; the
+//!   training pipeline's preprocessing; how LMP, TACO-RL and CQL+HER act.
+//! - [`engine`]: sessions (goal, latent plan, RNN state, per-session noise) and one batched
+//!   forward pass over every waiting request.
+//! - [`handle`]: the inference thread that owns the engine, off the async runtime, and
+//!   checkpoint swaps ordered behind the queued requests.
+//! - [`control`]: relative actions → absolute targets through teleop's safety filter.
+//! - [`goals`]: closed-loop goals (a sim state, a recorded frame, an observation) as inputs.
+//! - [`node`]: `taco serve` on the bus — info/act queryables, status, liveliness, checkpoint
+//!   following, closed loops (the only module that knows the bus).
+
+pub mod control;
+pub mod engine;
+pub mod goals;
+pub mod handle;
+pub mod model;
+pub mod node;
+
+pub use engine::{ActError, Engine, Pending};
+pub use handle::EngineHandle;
+pub use model::{LoadError, LoadedPolicy};
+pub use node::{ServeArgs, ServeError, ServeReport};

@@ -7,6 +7,7 @@ use crate::derived::DerivedStep;
 use crate::error::{DecodeError, EncodeError};
 use crate::policy::{
     ActReply, ActRequest, CheckpointAnnouncement, ErrorReply, PolicyControl, PolicyInfo,
+    PolicyStatus,
 };
 use crate::robot::{EeCommand, RobotState};
 use crate::scene::SceneState;
@@ -83,6 +84,7 @@ any_message!(
     PolicyInfo,
     ActRequest,
     ActReply,
+    PolicyStatus,
     ErrorReply,
     CheckpointAnnouncement,
 );

@@ -7,6 +7,7 @@
 //! wire carries quaternions `(x, y, z, w)`.
 
 use crate::robot::{ARM_JOINTS, RobotState};
+use crate::scene::SceneState;
 
 /// Length of `robot_obs`: tcp_pos (3), tcp_euler (3), gripper_width (1), joints (7), gripper_action (1).
 pub const ROBOT_OBS_DIM: usize = 15;
@@ -57,5 +58,46 @@ pub fn robot_obs(state: &RobotState) -> [f64; ROBOT_OBS_DIM] {
     obs[6] = state.gripper_width_m;
     obs[7..7 + ARM_JOINTS].copy_from_slice(&state.joint_positions_rad);
     obs[14] = f64::from(state.gripper_action);
+    obs
+}
+
+/// `scene_obs` of a scene state and the names of its values: every joint position, every
+/// light (0/1), then every object's position and euler xyz, in the order the state lists them.
+/// One definition for the datasets (`taco derive`) and for serving (the simulator's goals).
+pub fn scene_obs(s: &SceneState) -> (Vec<String>, Vec<f64>) {
+    let mut names = Vec::new();
+    let mut values = Vec::new();
+    for j in &s.joints {
+        names.push(format!("joint/{}", j.name));
+        values.push(j.position);
+    }
+    for l in &s.lights {
+        names.push(format!("light/{}", l.name));
+        values.push(if l.on { 1.0 } else { 0.0 });
+    }
+    for o in &s.objects {
+        let p = o.base_from_object.pos_m;
+        let e = euler_xyz_from_quat(o.base_from_object.quat_xyzw);
+        for (axis, v) in ["x", "y", "z", "roll", "pitch", "yaw"]
+            .iter()
+            .zip(p.iter().chain(&e))
+        {
+            names.push(format!("{}/{axis}", o.name));
+            values.push(*v);
+        }
+    }
+    (names, values)
+}
+
+/// `robot_obs` of a scene state (the robot part of a simulator snapshot).
+pub fn robot_obs_of_scene(s: &SceneState) -> [f64; ROBOT_OBS_DIM] {
+    let mut obs = [0.0; ROBOT_OBS_DIM];
+    obs[..3].copy_from_slice(&s.base_from_tcp.pos_m);
+    obs[3..6].copy_from_slice(&euler_xyz_from_quat(s.base_from_tcp.quat_xyzw));
+    obs[6] = s.gripper_width_m;
+    for (o, q) in obs[7..7 + ARM_JOINTS].iter_mut().zip(&s.arm_joints_rad) {
+        *o = *q;
+    }
+    obs[14] = f64::from(s.gripper_action);
     obs
 }

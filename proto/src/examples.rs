@@ -15,7 +15,7 @@ use crate::derived::DerivedStep;
 use crate::policy::{
     ActReply, ActRequest, ActionSpec, Blob, CameraSpec, CheckpointAnnouncement, ErrorCode,
     ErrorReply, Goal, ImageFrame, Observation, PolicyCommand, PolicyControl, PolicyInfo,
-    ServerTiming,
+    PolicyStatus, ServerTiming,
 };
 use crate::robot::{CommandSource, EeCommand, Pose, RobotState};
 use crate::scene::{JointState, LightState, ObjectState, SceneState};
@@ -340,6 +340,7 @@ pub fn policy_info() -> PolicyInfo {
             },
         ],
         robot_obs_dim: 15,
+        scene_obs_dim: 0,
         action: ActionSpec {
             dim: 7,
             frame: "world".into(),
@@ -354,6 +355,7 @@ pub fn policy_info() -> PolicyInfo {
 fn observation() -> Observation {
     Observation {
         robot_obs: vec![0.1; 15],
+        scene_obs: Vec::new(),
         images: vec![ImageFrame {
             camera: "static".into(),
             encoding: "rgb8".into(),
@@ -387,6 +389,25 @@ pub fn act_reply() -> ActReply {
             preprocess_ns: 300_000,
             inference_ns: 4_000_000,
         },
+    }
+}
+
+pub fn policy_status() -> PolicyStatus {
+    PolicyStatus {
+        stamp_ns: STAMP_NS,
+        seq: 15,
+        name: "tacorl".into(),
+        model: "tacorl".into(),
+        checkpoint_id: "tacorl-000100".into(),
+        device: "cpu".into(),
+        sessions: 2,
+        closed_loop_robots: vec!["r1".into()],
+        requests: 1200,
+        errors: 1,
+        swaps: 0,
+        latency_p50_ms: 4.2,
+        latency_p99_ms: 9.8,
+        mean_batch: 1.6,
     }
 }
 
@@ -432,6 +453,7 @@ pub fn all() -> Vec<AnyMessage> {
         AnyMessage::PolicyInfo(policy_info()),
         AnyMessage::ActRequest(act_request()),
         AnyMessage::ActReply(act_reply()),
+        AnyMessage::PolicyStatus(policy_status()),
         AnyMessage::ErrorReply(error_reply()),
         AnyMessage::CheckpointAnnouncement(checkpoint_announcement()),
     ]

@@ -168,6 +168,12 @@ impl Keys {
         Ok(format!("{}/policies/{policy}/act", self.namespace))
     }
 
+    /// The server's status, once a second.
+    pub fn policy_status(&self, policy: &str) -> Result<String, KeyError> {
+        validate_id("policy", policy)?;
+        Ok(format!("{}/policies/{policy}/status", self.namespace))
+    }
+
     pub fn model_checkpoint(&self, model: &str) -> Result<String, KeyError> {
         validate_id("model", model)?;
         Ok(format!("{}/models/{model}/checkpoint", self.namespace))

@@ -41,7 +41,7 @@ pub use keys::{Keys, validate_id};
 pub use policy::{
     ActReply, ActRequest, ActionSpec, Blob, CameraSpec, CheckpointAnnouncement, ErrorCode,
     ErrorReply, Goal, ImageFrame, Observation, PolicyCommand, PolicyControl, PolicyInfo,
-    ServerTiming,
+    PolicyStatus, ServerTiming,
 };
 pub use robot::{ARM_JOINTS, CommandSource, EeCommand, Pose, RobotState};
 pub use scene::{JointState, LightState, ObjectState, SceneState};

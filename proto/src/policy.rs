@@ -52,8 +52,12 @@ pub enum Goal {
         episode_id: String,
         frame_index: u64,
     },
-    /// A simulator state; the server renders it (simulation only).
+    /// A simulator state. Enough for a state-only model (robot_obs and scene_obs are
+    /// computed from it); a model with cameras needs [`Goal::Observation`].
     Scene { scene: Box<SceneState> },
+    /// The goal as the model sees it: images (and robot_obs / scene_obs) rendered or
+    /// recorded by the sender (`taco eval` renders the end state of a goal in the simulator).
+    Observation { observation: Box<Observation> },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -90,10 +94,13 @@ impl Validate for PolicyControl {
                 if let Some(t) = timeout_s {
                     in_range("timeout_s", *t, 0.0, 1e7)?;
                 }
-                if let Goal::Scene { scene } = goal {
-                    scene.validate().map_err(|e| e.within("goal.scene"))?;
+                match goal {
+                    Goal::Scene { scene } => scene.validate().map_err(|e| e.within("goal.scene")),
+                    Goal::Observation { observation } => observation
+                        .validate()
+                        .map_err(|e| e.within("goal.observation")),
+                    Goal::EpisodeFrame { .. } => Ok(()),
                 }
-                Ok(())
             }
             PolicyCommand::Stop => Ok(()),
         }
@@ -135,6 +142,9 @@ pub struct PolicyInfo {
     pub cameras: Vec<CameraSpec>,
     /// Length of `robot_obs` (15 in the CALVIN layout).
     pub robot_obs_dim: u32,
+    /// Length of `scene_obs` the model reads; 0 when it reads none.
+    #[serde(default)]
+    pub scene_obs_dim: u32,
     pub action: ActionSpec,
     pub rate_hz: f64,
     /// Steps between re-plans of the latent plan.
@@ -201,12 +211,17 @@ impl Validate for ImageFrame {
 pub struct Observation {
     /// `robot_obs` in the CALVIN layout (DESIGN.md §5).
     pub robot_obs: Vec<f32>,
+    /// `scene_obs` (joints, lights, object poses; [`crate::conventions::scene_obs`]); only
+    /// state models use it, and only the simulator knows it. Empty when absent.
+    #[serde(default)]
+    pub scene_obs: Vec<f32>,
     pub images: Vec<ImageFrame>,
 }
 
 impl Validate for Observation {
     fn validate(&self) -> Result<(), Invalid> {
         finite_f32("robot_obs", &self.robot_obs)?;
+        finite_f32("scene_obs", &self.scene_obs)?;
         for (i, img) in self.images.iter().enumerate() {
             img.validate()
                 .map_err(|e| e.within(&format!("images[{i}]")))?;
@@ -272,6 +287,43 @@ impl Validate for ActReply {
     }
 }
 serde_message!(ActReply, "taco.ActReply", Cbor, Reliable, 64 * 1024);
+
+/// `taco/policies/<name>/status`: once a second while the server runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct PolicyStatus {
+    pub stamp_ns: u64,
+    pub seq: u64,
+    pub name: String,
+    pub model: String,
+    pub checkpoint_id: String,
+    /// `cpu` or `cuda:N`.
+    pub device: String,
+    /// Request/reply sessions seen in the last minute.
+    pub sessions: u32,
+    /// Robots driven in closed loop right now.
+    pub closed_loop_robots: Vec<String>,
+    /// Act requests answered since start (errors included).
+    pub requests: u64,
+    pub errors: u64,
+    /// Checkpoints swapped in since start.
+    pub swaps: u64,
+    /// Server-side latency (receipt to reply) over the last 1024 requests, ms.
+    pub latency_p50_ms: f64,
+    pub latency_p99_ms: f64,
+    /// Mean rows per forward pass over the same window.
+    pub mean_batch: f64,
+}
+
+impl Validate for PolicyStatus {
+    fn validate(&self) -> Result<(), Invalid> {
+        short_text("name", &self.name, 256)?;
+        short_text("checkpoint_id", &self.checkpoint_id, 256)?;
+        in_range("latency_p50_ms", self.latency_p50_ms, 0.0, 1e9)?;
+        in_range("latency_p99_ms", self.latency_p99_ms, 0.0, 1e9)?;
+        in_range("mean_batch", self.mean_batch, 0.0, 1e6)
+    }
+}
+serde_message!(PolicyStatus, "taco.PolicyStatus", Json, State, 64 * 1024);
 
 /// Why a query failed; the payload of every error reply of a taco queryable.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]

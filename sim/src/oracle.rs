@@ -38,7 +38,7 @@ pub const DRAWER_M: f64 = 0.12;
 pub const SLIDER_M: f64 = 0.15;
 
 /// Where a block can be lifted from or placed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Place {
     Table,
     DrawerTop,
@@ -82,7 +82,7 @@ impl Place {
 }
 
 /// Left is +y, right is −y (the robot's view).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Side {
     Left,
     Right,
@@ -105,7 +105,7 @@ impl Side {
 }
 
 /// One of the 25 tasks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Task {
     Lift(Place),
     /// Placing on the table is not one of the paper's tasks.

@@ -349,7 +349,10 @@ struct ImageSink {
 }
 
 /// Decodes a frame to the modality's size: rgb → `H·W·3` bytes, depth → `H·W` i16 LE bytes.
-fn decode_frame(
+/// `encoding` is the wire type (`foxglove.RawImage` or `foxglove.CompressedImage`). The policy
+/// server feeds live frames through this same function, so a served model sees its inputs
+/// resized exactly as in training.
+pub fn decode_frame(
     encoding: &str,
     data: &[u8],
     depth: bool,

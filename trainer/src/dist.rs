@@ -134,7 +134,31 @@ pub fn logistic_mixture_sample(
     logits: &Tensor,
     log_scale_min: f64,
 ) -> Tensor {
-    let u = logits.rand_like() * (1.0 - 2e-5) + 1e-5;
+    let u_component = logits.rand_like();
+    let u_value = means.select(-1, 0).rand_like();
+    logistic_mixture_sample_from(
+        means,
+        log_scales,
+        logits,
+        log_scale_min,
+        &u_component,
+        &u_value,
+    )
+}
+
+/// [`logistic_mixture_sample`] with its uniform draws given: `u_component` shaped like
+/// `logits`, `u_value` like `means` without the mixture dimension, both in [0, 1). The policy
+/// server draws them from each session's own generator, so an action does not depend on which
+/// other sessions share its forward pass.
+pub fn logistic_mixture_sample_from(
+    means: &Tensor,
+    log_scales: &Tensor,
+    logits: &Tensor,
+    log_scale_min: f64,
+    u_component: &Tensor,
+    u_value: &Tensor,
+) -> Tensor {
+    let u = u_component * (1.0 - 2e-5) + 1e-5;
     let gumbel = -(-u.log()).log();
     let k = (logits + gumbel).argmax(-1, true);
     let mu = means.gather(-1, &k, false).squeeze_dim(-1);
@@ -142,7 +166,7 @@ pub fn logistic_mixture_sample(
         .clamp_min(log_scale_min)
         .gather(-1, &k, false)
         .squeeze_dim(-1);
-    let u = mu.rand_like() * (1.0 - 2e-5) + 1e-5;
+    let u = u_value * (1.0 - 2e-5) + 1e-5;
     mu + log_s.exp() * (u.log() - (-&u + 1.0).log())
 }
 

@@ -593,6 +593,30 @@ impl ActionDecoder {
             &out.logits,
             self.log_scale_min,
         );
+        self.with_gripper(out, continuous)
+    }
+
+    /// [`ActionDecoder::sample`] with its uniform draws given (see
+    /// [`dist::logistic_mixture_sample_from`]): `u_component` `[B, T, 6, K]`, `u_value`
+    /// `[B, T, 6]`.
+    pub fn sample_from(&self, out: &DecoderOut, u_component: &Tensor, u_value: &Tensor) -> Tensor {
+        let continuous = dist::logistic_mixture_sample_from(
+            &out.means,
+            &out.log_scales,
+            &out.logits,
+            self.log_scale_min,
+            u_component,
+            u_value,
+        );
+        self.with_gripper(out, continuous)
+    }
+
+    /// Mixture components per continuous dimension.
+    pub fn mixtures(&self) -> i64 {
+        self.mixtures
+    }
+
+    fn with_gripper(&self, out: &DecoderOut, continuous: Tensor) -> Tensor {
         let gripper = out.gripper_logits.argmax(-1, true).to_kind(Kind::Float) * 2.0 - 1.0;
         Tensor::cat(&[continuous, gripper], -1)
     }

@@ -1,0 +1,176 @@
+//! Goals of a closed loop as model inputs: a simulator state (state models), a frame of a
+//! recorded episode (its derived step and camera frames), or an observation sent as it is.
+//! Camera frames are brought to the model's sizes by the training cache's own decoder.
+
+use std::path::Path;
+
+use taco_proto::conventions::{robot_obs_of_scene, scene_obs};
+use taco_proto::{
+    Blob, CameraSpec, CompressedImage, Goal, ImageFrame, Observation, RawImage, WireMessage,
+};
+
+/// Why a goal cannot be used.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("goal: {0}")]
+pub struct GoalError(pub String);
+
+/// A wire camera message (`foxglove.RawImage` / `foxglove.CompressedImage` bytes) as a raw
+/// frame of `spec`'s size and encoding.
+pub fn fit_wire_image(
+    encoding: &str,
+    bytes: &[u8],
+    spec: &CameraSpec,
+) -> Result<ImageFrame, String> {
+    let depth = spec.encoding == "16UC1";
+    let data = taco_trainer::cache::decode_frame(encoding, bytes, depth, spec.width, spec.height)?;
+    Ok(ImageFrame {
+        camera: spec.camera.clone(),
+        encoding: spec.encoding.clone(),
+        width: spec.width,
+        height: spec.height,
+        data: Blob(data),
+    })
+}
+
+/// An image of an observation brought to `spec` (raw frames are wrapped as a RawImage and
+/// resized like every other frame; compressed ones decoded first).
+fn fit_frame(img: &ImageFrame, spec: &CameraSpec) -> Result<ImageFrame, String> {
+    if img.encoding == spec.encoding && (img.width, img.height) == (spec.width, spec.height) {
+        return Ok(img.clone());
+    }
+    match img.encoding.as_str() {
+        "jpeg" | "png" => {
+            let msg = CompressedImage {
+                timestamp: None,
+                frame_id: String::new(),
+                data: img.data.0.clone().into(),
+                format: img.encoding.clone(),
+            };
+            let bytes = msg.encode().map_err(|e| e.to_string())?;
+            fit_wire_image(CompressedImage::ENCODING, &bytes, spec)
+        }
+        raw => {
+            let bpp = if raw == "16UC1" { 2 } else { 3 };
+            let msg = RawImage {
+                timestamp: None,
+                frame_id: String::new(),
+                width: img.width,
+                height: img.height,
+                encoding: raw.to_owned(),
+                step: img.width * bpp,
+                data: img.data.0.clone().into(),
+            };
+            let bytes = msg.encode().map_err(|e| e.to_string())?;
+            fit_wire_image(RawImage::ENCODING, &bytes, spec)
+        }
+    }
+}
+
+/// `obs` with its images at the model's sizes.
+pub fn fit_observation(obs: &Observation, cameras: &[CameraSpec]) -> Result<Observation, String> {
+    let mut images = Vec::new();
+    for spec in cameras {
+        let depth = spec.encoding == "16UC1";
+        let img = obs
+            .images
+            .iter()
+            .find(|i| i.camera == spec.camera && (i.encoding == "16UC1") == depth)
+            .ok_or_else(|| format!("no {} image for camera {:?}", spec.encoding, spec.camera))?;
+        images.push(fit_frame(img, spec).map_err(|e| format!("camera {}: {e}", spec.camera))?);
+    }
+    Ok(Observation {
+        robot_obs: obs.robot_obs.clone(),
+        scene_obs: obs.scene_obs.clone(),
+        images,
+    })
+}
+
+/// The goal as an observation the model reads. `datasets` is the dataset root for
+/// [`Goal::EpisodeFrame`] goals; `rate_hz` the model's rate (the derived dataset to read).
+pub fn resolve(
+    goal: &Goal,
+    cameras: &[CameraSpec],
+    datasets: Option<&Path>,
+    rate_hz: u32,
+) -> Result<Observation, GoalError> {
+    match goal {
+        Goal::Observation { observation } => {
+            fit_observation(observation, cameras).map_err(GoalError)
+        }
+        Goal::Scene { scene } => {
+            if !cameras.is_empty() {
+                return Err(GoalError(
+                    "a simulator state gives no images; this model reads cameras — send the \
+                     rendered goal as an observation goal"
+                        .into(),
+                ));
+            }
+            Ok(Observation {
+                robot_obs: robot_obs_of_scene(scene)
+                    .iter()
+                    .map(|&v| v as f32)
+                    .collect(),
+                scene_obs: scene_obs(scene).1.iter().map(|&v| v as f32).collect(),
+                images: Vec::new(),
+            })
+        }
+        Goal::EpisodeFrame {
+            dataset,
+            episode_id,
+            frame_index,
+        } => {
+            let root = datasets.ok_or_else(|| {
+                GoalError("episode-frame goals need the server's --datasets root".into())
+            })?;
+            taco_proto::validate_id("dataset", dataset).map_err(|e| GoalError(e.to_string()))?;
+            taco_proto::validate_id("episode", episode_id).map_err(|e| GoalError(e.to_string()))?;
+            let path = root
+                .join(dataset)
+                .join("derived")
+                .join(format!("{rate_hz}hz"))
+                .join(format!("{episode_id}.mcap"));
+            let mut step = None;
+            let mut images = Vec::new();
+            taco_dataset::derived::for_each_item(&path, |item| {
+                match item {
+                    taco_dataset::derived::DerivedItem::Step(s) if s.seq == *frame_index => {
+                        step = Some(s);
+                    }
+                    taco_dataset::derived::DerivedItem::Frame {
+                        stream,
+                        seq,
+                        encoding,
+                        data,
+                    } if seq == *frame_index => {
+                        for spec in cameras {
+                            let kind = if spec.encoding == "16UC1" {
+                                "depth"
+                            } else {
+                                "rgb"
+                            };
+                            if stream == format!("{}/{kind}", spec.camera) {
+                                images.push(fit_wire_image(encoding, data, spec)?);
+                            }
+                        }
+                    }
+                    _ => {}
+                }
+                Ok(())
+            })
+            .map_err(|e| GoalError(e.to_string()))?;
+            let step = step
+                .ok_or_else(|| GoalError(format!("{}: no step {frame_index}", path.display())))?;
+            if images.len() != cameras.len() {
+                return Err(GoalError(format!(
+                    "{}: step {frame_index} lacks camera frames the model reads",
+                    path.display()
+                )));
+            }
+            Ok(Observation {
+                robot_obs: step.robot_obs.iter().map(|&v| v as f32).collect(),
+                scene_obs: step.scene_obs.iter().map(|&v| v as f32).collect(),
+                images,
+            })
+        }
+    }
+}

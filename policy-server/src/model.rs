@@ -1,0 +1,618 @@
+//! A checkpoint loaded for inference: the networks a policy acts with, rebuilt from the
+//! resolved config stored in the checkpoint (so serving can never disagree with training on a
+//! layer), the input specification (image sizes, normalisation), and the three ways of acting:
+//!
+//! - **LMP**: the prior `p(z | s, g)` is *sampled* at each re-plan (the reference's baseline),
+//!   then the RNN decoder acts on `[z, embedding(s)]`;
+//! - **TACO-RL**: the actor's deterministic output `tanh(mean)` is the plan; the decoder is the
+//!   LMP decoder fine-tuned during RL;
+//! - **CQL+HER**: a flat policy, `tanh(mean)` and the likelier gripper every step.
+//!
+//! Preprocessing is the training pipeline's, value for value: rgb `x/255·2−1`, depth clamped
+//! to `[near, far]` metres and mapped to [−1, 1], state `(x − mean)/std` with stats.json's
+//! statistics (a std under 1e−6 counts as 1). Nothing here knows the bus.
+
+use std::path::Path;
+
+use taco_proto::{ActionSpec, CameraSpec, ImageFrame, Observation, PolicyInfo};
+use taco_trainer::checkpoint::{ActionSpecMeta, Checkpoint, CheckpointError};
+use taco_trainer::config::{Algorithm, ModalityKind, TrainConfig};
+use taco_trainer::cql::VisualActor;
+use taco_trainer::cql_her::FlatActor;
+use taco_trainer::models::{ActionDecoder, CONTINUOUS_DIMS, Lmp, Obs, ObsDims, PerceptualEncoder};
+use taco_trainer::rng::Rng;
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+/// Why a checkpoint cannot be served.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("checkpoint {id}: {reason}")]
+    Invalid { id: String, reason: String },
+}
+
+/// Why an observation does not fit the model (answered as `WrongShape`).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct ShapeError(pub String);
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum StateField {
+    RobotObs,
+    SceneObs,
+}
+
+/// One model input, in the config's modality order.
+#[derive(Debug, Clone, PartialEq)]
+enum Input {
+    Rgb {
+        camera: String,
+        height: u32,
+        width: u32,
+    },
+    Depth {
+        camera: String,
+        height: u32,
+        width: u32,
+    },
+    State {
+        field: StateField,
+        mean: Vec<f32>,
+        std: Vec<f32>,
+    },
+}
+
+enum Net {
+    Lmp(Lmp),
+    TacoRl {
+        perceptual: PerceptualEncoder,
+        decoder: ActionDecoder,
+        actor: VisualActor,
+    },
+    CqlHer(FlatActor),
+}
+
+/// A checkpoint ready to act.
+pub struct LoadedPolicy {
+    pub id: String,
+    pub algorithm: Algorithm,
+    pub device: Device,
+    pub action: ActionSpecMeta,
+    inputs: Vec<Input>,
+    depth_near_m: f64,
+    depth_far_m: f64,
+    plan_dim: i64,
+    net: Net,
+    // Owns the weights the modules above point into.
+    _vs: VarStore,
+}
+
+impl std::fmt::Debug for LoadedPolicy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LoadedPolicy")
+            .field("id", &self.id)
+            .field("algorithm", &self.algorithm)
+            .field("device", &self.device)
+            .finish_non_exhaustive()
+    }
+}
+
+fn invalid(id: &str, reason: impl Into<String>) -> LoadError {
+    LoadError::Invalid {
+        id: id.to_owned(),
+        reason: reason.into(),
+    }
+}
+
+impl LoadedPolicy {
+    /// Builds the networks of `ckpt`'s config on `device` and loads its weights (strictly:
+    /// a missing or misshapen variable is an error).
+    pub fn load(ckpt: &Checkpoint, device: Device) -> Result<Self, LoadError> {
+        let meta = &ckpt.meta;
+        let id = meta.id.clone();
+        let algorithm: Algorithm = meta.model.parse().map_err(|e: String| invalid(&id, e))?;
+        let cfg = TrainConfig::from_json(&meta.config)
+            .map_err(|e| invalid(&id, format!("config: {e}")))?;
+        let spec = meta
+            .observation
+            .as_ref()
+            .ok_or_else(|| invalid(&id, "no observation spec (written before serving existed)"))?;
+        let action = meta
+            .action
+            .clone()
+            .ok_or_else(|| invalid(&id, "no action spec"))?;
+        let mut inputs = Vec::new();
+        let mut dims = ObsDims {
+            robot_obs: taco_proto::conventions::ROBOT_OBS_DIM as i64,
+            scene_obs: 0,
+        };
+        for (name, kind) in cfg.modality_kinds() {
+            let m = spec
+                .modalities
+                .iter()
+                .find(|m| m.name == name)
+                .ok_or_else(|| invalid(&id, format!("observation spec lacks {name}")))?;
+            let state = |field| -> Result<Input, LoadError> {
+                let dim = usize::try_from(m.dim).unwrap_or(0);
+                let mean: Vec<f32> = if m.mean.len() == dim {
+                    m.mean.iter().map(|&v| v as f32).collect()
+                } else {
+                    vec![0.0; dim]
+                };
+                let std: Vec<f32> = if m.std.len() == dim {
+                    m.std
+                        .iter()
+                        .map(|&v| if v > 1e-6 { v as f32 } else { 1.0 })
+                        .collect()
+                } else {
+                    vec![1.0; dim]
+                };
+                if dim == 0 {
+                    return Err(invalid(&id, format!("{name} has no dimension")));
+                }
+                Ok(Input::State { field, mean, std })
+            };
+            inputs.push(match kind {
+                ModalityKind::Rgb(c) => Input::Rgb {
+                    camera: c.to_owned(),
+                    height: m.height,
+                    width: m.width,
+                },
+                ModalityKind::Depth(c) => Input::Depth {
+                    camera: c.to_owned(),
+                    height: m.height,
+                    width: m.width,
+                },
+                ModalityKind::RobotObs => {
+                    dims.robot_obs = m.dim;
+                    state(StateField::RobotObs)?
+                }
+                ModalityKind::SceneObs => {
+                    dims.scene_obs = m.dim;
+                    state(StateField::SceneObs)?
+                }
+            });
+        }
+        let mut vs = VarStore::new(device);
+        let root = vs.root();
+        let net = match algorithm {
+            Algorithm::Lmp => Net::Lmp(Lmp::new(&root, &cfg, &dims)),
+            Algorithm::Tacorl => {
+                let perceptual = PerceptualEncoder::new(&(&root / "perceptual"), &cfg, &dims);
+                let e = perceptual.emb_dim;
+                Net::TacoRl {
+                    decoder: ActionDecoder::new(
+                        &(&root / "action_decoder"),
+                        cfg.model.plan_dim + e,
+                        &cfg.model,
+                    ),
+                    actor: VisualActor::new(&(&root / "actor"), &cfg, &dims, cfg.model.plan_dim),
+                    perceptual,
+                }
+            }
+            Algorithm::CqlHer => Net::CqlHer(FlatActor::new(&(&root / "actor"), &cfg, &dims)),
+        };
+        ckpt.load_into(&mut vs)?;
+        vs.freeze();
+        Ok(Self {
+            id,
+            algorithm,
+            device,
+            action,
+            inputs,
+            depth_near_m: spec.depth_near_m,
+            depth_far_m: spec.depth_far_m,
+            plan_dim: cfg.model.plan_dim,
+            net,
+            _vs: vs,
+        })
+    }
+
+    /// Steps between re-plans (1 for the flat CQL+HER policy).
+    pub fn plan_duration_steps(&self) -> u32 {
+        match self.net {
+            Net::CqlHer(_) => 1,
+            _ => self.action.plan_duration_steps.max(1),
+        }
+    }
+
+    pub fn has_decoder(&self) -> bool {
+        !matches!(self.net, Net::CqlHer(_))
+    }
+
+    pub fn plan_dim(&self) -> i64 {
+        self.plan_dim
+    }
+
+    /// The camera streams the model reads, at the size it reads them.
+    pub fn cameras(&self) -> Vec<CameraSpec> {
+        self.inputs
+            .iter()
+            .filter_map(|i| match i {
+                Input::Rgb {
+                    camera,
+                    height,
+                    width,
+                } => Some(CameraSpec {
+                    camera: camera.clone(),
+                    encoding: "rgb8".into(),
+                    width: *width,
+                    height: *height,
+                }),
+                Input::Depth {
+                    camera,
+                    height,
+                    width,
+                } => Some(CameraSpec {
+                    camera: camera.clone(),
+                    encoding: "16UC1".into(),
+                    width: *width,
+                    height: *height,
+                }),
+                Input::State { .. } => None,
+            })
+            .collect()
+    }
+
+    fn state_dim(&self, which: StateField) -> usize {
+        self.inputs
+            .iter()
+            .find_map(|i| match i {
+                Input::State { field, mean, .. } if *field == which => Some(mean.len()),
+                _ => None,
+            })
+            .unwrap_or(0)
+    }
+
+    pub fn uses_scene_obs(&self) -> bool {
+        self.state_dim(StateField::SceneObs) > 0
+    }
+
+    /// The serving handshake for this checkpoint under `name`.
+    pub fn info(&self, name: &str) -> PolicyInfo {
+        let frame = match self.action.frame.as_str() {
+            "gripper" | "tcp" => "tcp",
+            _ => "world",
+        };
+        PolicyInfo {
+            name: name.to_owned(),
+            model: self.algorithm.name().to_owned(),
+            checkpoint_id: self.id.clone(),
+            cameras: self.cameras(),
+            robot_obs_dim: self.state_dim(StateField::RobotObs).max(ROBOT_OBS_MIN) as u32,
+            scene_obs_dim: self.state_dim(StateField::SceneObs) as u32,
+            action: ActionSpec {
+                dim: self.action.dim,
+                frame: frame.into(),
+                pos_scale_m: self.action.pos_scale_m,
+                rot_scale_rad: self.action.rot_scale_rad,
+            },
+            rate_hz: f64::from(self.action.rate_hz),
+            plan_duration_steps: self.plan_duration_steps(),
+        }
+    }
+
+    /// One observation as model inputs (CPU, no batch dimension), or why it does not fit.
+    pub fn preprocess(&self, obs: &Observation) -> Result<Obs, ShapeError> {
+        self.inputs
+            .iter()
+            .map(|input| match input {
+                Input::Rgb {
+                    camera,
+                    height,
+                    width,
+                } => {
+                    let img = find_image(obs, camera, false)?;
+                    let pixels = rgb_pixels(img, *width, *height)?;
+                    Ok(Tensor::from_slice(&pixels)
+                        .view([i64::from(*height), i64::from(*width), 3])
+                        .permute([2, 0, 1])
+                        .to_kind(Kind::Float)
+                        * (2.0 / 255.0)
+                        - 1.0)
+                }
+                Input::Depth {
+                    camera,
+                    height,
+                    width,
+                } => {
+                    let img = find_image(obs, camera, true)?;
+                    let mm = depth_mm(img, *width, *height)?;
+                    let (near, far) = (self.depth_near_m, self.depth_far_m);
+                    let m = Tensor::from_slice(&mm)
+                        .view([1, i64::from(*height), i64::from(*width)])
+                        .to_kind(Kind::Float)
+                        / 1000.0;
+                    Ok((m.clamp(near, far) - near) / ((far - near) / 2.0) - 1.0)
+                }
+                Input::State { field, mean, std } => {
+                    let (name, values) = match field {
+                        StateField::RobotObs => ("robot_obs", &obs.robot_obs),
+                        StateField::SceneObs => ("scene_obs", &obs.scene_obs),
+                    };
+                    if values.len() != mean.len() {
+                        return Err(ShapeError(format!(
+                            "{name} has {} values; the model reads {}",
+                            values.len(),
+                            mean.len()
+                        )));
+                    }
+                    let v: Vec<f32> = values
+                        .iter()
+                        .zip(mean.iter().zip(std))
+                        .map(|(x, (m, s))| (x - m) / s)
+                        .collect();
+                    Ok(Tensor::from_slice(&v))
+                }
+            })
+            .collect()
+    }
+
+    /// Per-row inputs stacked into a batch on the model's device.
+    pub fn stack(&self, rows: &[&Obs]) -> Obs {
+        (0..self.inputs.len())
+            .map(|m| {
+                let parts: Vec<&Tensor> = rows.iter().map(|r| &r[m]).collect();
+                Tensor::stack(&parts, 0).to_device(self.device)
+            })
+            .collect()
+    }
+
+    /// New latent plans `[B, P]` for states `s` and goals `g`; `eps` `[B, P]` is the
+    /// standard-normal noise of the LMP prior's sample (unused by TACO-RL's mode).
+    pub fn plan(&self, s: &Obs, g: &Obs, eps: &Tensor) -> Tensor {
+        tch::no_grad(|| match &self.net {
+            Net::Lmp(lmp) => {
+                let prior = lmp.prior(&lmp.perceptual.forward(s), &lmp.perceptual.forward(g));
+                (&prior.mean + &prior.std * eps.to_device(self.device)).tanh()
+            }
+            Net::TacoRl { actor, .. } => actor.dist(s, g).mode(),
+            Net::CqlHer(_) => Tensor::zeros([s[0].size()[0], 0], (Kind::Float, self.device)),
+        })
+    }
+
+    /// A zero RNN state for one session: `[layers, 1, hidden]`.
+    pub fn initial_hidden(&self) -> Option<Tensor> {
+        match &self.net {
+            Net::Lmp(lmp) => Some(lmp.action_decoder.initial_hidden(1, self.device)),
+            Net::TacoRl { decoder, .. } => Some(decoder.initial_hidden(1, self.device)),
+            Net::CqlHer(_) => None,
+        }
+    }
+
+    /// Mixture components of the decoder (0 without one).
+    pub fn mixtures(&self) -> i64 {
+        match &self.net {
+            Net::Lmp(lmp) => lmp.action_decoder.mixtures(),
+            Net::TacoRl { decoder, .. } => decoder.mixtures(),
+            Net::CqlHer(_) => 0,
+        }
+    }
+
+    /// One decoder step for a batch: `plan` `[B, P]`, `hidden` `[layers, B, H]`, the uniform
+    /// draws `u_component` `[B, 1, 6, K]` and `u_value` `[B, 1, 6]`. Returns actions `[B, 7]`
+    /// and the next hidden state. For CQL+HER (no decoder) the flat policy's mode, `goal`
+    /// being required then.
+    pub fn act(
+        &self,
+        s: &Obs,
+        goal: Option<&Obs>,
+        plan: &Tensor,
+        hidden: Option<&Tensor>,
+        noise: (&Tensor, &Tensor),
+    ) -> (Tensor, Option<Tensor>) {
+        tch::no_grad(|| {
+            let (decoder, perceptual) = match &self.net {
+                Net::Lmp(lmp) => (&lmp.action_decoder, &lmp.perceptual),
+                Net::TacoRl {
+                    decoder,
+                    perceptual,
+                    ..
+                } => (decoder, perceptual),
+                Net::CqlHer(actor) => {
+                    let g = goal.unwrap_or(s);
+                    return (actor.mode(s, g), None);
+                }
+            };
+            let emb = perceptual.forward(s).unsqueeze(1);
+            let out = decoder.forward(&plan.to_device(self.device), &emb, hidden, false);
+            let a = decoder.sample_from(
+                &out,
+                &noise.0.to_device(self.device),
+                &noise.1.to_device(self.device),
+            );
+            (a.select(1, 0), Some(out.hidden))
+        })
+    }
+}
+
+/// At least the CALVIN robot_obs length is announced even for image-only models, so that a
+/// client always sends it (the server ignores it then).
+const ROBOT_OBS_MIN: usize = taco_proto::conventions::ROBOT_OBS_DIM;
+
+/// A session's random draws for one step: its own generator, so the action does not depend
+/// on who else is in the batch.
+pub fn draw_noise(rng: &mut Rng, mixtures: i64) -> (Vec<f32>, Vec<f32>) {
+    let n = (CONTINUOUS_DIMS * mixtures.max(1)) as usize;
+    let comp = (0..n).map(|_| rng.uniform() as f32).collect();
+    let value = (0..CONTINUOUS_DIMS as usize)
+        .map(|_| rng.uniform() as f32)
+        .collect();
+    (comp, value)
+}
+
+/// `n` standard-normal draws (Box–Muller).
+pub fn draw_normal(rng: &mut Rng, n: usize) -> Vec<f32> {
+    (0..n)
+        .map(|_| {
+            let u1 = rng.uniform().max(1e-12);
+            let u2 = rng.uniform();
+            ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+        })
+        .collect()
+}
+
+fn find_image<'a>(
+    obs: &'a Observation,
+    camera: &str,
+    depth: bool,
+) -> Result<&'a ImageFrame, ShapeError> {
+    obs.images
+        .iter()
+        .find(|i| {
+            i.camera == camera
+                && match i.encoding.as_str() {
+                    "16UC1" => depth,
+                    "rgb8" | "jpeg" => !depth,
+                    // A PNG may be either; the camera name decides which stream it is.
+                    "png" => true,
+                    _ => false,
+                }
+        })
+        .ok_or_else(|| {
+            ShapeError(format!(
+                "no {} image for camera {camera:?}",
+                if depth { "16UC1 depth" } else { "rgb8" }
+            ))
+        })
+}
+
+fn check_size(img: &ImageFrame, w: u32, h: u32) -> Result<(), ShapeError> {
+    if (img.width, img.height) == (w, h) {
+        Ok(())
+    } else {
+        Err(ShapeError(format!(
+            "{} image is {}×{}, the model reads {w}×{h} (see the info handshake)",
+            img.camera, img.width, img.height
+        )))
+    }
+}
+
+fn rgb_pixels(img: &ImageFrame, w: u32, h: u32) -> Result<Vec<u8>, ShapeError> {
+    check_size(img, w, h)?;
+    match img.encoding.as_str() {
+        "rgb8" => Ok(img.data.0.clone()),
+        _ => {
+            let decoded = image::load_from_memory(&img.data.0)
+                .map_err(|e| ShapeError(format!("{} image does not decode: {e}", img.camera)))?
+                .to_rgb8();
+            if decoded.dimensions() != (w, h) {
+                return Err(ShapeError(format!(
+                    "{} image decodes to {:?}, the header says {w}×{h}",
+                    img.camera,
+                    decoded.dimensions()
+                )));
+            }
+            Ok(decoded.into_raw())
+        }
+    }
+}
+
+fn depth_mm(img: &ImageFrame, w: u32, h: u32) -> Result<Vec<i16>, ShapeError> {
+    check_size(img, w, h)?;
+    let mm: Vec<u16> = match img.encoding.as_str() {
+        "16UC1" => img
+            .data
+            .0
+            .chunks_exact(2)
+            .map(|c| u16::from_le_bytes([c[0], c[1]]))
+            .collect(),
+        _ => {
+            let decoded = image::load_from_memory(&img.data.0)
+                .map_err(|e| ShapeError(format!("{} depth does not decode: {e}", img.camera)))?
+                .to_luma16();
+            if decoded.dimensions() != (w, h) {
+                return Err(ShapeError(format!(
+                    "{} depth decodes to {:?}, the header says {w}×{h}",
+                    img.camera,
+                    decoded.dimensions()
+                )));
+            }
+            decoded.into_raw()
+        }
+    };
+    // As the training cache stores depth: int16 millimetres, saturated.
+    Ok(mm
+        .into_iter()
+        .map(|v| v.min(i16::MAX as u16) as i16)
+        .collect())
+}
+
+/// Loads checkpoint `path` (a run directory, its `checkpoints/`, or one checkpoint's JSON).
+pub fn load_path(path: &Path, device: Device) -> Result<LoadedPolicy, LoadError> {
+    let ckpt = taco_trainer::train::resolve_checkpoint(path)?;
+    LoadedPolicy::load(&ckpt, device)
+}
+
+/// A checkpoint of `algorithm` with `cfg`'s initial (seeded) weights, written to `dir` as the
+/// trainer writes one: the serving path's fixture for the benchmark and for tests that need
+/// no trained behaviour. Low-dimensional inputs get zero mean and unit std; `scene_obs_dim`
+/// is the width of `scene_obs` when the config reads it.
+pub fn fresh_checkpoint(
+    dir: &Path,
+    id: &str,
+    algorithm: Algorithm,
+    cfg: &TrainConfig,
+    scene_obs_dim: i64,
+) -> Result<Checkpoint, CheckpointError> {
+    use taco_trainer::checkpoint::{CheckpointMeta, ModalitySpec, ObservationSpec};
+    let dims = ObsDims {
+        robot_obs: taco_proto::conventions::ROBOT_OBS_DIM as i64,
+        scene_obs: scene_obs_dim,
+    };
+    tch::manual_seed(cfg.seed as i64);
+    let learner = taco_trainer::train::build_learner(algorithm, cfg, &dims, Device::Cpu);
+    let modalities = cfg
+        .modality_kinds()
+        .into_iter()
+        .map(|(name, kind)| {
+            let (h, w) = cfg.image(&name).map_or((0, 0), |i| (i.height, i.width));
+            let dim = match kind {
+                ModalityKind::RobotObs => dims.robot_obs,
+                ModalityKind::SceneObs => dims.scene_obs,
+                _ => 0,
+            };
+            let (k, camera) = match kind {
+                ModalityKind::Rgb(c) => ("rgb", Some(c.to_owned())),
+                ModalityKind::Depth(c) => ("depth", Some(c.to_owned())),
+                _ => ("state", None),
+            };
+            ModalitySpec {
+                name,
+                kind: k.into(),
+                camera,
+                height: h,
+                width: w,
+                dim,
+                mean: vec![0.0; dim as usize],
+                std: vec![1.0; dim as usize],
+            }
+        })
+        .collect();
+    let meta = CheckpointMeta {
+        id: id.to_owned(),
+        model: algorithm.name().to_owned(),
+        step: 0,
+        config: cfg.to_json(),
+        metrics: serde_json::Value::Null,
+        saved_ns: taco_proto::now_ns(),
+        dataset: None,
+        observation: Some(ObservationSpec {
+            modalities,
+            depth_near_m: cfg.data.depth_near_m,
+            depth_far_m: cfg.data.depth_far_m,
+        }),
+        action: Some(ActionSpecMeta {
+            dim: 7,
+            frame: cfg.data.action_frame.clone(),
+            rate_hz: 15,
+            pos_scale_m: 0.04,
+            rot_scale_rad: 0.1,
+            plan_duration_steps: 15,
+        }),
+        init_from: None,
+    };
+    Checkpoint::save(dir, learner.var_store(), meta)
+}

@@ -1,0 +1,575 @@
+//! `taco serve`: the policy server on the bus.
+//!
+//! - `taco/policies/<name>/info` answers the handshake ([`taco_proto::PolicyInfo`]);
+//! - `taco/policies/<name>/act` answers [`taco_proto::ActRequest`]s (CBOR) from the inference
+//!   thread, batched; bad requests get typed error replies;
+//! - `taco/policies/<name>/status` carries a [`taco_proto::PolicyStatus`] once a second, and a
+//!   liveliness token `taco/alive/policy/<name>` lives as long as the server;
+//! - `taco/models/<model>/checkpoint` announcements are followed: the new checkpoint is
+//!   fetched and verified, loaded off the runtime, and swapped in behind the queued requests;
+//! - `taco/*/policy/control` starts and stops closed loops: the server subscribes to that
+//!   robot's state, cameras (and scene, for state models), acts at the model's rate and sends
+//!   absolute `robot/cmd` targets through the safety filter, stopping on stop, on inputs older
+//!   than 200 ms, or on the timeout.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use taco_bus::{Bus, BusArgs, BusError, Delivery, RawSample};
+use taco_proto::na::ActionFrame;
+use taco_proto::{
+    ActRequest, CheckpointAnnouncement, EeCommand, ErrorCode, Goal, Observation, PolicyCommand,
+    PolicyControl, PolicyInfo, PolicyStatus, RobotState, SceneState, WireMessage, now_ns,
+};
+use taco_trainer::DevicePreference;
+use tokio::sync::watch;
+
+use crate::control::{RelativeController, policy_safety};
+use crate::engine::{Engine, Pending};
+use crate::goals;
+use crate::handle::EngineHandle;
+use crate::model::{LoadError, LoadedPolicy};
+
+/// Flags of `taco serve`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServeArgs {
+    /// A checkpoint to serve: a run directory, its `checkpoints/`, or one checkpoint's JSON.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// The trainer run on the bus (`taco/models/<model>/checkpoint`): its latest checkpoint is
+    /// fetched when no --checkpoint is given, and its announcements are followed.
+    #[arg(long)]
+    pub model: Option<String>,
+    /// Serve under this name (`taco/policies/<name>/…`) [default: --model, else the
+    /// checkpoint's algorithm].
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Do not swap to newly announced checkpoints.
+    #[arg(long)]
+    pub no_follow: bool,
+    /// Where fetched checkpoints are kept.
+    #[arg(long, default_value = "checkpoint-cache")]
+    pub cache: PathBuf,
+    /// auto, cpu, cuda or cuda:N.
+    #[arg(long, default_value = "auto")]
+    pub device: DevicePreference,
+    /// libtorch intra-op threads of the inference thread [default: libtorch's].
+    #[arg(long)]
+    pub threads: Option<i32>,
+    /// How long a request waits for other sessions' requests to share its forward pass,
+    /// while more than one session is active (a lone client never waits).
+    #[arg(long, default_value_t = 2.0)]
+    pub batch_window_ms: f64,
+    /// Seed of the sessions' sampling noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Dataset root, for closed-loop goals given as a recorded episode frame.
+    #[arg(long)]
+    pub datasets: Option<PathBuf>,
+    /// Seconds to wait for a checkpoint over the bus.
+    #[arg(long, default_value_t = 30.0)]
+    pub fetch_timeout_s: f64,
+    /// Stop after this many seconds (tests, demos) [default: until Ctrl-C].
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+/// Why the server stopped or could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Key(#[from] taco_proto::KeyError),
+    #[error(transparent)]
+    Load(#[from] LoadError),
+    #[error(transparent)]
+    Fetch(#[from] taco_trainer::node::NodeError),
+    #[error("{0}")]
+    Usage(String),
+    #[error("inference thread: {0}")]
+    Thread(String),
+}
+
+/// What a finished server did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ServeReport {
+    pub requests: u64,
+    pub errors: u64,
+    pub swaps: u64,
+    pub closed_loops: u64,
+}
+
+async fn load_initial(
+    bus: &Bus,
+    args: &ServeArgs,
+    device: tch::Device,
+) -> Result<LoadedPolicy, ServeError> {
+    let ckpt = match (&args.checkpoint, &args.model) {
+        (Some(path), _) => {
+            taco_trainer::train::resolve_checkpoint(path).map_err(LoadError::from)?
+        }
+        (None, Some(model)) => {
+            tracing::info!(model = %model, "fetching the latest checkpoint over the bus");
+            taco_trainer::node::fetch(
+                bus,
+                model,
+                None,
+                &args.cache.join(model),
+                Duration::from_secs_f64(args.fetch_timeout_s.max(0.1)),
+            )
+            .await?
+        }
+        (None, None) => {
+            return Err(ServeError::Usage(
+                "give --checkpoint PATH or --model NAME (a trainer run on the bus)".into(),
+            ));
+        }
+    };
+    tokio::task::spawn_blocking(move || LoadedPolicy::load(&ckpt, device))
+        .await
+        .map_err(|e| ServeError::Thread(e.to_string()))?
+        .map_err(ServeError::from)
+}
+
+/// Runs the server until `shutdown` (or `--duration-s`).
+pub async fn run(
+    args: ServeArgs,
+    shutdown: impl Future<Output = ()>,
+) -> Result<ServeReport, ServeError> {
+    taco_bus::node::check_duration_s(args.duration_s).map_err(ServeError::Usage)?;
+    let device = taco_trainer::select_device(args.device).map_err(ServeError::Usage)?;
+    let bus = Bus::open(&args.bus).await?;
+    let policy = load_initial(&bus, &args, device).await?;
+    let name = args
+        .name
+        .clone()
+        .or_else(|| args.model.clone())
+        .unwrap_or_else(|| policy.algorithm.name().replace('_', "-"));
+    taco_proto::validate_id("policy", &name)?;
+    let info = Arc::new(Mutex::new(policy.info(&name)));
+    tracing::info!(policy = %name, checkpoint = %policy.id, model = policy.algorithm.name(), device = ?device, "serving");
+    let window = Duration::from_secs_f64(args.batch_window_ms.clamp(0.0, 1000.0) / 1e3);
+    let (handle, join) = EngineHandle::spawn_with_window(
+        Engine::new(policy, args.seed),
+        &name,
+        args.threads,
+        window,
+    )
+    .map_err(|e| ServeError::Thread(e.to_string()))?;
+    let report = serve(&bus, &handle, &info, &args, shutdown).await;
+    drop(handle);
+    let _ = tokio::task::spawn_blocking(move || join.join()).await;
+    let report = report?;
+    bus.close().await?;
+    Ok(report)
+}
+
+/// The bus side of a server whose inference thread is `handle` (also used by the tests and
+/// the benchmark with an engine they built).
+pub async fn serve(
+    bus: &Bus,
+    handle: &EngineHandle,
+    info: &Arc<Mutex<PolicyInfo>>,
+    args: &ServeArgs,
+    shutdown: impl Future<Output = ()>,
+) -> Result<ServeReport, ServeError> {
+    let name = handle.name().to_owned();
+    let keys = bus.keys().clone();
+    let act_q = bus
+        .queryable::<ActRequest>(&keys.policy_act(&name)?)
+        .await?;
+    let info_q = bus
+        .queryable::<ActRequest>(&keys.policy_info(&name)?)
+        .await?;
+    let status_pub = bus
+        .publisher::<PolicyStatus>(&keys.policy_status(&name)?)
+        .await?;
+    let control_key = format!("{}/*/policy/control", keys.namespace());
+    let mut control = bus
+        .subscriber::<PolicyControl>(&control_key, Delivery::Queue(64))
+        .await?;
+    let follow = match (&args.model, args.no_follow) {
+        (Some(model), false) => Some(
+            bus.subscriber::<CheckpointAnnouncement>(
+                &keys.model_checkpoint(model)?,
+                Delivery::Queue(16),
+            )
+            .await?,
+        ),
+        _ => None,
+    };
+    let mut follow = follow;
+    let _alive = bus.alive("policy", &name).await?;
+    let mut loops: HashMap<String, watch::Sender<bool>> = HashMap::new();
+    let robots: Arc<Mutex<Vec<String>>> = Arc::default();
+    let mut closed_loops = 0u64;
+    let mut status_tick = tokio::time::interval(Duration::from_secs(1));
+    let mut status_seq = 0u64;
+    let swapping = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let shutdown = taco_bus::node::until(shutdown, args.duration_s);
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            () = &mut shutdown => break,
+            r = act_q.recv() => {
+                let request = r?;
+                let received_ns = now_ns();
+                let handle = handle.clone();
+                tokio::spawn(async move {
+                    let Some(req) = request.payload.clone() else {
+                        let _ = request
+                            .reply_err(ErrorCode::BadRequest, "act needs an ActRequest payload (CBOR)")
+                            .await;
+                        return;
+                    };
+                    let sent = match handle.act(Pending { request: req, received_ns }).await {
+                        Ok(reply) => request.reply(&reply).await,
+                        Err(e) => request.reply_err(e.code, &e.message).await,
+                    };
+                    if let Err(e) = sent {
+                        tracing::debug!(error = %e, "act reply not delivered");
+                    }
+                });
+            }
+            r = info_q.recv() => {
+                let request = r?;
+                let current = info.lock().map(|i| i.clone()).map_err(|_| ());
+                let sent = match current {
+                    Ok(i) => request.reply(&i).await,
+                    Err(_) => request.reply_err(ErrorCode::Internal, "info lock poisoned").await,
+                };
+                if let Err(e) = sent {
+                    tracing::debug!(error = %e, "info reply not delivered");
+                }
+            }
+            r = async { match follow.as_mut() { Some(s) => s.recv().await, None => std::future::pending().await } } => {
+                let ann = r?.msg;
+                let current = info.lock().map(|i| i.checkpoint_id.clone()).unwrap_or_default();
+                if ann.checkpoint_id == current || swapping.swap(true, std::sync::atomic::Ordering::SeqCst) {
+                    continue;
+                }
+                let (bus, handle, info, swapping) = (bus.clone(), handle.clone(), info.clone(), swapping.clone());
+                let dest = args.cache.join(&ann.name);
+                let timeout = Duration::from_secs_f64(args.fetch_timeout_s.max(0.1));
+                let device = handle.device();
+                tokio::spawn(async move {
+                    match swap_in(&bus, &handle, &ann, &dest, timeout, device).await {
+                        Ok(new_info) => {
+                            if let Ok(mut i) = info.lock() {
+                                *i = new_info;
+                            }
+                        }
+                        Err(e) => tracing::warn!(checkpoint = %ann.checkpoint_id, error = %e, "checkpoint not swapped in"),
+                    }
+                    swapping.store(false, std::sync::atomic::Ordering::SeqCst);
+                });
+            }
+            r = control.recv() => {
+                let received = r?;
+                let robot = received.raw.key.split('/').nth(1).unwrap_or_default().to_owned();
+                match received.msg.command {
+                    PolicyCommand::Start { policy, goal, timeout_s } if policy == name => {
+                        if let Some(stop) = loops.remove(&robot) {
+                            let _ = stop.send(true);
+                        }
+                        let (tx, rx) = watch::channel(false);
+                        loops.insert(robot.clone(), tx);
+                        closed_loops += 1;
+                        let ctx = LoopContext {
+                            bus: bus.for_robot(&robot)?,
+                            handle: handle.clone(),
+                            info: info.clone(),
+                            robots: robots.clone(),
+                            datasets: args.datasets.clone(),
+                        };
+                        tokio::spawn(async move {
+                            let reason = closed_loop(&ctx, &robot, &goal, timeout_s, rx).await;
+                            tracing::info!(robot = %robot, reason = %reason, "closed loop stopped");
+                        });
+                    }
+                    PolicyCommand::Start { .. } => {}
+                    PolicyCommand::Stop => {
+                        if let Some(stop) = loops.remove(&robot) {
+                            let _ = stop.send(true);
+                        }
+                    }
+                }
+            }
+            _ = status_tick.tick() => {
+                if let Some(s) = handle.snapshot().await {
+                    status_seq += 1;
+                    let status = PolicyStatus {
+                        stamp_ns: now_ns(),
+                        seq: status_seq,
+                        name: name.clone(),
+                        model: s.info.model.clone(),
+                        checkpoint_id: s.info.checkpoint_id.clone(),
+                        device: s.device.clone(),
+                        sessions: s.sessions as u32,
+                        closed_loop_robots: robots.lock().map(|r| r.clone()).unwrap_or_default(),
+                        requests: s.requests,
+                        errors: s.errors,
+                        swaps: s.swaps,
+                        latency_p50_ms: s.latency_p50_ms,
+                        latency_p99_ms: s.latency_p99_ms,
+                        mean_batch: s.mean_batch,
+                    };
+                    if let Err(e) = status_pub.put(&status).await {
+                        tracing::debug!(error = %e, "status not sent");
+                    }
+                }
+            }
+        }
+    }
+    for (_, stop) in loops.drain() {
+        let _ = stop.send(true);
+    }
+    let s = handle.snapshot().await;
+    Ok(ServeReport {
+        requests: s.as_ref().map_or(0, |s| s.requests),
+        errors: s.as_ref().map_or(0, |s| s.errors),
+        swaps: s.as_ref().map_or(0, |s| s.swaps),
+        closed_loops,
+    })
+}
+
+async fn swap_in(
+    bus: &Bus,
+    handle: &EngineHandle,
+    ann: &CheckpointAnnouncement,
+    dest: &std::path::Path,
+    timeout: Duration,
+    device: tch::Device,
+) -> Result<PolicyInfo, ServeError> {
+    tracing::info!(checkpoint = %ann.checkpoint_id, "new checkpoint announced; fetching");
+    let ckpt =
+        taco_trainer::node::fetch(bus, &ann.name, Some(&ann.checkpoint_id), dest, timeout).await?;
+    let policy = tokio::task::spawn_blocking(move || LoadedPolicy::load(&ckpt, device))
+        .await
+        .map_err(|e| ServeError::Thread(e.to_string()))??;
+    handle
+        .swap(policy)
+        .await
+        .ok_or_else(|| ServeError::Thread("the inference thread has stopped".into()))
+}
+
+struct LoopContext {
+    bus: Bus,
+    handle: EngineHandle,
+    info: Arc<Mutex<PolicyInfo>>,
+    robots: Arc<Mutex<Vec<String>>>,
+    datasets: Option<PathBuf>,
+}
+
+/// The latest sample of one input and when it arrived.
+struct Latest {
+    sub: taco_bus::RawSubscriber,
+    last: Option<RawSample>,
+    what: String,
+}
+
+impl Latest {
+    async fn new(bus: &Bus, key: &str, what: String) -> Result<Self, BusError> {
+        Ok(Self {
+            sub: bus.raw_subscriber(key, Delivery::Latest).await?,
+            last: None,
+            what,
+        })
+    }
+
+    fn poll(&mut self) -> Option<&RawSample> {
+        if let Some(s) = self.sub.try_recv() {
+            self.last = Some(s);
+        }
+        self.last.as_ref()
+    }
+}
+
+/// One robot driven by the policy until stopped; returns why it stopped.
+async fn closed_loop(
+    ctx: &LoopContext,
+    robot: &str,
+    goal: &Goal,
+    timeout_s: Option<f64>,
+    mut stop: watch::Receiver<bool>,
+) -> String {
+    if let Ok(mut r) = ctx.robots.lock() {
+        r.push(robot.to_owned());
+    }
+    let reason = match drive(ctx, robot, goal, timeout_s, &mut stop).await {
+        Ok(reason) => reason,
+        Err(e) => format!("error: {e}"),
+    };
+    if let Ok(mut r) = ctx.robots.lock() {
+        r.retain(|x| x != robot);
+    }
+    reason
+}
+
+async fn drive(
+    ctx: &LoopContext,
+    robot: &str,
+    goal: &Goal,
+    timeout_s: Option<f64>,
+    stop: &mut watch::Receiver<bool>,
+) -> Result<String, ServeError> {
+    let info = ctx
+        .info
+        .lock()
+        .map(|i| i.clone())
+        .map_err(|_| ServeError::Thread("info lock poisoned".into()))?;
+    let keys = ctx.bus.keys().clone();
+    let goal_obs = goals::resolve(
+        goal,
+        &info.cameras,
+        ctx.datasets.as_deref(),
+        info.rate_hz as u32,
+    )
+    .map_err(|e| ServeError::Usage(e.to_string()))?;
+    let mut state = Latest::new(&ctx.bus, &keys.robot_state(), "robot/state".into()).await?;
+    let mut scene = match info.scene_obs_dim {
+        0 => None,
+        _ => Some(Latest::new(&ctx.bus, &keys.sim_scene(), "sim/scene".into()).await?),
+    };
+    let mut cams = Vec::new();
+    for c in &info.cameras {
+        let key = if c.encoding == "16UC1" {
+            keys.camera_depth(&c.camera)?
+        } else {
+            keys.camera_rgb(&c.camera)?
+        };
+        cams.push((c.clone(), Latest::new(&ctx.bus, &key, key.clone()).await?));
+    }
+    let cmd_pub = ctx.bus.publisher::<EeCommand>(&keys.robot_cmd()).await?;
+    let frame = ActionFrame::parse(&info.action.frame).unwrap_or(ActionFrame::World);
+    let mut controller = RelativeController::new(
+        frame,
+        info.action.pos_scale_m,
+        info.action.rot_scale_rad,
+        policy_safety(info.rate_hz),
+    )
+    .map_err(|e| ServeError::Usage(e.to_string()))?;
+    let period = Duration::from_secs_f64(1.0 / info.rate_hz.max(0.1));
+    let mut tick = tokio::time::interval(period);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let started = tokio::time::Instant::now();
+    // Inputs get a grace period to arrive after subscribing.
+    let grace = Duration::from_millis(1000);
+    let session = format!("closed-loop/{robot}");
+    let mut first = true;
+    let mut steps = 0u64;
+    tracing::info!(robot, policy = %info.name, checkpoint = %info.checkpoint_id, "closed loop started");
+    loop {
+        tokio::select! {
+            _ = stop.changed() => return Ok(format!("stopped after {steps} steps")),
+            _ = tick.tick() => {}
+        }
+        if *stop.borrow() {
+            return Ok(format!("stopped after {steps} steps"));
+        }
+        if let Some(t) = timeout_s
+            && started.elapsed().as_secs_f64() > t
+        {
+            return Ok(format!("timeout after {t} s ({steps} steps)"));
+        }
+        let now = now_ns();
+        let in_grace = started.elapsed() < grace && steps == 0;
+        // Every input must be fresh; a stale or missing one stops the robot.
+        let mut inputs: Vec<&mut Latest> = vec![&mut state];
+        if let Some(s) = scene.as_mut() {
+            inputs.push(s);
+        }
+        for (_, l) in &mut cams {
+            inputs.push(l);
+        }
+        let mut missing = None;
+        for l in inputs {
+            let age_ms = l.poll().map_or(f64::INFINITY, |s| {
+                now.saturating_sub(s.received_ns) as f64 / 1e6
+            });
+            if controller.is_stale(age_ms) {
+                missing = Some(format!(
+                    "{} is {} old",
+                    l.what,
+                    if age_ms.is_finite() {
+                        format!("{age_ms:.0} ms")
+                    } else {
+                        "never seen".into()
+                    }
+                ));
+                break;
+            }
+        }
+        if let Some(why) = missing {
+            if in_grace {
+                continue;
+            }
+            return Ok(format!("stale input: {why}"));
+        }
+        let robot_state = decode_latest::<RobotState>(&state)?;
+        let mut obs = Observation {
+            robot_obs: taco_proto::conventions::robot_obs(&robot_state)
+                .iter()
+                .map(|&v| v as f32)
+                .collect(),
+            scene_obs: Vec::new(),
+            images: Vec::new(),
+        };
+        if let Some(s) = &scene {
+            let sc = decode_latest::<SceneState>(s)?;
+            obs.scene_obs = taco_proto::conventions::scene_obs(&sc)
+                .1
+                .iter()
+                .map(|&v| v as f32)
+                .collect();
+        }
+        for (spec, l) in &cams {
+            let sample = l
+                .last
+                .as_ref()
+                .ok_or_else(|| ServeError::Usage("camera vanished".into()))?;
+            let img = goals::fit_wire_image(&sample.encoding, &sample.payload.to_bytes(), spec)
+                .map_err(|e| ServeError::Usage(format!("{}: {e}", l.what)))?;
+            obs.images.push(img);
+        }
+        let request = ActRequest {
+            session_id: session.clone(),
+            stamp_ns: now,
+            seq: steps,
+            observation: obs,
+            goal: if first { Some(goal_obs.clone()) } else { None },
+        };
+        first = false;
+        let reply = match ctx
+            .handle
+            .act(Pending {
+                request,
+                received_ns: now,
+            })
+            .await
+        {
+            Ok(r) => r,
+            Err(e) => return Ok(format!("the model refused the input: {}", e.message)),
+        };
+        let cmd = match controller.command(&reply.action, &robot_state.base_from_tcp, now_ns()) {
+            Ok(c) => c,
+            Err(e) => return Ok(format!("measured pose refused: {e}")),
+        };
+        cmd_pub.put(&cmd).await?;
+        steps += 1;
+    }
+}
+
+fn decode_latest<M: WireMessage>(l: &Latest) -> Result<M, ServeError> {
+    let s = l
+        .last
+        .as_ref()
+        .ok_or_else(|| ServeError::Usage(format!("no {} yet", l.what)))?;
+    taco_proto::decode::<M>(&s.encoding, &s.payload.to_bytes())
+        .map_err(|e| ServeError::Usage(format!("{}: {e}", l.what)))
+}

@@ -1,0 +1,420 @@
+//! `taco eval`: the evaluation harness against policies served over Zenoh. It plays held-out
+//! play, picks the goal sets ([`crate::eval`]), and for every policy asks the server's
+//! `info` for what the model reads, then drives `--parallel` rollouts in lock step: each
+//! policy step renders their observations, sends one `act` query per rollout at once (so the
+//! server batches them), and applies the replies. The simulator waits for the policy, so the
+//! score does not depend on the machine's speed. The only link to the policy is the bus.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use taco_bus::{Bus, BusArgs, BusError};
+use taco_proto::na::ActionFrame;
+use taco_proto::{ActReply, ActRequest, Observation, PolicyInfo, now_ns};
+
+use crate::cameras::Cameras;
+use crate::eval::{
+    GoalCase, GoalSetConfig, GoalSets, InputSpec, PlayLog, Protocol, ProtocolScore, Rollout,
+    RolloutResult, goal_observation, goal_sets, markdown, record_play, score, score_json,
+};
+
+/// Flags of `taco eval`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EvalArgs {
+    /// Served policies to evaluate (`taco/policies/<name>`), comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    pub policy: Vec<String>,
+    /// Several served policies on the same goal sets, side by side: `lmp,tacorl,cql-her`.
+    #[arg(long, value_delimiter = ',')]
+    pub compare: Vec<String>,
+    /// Also score the oracle: the recorded commands replayed from each start state.
+    #[arg(long)]
+    pub oracle: bool,
+    /// Protocols: single, two, chain.
+    #[arg(long, value_delimiter = ',', default_value = "single,two,chain")]
+    pub protocols: Vec<String>,
+    /// Seed of the held-out play (never a training seed).
+    #[arg(long, default_value_t = 1_000_003)]
+    pub seed: u64,
+    /// Simulated minutes of held-out play the goals are chosen from.
+    #[arg(long, default_value_t = 30.0)]
+    pub minutes: f64,
+    /// Single-task rollouts per task, at most (the paper: 50).
+    #[arg(long, default_value_t = 50)]
+    pub per_task: usize,
+    /// Two-task rollouts, at most (the paper: 1000).
+    #[arg(long, default_value_t = 1000)]
+    pub two_tasks: usize,
+    /// Chains of five goals, at most (the paper: 500).
+    #[arg(long, default_value_t = 500)]
+    pub chains: usize,
+    /// Rollouts driven at once (the server batches their requests).
+    #[arg(long, default_value_t = 8)]
+    pub parallel: usize,
+    /// Policy rate for oracle-only runs [default: the policies' own].
+    #[arg(long, default_value_t = 15)]
+    pub rate_hz: u32,
+    /// Write `eval.json` and `eval.md` here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Seconds to wait for each reply of the policy server.
+    #[arg(long, default_value_t = 10.0)]
+    pub timeout_s: f64,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Key(#[from] taco_proto::KeyError),
+    #[error("policy {policy}: {message}")]
+    Policy { policy: String, message: String },
+    #[error("{0}")]
+    Usage(String),
+    #[error("goal state does not restore: {0}")]
+    Restore(#[from] crate::scene::RestoreError),
+    #[error("{path}: {source}")]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// What an evaluation produced.
+#[derive(Debug, Clone)]
+pub struct EvalReport {
+    pub json: serde_json::Value,
+    pub markdown: String,
+    pub scores: Vec<(String, BTreeMap<Protocol, ProtocolScore>)>,
+}
+
+fn policy_err(policy: &str, message: impl std::fmt::Display) -> EvalError {
+    EvalError::Policy {
+        policy: policy.to_owned(),
+        message: message.to_string(),
+    }
+}
+
+/// The server's handshake, retried until `timeout` (a queryable takes a moment to be known
+/// after connecting).
+pub async fn handshake(
+    bus: &Bus,
+    policy: &str,
+    timeout: Duration,
+) -> Result<PolicyInfo, EvalError> {
+    let key = bus.keys().policy_info(policy)?;
+    let deadline = tokio::time::Instant::now() + timeout;
+    loop {
+        match bus
+            .get_one::<ActRequest, PolicyInfo>(&key, None, Duration::from_secs(2))
+            .await
+        {
+            Ok(Ok(info)) => return Ok(info),
+            Ok(Err(e)) => return Err(policy_err(policy, e)),
+            Err(e) if tokio::time::Instant::now() >= deadline => {
+                return Err(policy_err(policy, format!("no handshake on {key}: {e}")));
+            }
+            Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
+        }
+    }
+}
+
+/// What the model reads and how its actions are scaled, from its handshake.
+pub fn input_spec(info: &PolicyInfo) -> Result<InputSpec, String> {
+    Ok(InputSpec {
+        cameras: info.cameras.clone(),
+        scene_obs: info.scene_obs_dim > 0,
+        frame: ActionFrame::parse(&info.action.frame)
+            .ok_or_else(|| format!("unknown action frame {:?}", info.action.frame))?,
+        pos_scale_m: info.action.pos_scale_m,
+        rot_scale_rad: info.action.rot_scale_rad,
+    })
+}
+
+struct Active {
+    id: usize,
+    rollout: Rollout,
+    cams: Cameras,
+    goals: Vec<Observation>,
+    sent_goal: Option<usize>,
+    seq: u64,
+}
+
+/// Drives `cases` with served policy `policy`, `parallel` rollouts at a time.
+#[allow(clippy::too_many_arguments)]
+pub async fn run_policy(
+    bus: &Bus,
+    policy: &str,
+    spec: &InputSpec,
+    log: &PlayLog,
+    cases: &[GoalCase],
+    cfg: &GoalSetConfig,
+    parallel: usize,
+    timeout: Duration,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<Vec<RolloutResult>, EvalError> {
+    let key = bus.keys().policy_act(policy)?;
+    let nonce = now_ns();
+    let mut next = 0;
+    let mut active: Vec<Active> = Vec::new();
+    let mut results = Vec::new();
+    loop {
+        while active.len() < parallel.max(1) && next < cases.len() {
+            let case = &cases[next];
+            let mut cams = Cameras::new();
+            let goals = case
+                .goals
+                .iter()
+                .map(|&g| goal_observation(log, g, spec, &mut cams))
+                .collect::<Result<Vec<_>, _>>()?;
+            active.push(Active {
+                id: next,
+                rollout: Rollout::new(case, log, cfg)?,
+                cams,
+                goals,
+                sent_goal: None,
+                seq: 0,
+            });
+            next += 1;
+        }
+        if active.is_empty() {
+            break;
+        }
+        // Every observation first, then all queries at once, so that they arrive together
+        // and share the server's forward pass.
+        let requests: Vec<ActRequest> = active
+            .iter_mut()
+            .map(|a| {
+                let gi = a.rollout.goal_index();
+                let goal = (a.sent_goal != Some(gi)).then(|| a.goals[gi].clone());
+                a.sent_goal = Some(gi);
+                a.seq += 1;
+                ActRequest {
+                    session_id: format!("eval-{nonce}-{}-{}", a.rollout.case.protocol.name(), a.id),
+                    stamp_ns: now_ns(),
+                    seq: a.seq,
+                    observation: a.rollout.observe(&mut a.cams, spec),
+                    goal,
+                }
+            })
+            .collect();
+        let mut set = tokio::task::JoinSet::new();
+        for (slot, req) in requests.into_iter().enumerate() {
+            let (bus, key) = (bus.clone(), key.clone());
+            set.spawn(async move {
+                let r = bus
+                    .get_one::<ActRequest, ActReply>(&key, Some(&req), timeout)
+                    .await;
+                (slot, r)
+            });
+        }
+        let mut actions = vec![None; active.len()];
+        while let Some(joined) = set.join_next().await {
+            let (slot, r) = joined.map_err(|e| policy_err(policy, e))?;
+            let reply = r?.map_err(|e| policy_err(policy, e))?;
+            actions[slot] = Some(reply.action);
+        }
+        for (a, action) in active.iter_mut().zip(actions) {
+            if let Some(action) = action {
+                a.rollout.step_action(&action, spec);
+            }
+        }
+        let before = active.len();
+        let mut kept = Vec::with_capacity(before);
+        for a in active {
+            if a.rollout.is_done() {
+                results.push((a.id, a.rollout.result()));
+            } else {
+                kept.push(a);
+            }
+        }
+        active = kept;
+        if active.len() < before {
+            progress(results.len(), cases.len());
+        }
+    }
+    results.sort_by_key(|(id, _)| *id);
+    Ok(results.into_iter().map(|(_, r)| r).collect())
+}
+
+/// The oracle on `cases`: the recorded commands replayed from each start.
+pub fn run_oracle(
+    log: &PlayLog,
+    cases: &[GoalCase],
+    cfg: &GoalSetConfig,
+) -> Result<Vec<RolloutResult>, EvalError> {
+    cases
+        .iter()
+        .map(|case| {
+            let mut r = Rollout::new(case, log, cfg)?;
+            while !r.is_done() {
+                r.step_recorded(log);
+            }
+            Ok(r.result())
+        })
+        .collect()
+}
+
+fn protocols(args: &EvalArgs) -> Result<Vec<Protocol>, EvalError> {
+    let mut out = Vec::new();
+    for p in &args.protocols {
+        let p = Protocol::parse(p).ok_or_else(|| {
+            EvalError::Usage(format!("unknown protocol {p:?}; use single, two, chain"))
+        })?;
+        if !out.contains(&p) {
+            out.push(p);
+        }
+    }
+    Ok(out)
+}
+
+/// Runs `taco eval`. `progress(what, done, total)` reports each stage.
+pub async fn run(
+    args: EvalArgs,
+    mut progress: impl FnMut(&str, u64, u64),
+) -> Result<EvalReport, EvalError> {
+    let mut names: Vec<String> = args.policy.clone();
+    for c in &args.compare {
+        if !names.contains(c) {
+            names.push(c.clone());
+        }
+    }
+    if names.is_empty() && !args.oracle {
+        return Err(EvalError::Usage(
+            "nothing to evaluate: give --policy NAME, --compare A,B,… or --oracle".into(),
+        ));
+    }
+    let protocols = protocols(&args)?;
+    let timeout = Duration::from_secs_f64(args.timeout_s.max(0.1));
+    let bus = match names.is_empty() {
+        true => None,
+        false => Some(Bus::open(&args.bus).await?),
+    };
+    let mut infos = Vec::new();
+    if let Some(bus) = &bus {
+        for n in &names {
+            let info = handshake(bus, n, timeout.max(Duration::from_secs(20))).await?;
+            infos.push(info);
+        }
+    }
+    let rate_hz = infos
+        .first()
+        .map_or(args.rate_hz, |i| i.rate_hz.round() as u32);
+    if let Some(other) = infos.iter().find(|i| i.rate_hz.round() as u32 != rate_hz) {
+        return Err(EvalError::Usage(format!(
+            "policies run at different rates ({} Hz and {} Hz); evaluate them separately",
+            rate_hz, other.rate_hz
+        )));
+    }
+    let log = record_play(args.seed, args.minutes, rate_hz, |d, t| {
+        progress("held-out play", d, t);
+    });
+    let cfg = GoalSetConfig {
+        per_task: args.per_task,
+        two_tasks: args.two_tasks,
+        chains: args.chains,
+        ..GoalSetConfig::default()
+    };
+    let sets: GoalSets = goal_sets(&log, &cfg);
+    tracing::info!(
+        single = sets.single.len(),
+        two_tasks = sets.two_tasks.len(),
+        chains = sets.chains.len(),
+        states = log.states.len(),
+        "goal sets chosen"
+    );
+    let mut scores: Vec<(String, BTreeMap<Protocol, ProtocolScore>)> = Vec::new();
+    let mut methods_json = serde_json::Map::new();
+    if args.oracle {
+        let mut s = BTreeMap::new();
+        let mut pj = serde_json::Map::new();
+        for &p in &protocols {
+            let r = run_oracle(&log, sets.get(p), &cfg)?;
+            let sc = score(p, &r);
+            pj.insert(p.name().into(), score_json(&sc));
+            s.insert(p, sc);
+        }
+        methods_json.insert(
+            "oracle".into(),
+            serde_json::json!({"model": "oracle (recorded commands replayed)", "protocols": pj}),
+        );
+        scores.push(("oracle".into(), s));
+    }
+    if let Some(bus) = &bus {
+        for (name, info) in names.iter().zip(&infos) {
+            let spec = input_spec(info).map_err(|e| policy_err(name, e))?;
+            let mut s = BTreeMap::new();
+            let mut pj = serde_json::Map::new();
+            for &p in &protocols {
+                let cases = sets.get(p);
+                let what = format!("{name} {}", p.name());
+                let r = run_policy(
+                    bus,
+                    name,
+                    &spec,
+                    &log,
+                    cases,
+                    &cfg,
+                    args.parallel,
+                    timeout,
+                    |d, t| {
+                        progress(&what, d as u64, t as u64);
+                    },
+                )
+                .await?;
+                let sc = score(p, &r);
+                pj.insert(p.name().into(), score_json(&sc));
+                s.insert(p, sc);
+            }
+            methods_json.insert(
+                name.clone(),
+                serde_json::json!({"model": info.model, "checkpoint_id": info.checkpoint_id, "protocols": pj}),
+            );
+            scores.push((name.clone(), s));
+        }
+    }
+    if let Some(bus) = bus {
+        bus.close().await?;
+    }
+    let seeds = format!(
+        "held-out play seed {} ({} simulated minutes, {} Hz)",
+        args.seed, args.minutes, rate_hz
+    );
+    let md = markdown(&scores, &seeds);
+    let json = serde_json::json!({
+        "seed": args.seed,
+        "minutes": args.minutes,
+        "rate_hz": rate_hz,
+        "goal_sets": {
+            "single": sets.single.len(),
+            "two_tasks": sets.two_tasks.len(),
+            "chains": sets.chains.len(),
+        },
+        "limits_s": {"single": cfg.single_s, "two_tasks": cfg.two_tasks_s, "subgoal": cfg.subgoal_s},
+        "methods": methods_json,
+    });
+    if let Some(dir) = &args.out {
+        let write = |name: &str, bytes: &[u8]| {
+            let path = dir.join(name);
+            std::fs::create_dir_all(dir)
+                .and_then(|()| std::fs::write(&path, bytes))
+                .map_err(|source| EvalError::Write { path, source })
+        };
+        write(
+            "eval.json",
+            serde_json::to_string_pretty(&json)
+                .unwrap_or_default()
+                .as_bytes(),
+        )?;
+        write("eval.md", md.as_bytes())?;
+    }
+    Ok(EvalReport {
+        json,
+        markdown: md,
+        scores,
+    })
+}
