@@ -2,8 +2,8 @@
 //! and reports what it measured. It grows with every service: today it exercises the wire
 //! protocol over real Zenoh sessions on loopback, the scripted operator driving the simulator
 //! through the teleop service (with camera snapshots) while the collector records its
-//! episodes, their derivation to 15 Hz, brief LMP and TACO-RL training on them, and the
-//! schemas.
+//! episodes, their derivation to 15 Hz, brief LMP and TACO-RL training on them, serving both
+//! checkpoints over Zenoh and a short evaluation of them in the simulator, and the schemas.
 //! Every figure printed is measured in this run; a failed check makes the demo fail.
 
 use std::path::PathBuf;
@@ -403,6 +403,121 @@ fn train_stage(_: &std::path::Path) -> anyhow::Result<Vec<String>> {
     Ok(vec!["skipped: built without the `torch` feature".into()])
 }
 
+/// What the serve-and-evaluate stage measured.
+struct EvalStage {
+    lines: Vec<String>,
+    markdown: String,
+}
+
+/// Serves the demo's LMP and TACO-RL checkpoints over Zenoh (loopback) with the policy
+/// server, and runs a short evaluation in the simulator against both — the same code as
+/// `taco serve` and `taco eval --compare demo-lmp,demo-tacorl --oracle`, small goal sets.
+#[cfg(feature = "torch")]
+async fn eval_stage(out: &std::path::Path) -> anyhow::Result<EvalStage> {
+    use std::sync::{Arc, Mutex};
+    use taco_policy_server::{Engine, EngineHandle, LoadedPolicy, ServeArgs};
+    let (server_bus, client) = Bus::loopback_pair().await?;
+    let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
+        .map_err(anyhow::Error::msg)?;
+    let mut servers = Vec::new();
+    let mut lines = Vec::new();
+    for name in ["demo-lmp", "demo-tacorl"] {
+        let ck = taco_trainer::train::resolve_checkpoint(&out.join("runs").join(name))?;
+        let policy = LoadedPolicy::load(&ck, cpu)
+            .with_context(|| format!("loading {}", ck.meta_path.display()))?;
+        lines.push(format!(
+            "serving {} ({}) as taco/policies/{name}",
+            policy.id,
+            policy.algorithm.name()
+        ));
+        let info = Arc::new(Mutex::new(policy.info(name)));
+        let (handle, _join) = EngineHandle::spawn(Engine::new(policy, 0), name, None)?;
+        let args = ServeArgs {
+            checkpoint: Some(ck.meta_path.clone()),
+            model: None,
+            name: Some(name.into()),
+            no_follow: true,
+            cache: out.join("checkpoint-cache"),
+            device: taco_trainer::DevicePreference::Cpu,
+            threads: None,
+            batch_window_ms: 2.0,
+            seed: 0,
+            datasets: None,
+            fetch_timeout_s: 10.0,
+            duration_s: None,
+            bus: taco_bus::BusArgs::loopback(None, &[]),
+        };
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let sb = server_bus.clone();
+        let task = tokio::spawn(async move {
+            taco_policy_server::node::serve(&sb, &handle, &info, &args, async {
+                let _ = stopped.await;
+            })
+            .await
+        });
+        servers.push((stop, task));
+    }
+    let eval_args = taco_sim::eval_node::EvalArgs {
+        policy: Vec::new(),
+        compare: vec!["demo-lmp".into(), "demo-tacorl".into()],
+        oracle: true,
+        protocols: vec!["single".into(), "two".into(), "chain".into()],
+        seed: 1_000_003,
+        minutes: 4.0,
+        per_task: 2,
+        two_tasks: 8,
+        chains: 2,
+        parallel: 8,
+        rate_hz: 15,
+        out: Some(out.join("eval")),
+        timeout_s: 10.0,
+        bus: taco_bus::BusArgs::loopback(None, &[]),
+    };
+    let pb = bar(0, "eval");
+    let report = taco_sim::eval_node::run_on(Some(&client), &eval_args, |what, done, total| {
+        pb.set_length(total);
+        pb.set_position(done);
+        pb.set_message(what.to_owned());
+    })
+    .await?;
+    pb.finish_and_clear();
+    let mut served = 0;
+    for (stop, task) in servers {
+        let _ = stop.send(());
+        served += task.await??.requests;
+    }
+    ensure!(served > 0, "the policy server answered no request");
+    let oracle = report
+        .scores
+        .iter()
+        .find(|(m, _)| m == "oracle")
+        .and_then(|(_, s)| s.get(&taco_sim::eval::Protocol::Single))
+        .map_or(0.0, |s| s.in_a_row[0]);
+    ensure!(
+        oracle >= 0.8,
+        "the harness's oracle solved only {:.0}% of its single-task goals",
+        oracle * 100.0
+    );
+    lines.push(format!(
+        "{served} act requests answered over Zenoh; goal sets {}; tables in {}",
+        report.json["goal_sets"],
+        out.join("eval/eval.md").display()
+    ));
+    client.close().await?;
+    Ok(EvalStage {
+        lines,
+        markdown: report.markdown,
+    })
+}
+
+#[cfg(not(feature = "torch"))]
+async fn eval_stage(_: &std::path::Path) -> anyhow::Result<EvalStage> {
+    Ok(EvalStage {
+        lines: vec!["skipped: built without the `torch` feature".into()],
+        markdown: String::new(),
+    })
+}
+
 pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
@@ -466,6 +581,10 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
     let out = args.out.clone();
     let trained = tokio::task::spawn_blocking(move || train_stage(&out)).await??;
 
+    let evaluated = eval_stage(&args.out)
+        .await
+        .context("serve and eval stage")?;
+
     let schemas = crate::write_schemas_to(&args.out.join("schemas"))?;
 
     println!();
@@ -520,11 +639,23 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
             if i == 0 { "  train    " } else { "           " }
         );
     }
+    for (i, line) in evaluated.lines.iter().enumerate() {
+        println!(
+            "{} {line}",
+            if i == 0 { "  serve    " } else { "           " }
+        );
+    }
     println!(
         "  schemas   {schemas} message schemas in {}",
         args.out.join("schemas").display()
     );
-    println!("  not yet   serving and evaluation (7), dashboard (8)");
+    if !evaluated.markdown.is_empty() {
+        println!("\n  eval (short goal sets; `taco eval` runs the paper's counts)\n");
+        for line in evaluated.markdown.lines() {
+            println!("    {line}");
+        }
+    }
+    println!("  not yet   dashboard (8)");
     if !args.exit {
         tracing::debug!("no long-running services yet; exiting");
     }

@@ -25,7 +25,7 @@ fn help_lists_every_subcommand() {
 
 #[test]
 fn subcommands_not_built_yet_say_so_and_fail() {
-    for sub in ["serve", "eval", "web"] {
+    for sub in ["web"] {
         let out = taco().args([sub, "--some-flag", "x"]).output().unwrap();
         assert_eq!(out.status.code(), Some(3), "taco {sub}");
         let err = String::from_utf8(out.stderr).unwrap();
@@ -35,6 +35,30 @@ fn subcommands_not_built_yet_say_so_and_fail() {
         );
         assert!(out.stdout.is_empty(), "taco {sub} printed to stdout");
     }
+}
+
+#[test]
+fn serve_and_eval_refuse_to_run_without_something_to_do() {
+    let out = taco().args(["serve", "--device", "cpu"]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains("--checkpoint") && err.contains("--model"),
+        "{err}"
+    );
+    let out = taco().arg("eval").output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains("--policy") && err.contains("--oracle"),
+        "{err}"
+    );
+    let out = taco()
+        .args(["eval", "--oracle", "--protocols", "sideways"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8(out.stderr).unwrap().contains("sideways"));
 }
 
 #[test]

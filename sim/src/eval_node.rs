@@ -272,9 +272,26 @@ fn protocols(args: &EvalArgs) -> Result<Vec<Protocol>, EvalError> {
     Ok(out)
 }
 
-/// Runs `taco eval`. `progress(what, done, total)` reports each stage.
+/// Runs `taco eval` on its own bus session. `progress(what, done, total)` reports each stage.
 pub async fn run(
     args: EvalArgs,
+    progress: impl FnMut(&str, u64, u64),
+) -> Result<EvalReport, EvalError> {
+    let bus = match args.policy.is_empty() && args.compare.is_empty() {
+        true => None,
+        false => Some(Bus::open(&args.bus).await?),
+    };
+    let report = run_on(bus.as_ref(), &args, progress).await;
+    if let Some(bus) = bus {
+        bus.close().await?;
+    }
+    report
+}
+
+/// [`run`] on an open bus session (`None` for oracle-only runs); `args.bus` is not used.
+pub async fn run_on(
+    bus: Option<&Bus>,
+    args: &EvalArgs,
     mut progress: impl FnMut(&str, u64, u64),
 ) -> Result<EvalReport, EvalError> {
     let mut names: Vec<String> = args.policy.clone();
@@ -288,14 +305,16 @@ pub async fn run(
             "nothing to evaluate: give --policy NAME, --compare A,B,… or --oracle".into(),
         ));
     }
-    let protocols = protocols(&args)?;
+    let protocols = protocols(args)?;
     let timeout = Duration::from_secs_f64(args.timeout_s.max(0.1));
-    let bus = match names.is_empty() {
-        true => None,
-        false => Some(Bus::open(&args.bus).await?),
-    };
+    let bus = if names.is_empty() { None } else { bus };
+    if !names.is_empty() && bus.is_none() {
+        return Err(EvalError::Usage(
+            "policies to evaluate but no bus session".into(),
+        ));
+    }
     let mut infos = Vec::new();
-    if let Some(bus) = &bus {
+    if let Some(bus) = bus {
         for n in &names {
             let info = handshake(bus, n, timeout.max(Duration::from_secs(20))).await?;
             infos.push(info);
@@ -344,7 +363,7 @@ pub async fn run(
         );
         scores.push(("oracle".into(), s));
     }
-    if let Some(bus) = &bus {
+    if let Some(bus) = bus {
         for (name, info) in names.iter().zip(&infos) {
             let spec = input_spec(info).map_err(|e| policy_err(name, e))?;
             let mut s = BTreeMap::new();
@@ -376,9 +395,6 @@ pub async fn run(
             );
             scores.push((name.clone(), s));
         }
-    }
-    if let Some(bus) = bus {
-        bus.close().await?;
     }
     let seeds = format!(
         "held-out play seed {} ({} simulated minutes, {} Hz)",

@@ -11,6 +11,8 @@ use taco_bus::{Bus, Delivery};
 use taco_proto::{RawImage, RobotState, WireMessage, examples};
 
 mod derive;
+#[cfg(feature = "torch")]
+mod policy;
 mod record;
 mod teleop;
 #[cfg(feature = "torch")]
@@ -37,6 +39,10 @@ enum Name {
     /// fed by the prefetching loader against a batch in memory.
     #[cfg(feature = "torch")]
     Train,
+    /// Act latency through the policy server (1 and 8 clients, loopback Zenoh) against the
+    /// bare model forward and a bare Zenoh round trip of the same payload.
+    #[cfg(feature = "torch")]
+    Policy,
 }
 
 #[derive(Debug, clap::Args)]
@@ -433,6 +439,13 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
         Name::Train => (
             "train",
             train::cases(args.scale).context("train benchmark")?,
+        ),
+        #[cfg(feature = "torch")]
+        Name::Policy => (
+            "policy",
+            policy::cases(args.scale)
+                .await
+                .context("policy benchmark")?,
         ),
         Name::Derive => (
             "derive",

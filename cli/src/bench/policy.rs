@@ -1,0 +1,338 @@
+//! `taco bench policy`: act latency through the policy server over loopback Zenoh, at batch 1
+//! (one client) and with 8 concurrent clients, side by side with (a) the bare model forward of
+//! the same requests in process (the serving overhead as a ratio) and (b) a bare Zenoh round
+//! trip of the same payload bytes to a queryable that only answers (the transport's share).
+//! The model is the cpu preset's TACO-RL (64² static camera) with initial weights: the
+//! latency does not depend on what the weights learned.
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use serde_json::{Value, json};
+use taco_bus::{Bus, BusArgs};
+use taco_policy_server::engine::{Engine, Pending};
+use taco_policy_server::handle::EngineHandle;
+use taco_policy_server::model::{LoadedPolicy, fresh_checkpoint};
+use taco_policy_server::node::{ServeArgs, serve};
+use taco_proto::{
+    ActReply, ActRequest, Blob, ImageFrame, Observation, PolicyInfo, WireMessage, now_ns,
+};
+use taco_trainer::config::{Algorithm, TrainConfig};
+
+use super::Case;
+
+const CLIENTS: usize = 8;
+
+fn observation(info: &PolicyInfo, shade: u8) -> Observation {
+    Observation {
+        robot_obs: vec![
+            0.5, 0.0, 0.3, 3.1, 0.0, 0.0, 0.04, 0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, -1.0,
+        ],
+        scene_obs: Vec::new(),
+        images: info
+            .cameras
+            .iter()
+            .map(|c| ImageFrame {
+                camera: c.camera.clone(),
+                encoding: c.encoding.clone(),
+                width: c.width,
+                height: c.height,
+                data: Blob(
+                    (0..c.width * c.height * 3)
+                        .map(|i| shade.wrapping_add((i % 241) as u8))
+                        .collect(),
+                ),
+            })
+            .collect(),
+    }
+}
+
+fn request(info: &PolicyInfo, session: &str, seq: u64) -> ActRequest {
+    ActRequest {
+        session_id: session.into(),
+        stamp_ns: now_ns(),
+        seq,
+        observation: observation(info, seq as u8),
+        goal: (seq == 0).then(|| observation(info, 99)),
+    }
+}
+
+fn p50_p99_ms(mut ns: Vec<u64>) -> (f64, f64) {
+    ns.sort_unstable();
+    (
+        crate::demo::percentile(&ns, 0.5) as f64 / 1e6,
+        crate::demo::percentile(&ns, 0.99) as f64 / 1e6,
+    )
+}
+
+/// Bare forward: the engine called in process, `rows` sessions per pass.
+fn bare(policy: LoadedPolicy, info: &PolicyInfo, rows: usize, n: u64) -> anyhow::Result<Vec<u64>> {
+    let mut engine = Engine::new(policy, 0);
+    let mut out = Vec::new();
+    for step in 0..n {
+        let batch: Vec<Pending> = (0..rows)
+            .map(|r| Pending {
+                request: request(info, &format!("bare-{r}"), step),
+                received_ns: now_ns(),
+            })
+            .collect();
+        let t = Instant::now();
+        for r in engine.act(batch, now_ns) {
+            r.map_err(|e| anyhow::anyhow!("{}", e.message))?;
+        }
+        if step > 2 {
+            out.push(t.elapsed().as_nanos() as u64);
+        }
+    }
+    Ok(out)
+}
+
+async fn served_clients(
+    bus: &Bus,
+    info: &PolicyInfo,
+    clients: usize,
+    n: u64,
+) -> anyhow::Result<Vec<u64>> {
+    let key = bus.keys().policy_act(&info.name)?;
+    let mut set = tokio::task::JoinSet::new();
+    for c in 0..clients {
+        let (bus, key, info) = (bus.clone(), key.clone(), info.clone());
+        set.spawn(async move {
+            let mut lat = Vec::new();
+            let session = format!("client-{c}-{}", now_ns());
+            for step in 0..n {
+                let req = request(&info, &session, step);
+                let t = Instant::now();
+                bus.get_one::<ActRequest, ActReply>(&key, Some(&req), Duration::from_secs(10))
+                    .await?
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                if step > 2 {
+                    lat.push(t.elapsed().as_nanos() as u64);
+                }
+            }
+            anyhow::Ok(lat)
+        });
+    }
+    let mut all = Vec::new();
+    while let Some(r) = set.join_next().await {
+        all.extend(r??);
+    }
+    Ok(all)
+}
+
+/// The same payload bytes to a raw Zenoh queryable that answers with reply-sized bytes.
+async fn echo_clients(
+    client: &Bus,
+    payload: &[u8],
+    reply_len: usize,
+    clients: usize,
+    n: u64,
+) -> anyhow::Result<Vec<u64>> {
+    let mut set = tokio::task::JoinSet::new();
+    for _ in 0..clients {
+        let (bus, payload) = (client.clone(), payload.to_vec());
+        set.spawn(async move {
+            let mut lat = Vec::new();
+            for step in 0..n {
+                let t = Instant::now();
+                let replies = bus
+                    .session()
+                    .get("bench/policy/echo")
+                    .payload(payload.clone())
+                    .timeout(Duration::from_secs(10))
+                    .await
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                let reply = replies
+                    .recv_async()
+                    .await
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                anyhow::ensure!(
+                    reply.result().map(|s| s.payload().len()).unwrap_or(0) == reply_len,
+                    "echo reply has the wrong size"
+                );
+                if step > 2 {
+                    lat.push(t.elapsed().as_nanos() as u64);
+                }
+            }
+            anyhow::Ok(lat)
+        });
+    }
+    let mut all = Vec::new();
+    while let Some(r) = set.join_next().await {
+        all.extend(r??);
+    }
+    Ok(all)
+}
+
+pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
+    let n = ((300.0 * scale) as u64).max(20);
+    let dir = tempfile::tempdir()?;
+    let cfg = TrainConfig::resolve("cpu", None, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let ck = fresh_checkpoint(dir.path(), "tacorl-00000000", Algorithm::Tacorl, &cfg, 0)
+        .context("writing the benchmark checkpoint")?;
+    let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
+        .map_err(anyhow::Error::msg)?;
+    let load = || LoadedPolicy::load(&ck, cpu).context("loading the checkpoint");
+    let info = load()?.info("bench");
+    let threads = taco_trainer::device::threads();
+
+    // Bare forward, in process.
+    let (p1, p8) = {
+        let (a, b, info) = (load()?, load()?, info.clone());
+        tokio::task::spawn_blocking(move || -> anyhow::Result<_> {
+            Ok((bare(a, &info, 1, n)?, bare(b, &info, CLIENTS, n)?))
+        })
+        .await??
+    };
+    let bare1 = p50_p99_ms(p1);
+    let bare8 = p50_p99_ms(p8);
+
+    // Served, over loopback Zenoh.
+    let (server_bus, client) = Bus::loopback_pair().await?;
+    let (handle, join) = EngineHandle::spawn(Engine::new(load()?, 0), "bench", Some(threads))?;
+    let shared = Arc::new(Mutex::new(info.clone()));
+    let args = ServeArgs {
+        checkpoint: None,
+        model: None,
+        name: None,
+        no_follow: true,
+        cache: dir.path().join("cache"),
+        device: taco_trainer::DevicePreference::Cpu,
+        threads: None,
+        batch_window_ms: 2.0,
+        seed: 0,
+        datasets: None,
+        fetch_timeout_s: 10.0,
+        duration_s: None,
+        bus: BusArgs::loopback(None, &[]),
+    };
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let sb = server_bus.clone();
+    let server = tokio::spawn(async move {
+        serve(&sb, &handle, &shared, &args, async {
+            let _ = stopped.await;
+        })
+        .await
+    });
+    let info_key = client.keys().policy_info("bench")?;
+    let mut ready = false;
+    for _ in 0..100 {
+        if let Ok(Ok(_)) = client
+            .get_one::<ActRequest, PolicyInfo>(&info_key, None, Duration::from_millis(500))
+            .await
+        {
+            ready = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    anyhow::ensure!(ready, "the policy server did not answer its handshake");
+    let act1 = p50_p99_ms(served_clients(&client, &info, 1, n).await?);
+    let act8 = p50_p99_ms(served_clients(&client, &info, CLIENTS, n).await?);
+    stop.send(()).ok();
+    server.await??;
+    let _ = tokio::task::spawn_blocking(move || join.join()).await;
+
+    // Bare Zenoh round trip of the same bytes.
+    let payload = request(&info, "echo", 1).encode()?;
+    let reply_len = ActReply {
+        session_id: "echo".into(),
+        request_stamp_ns: 1,
+        request_seq: 1,
+        action: [0.0; 7],
+        plan_id: 1,
+        checkpoint_id: "tacorl-00000000".into(),
+        timing: Default::default(),
+    }
+    .encode()?
+    .len();
+    let q = server_bus
+        .session()
+        .declare_queryable("bench/policy/echo")
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let echo = tokio::spawn(async move {
+        let reply = vec![7u8; reply_len];
+        while let Ok(query) = q.recv_async().await {
+            let _ = query.reply(query.key_expr().clone(), reply.clone()).await;
+        }
+    });
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let echo1 = p50_p99_ms(echo_clients(&client, &payload, reply_len, 1, n).await?);
+    let echo8 = p50_p99_ms(echo_clients(&client, &payload, reply_len, CLIENTS, n).await?);
+    echo.abort();
+    client.close().await?;
+
+    let config = json!({
+        "model": "tacorl, cpu preset (64x64 static rgb), initial weights",
+        "device": "cpu",
+        "torch_threads": threads,
+        "requests_per_client": n,
+        "clients": CLIENTS,
+        "request_bytes": payload.len(),
+        "reply_bytes": reply_len,
+        "batch_window_ms": 2.0,
+    });
+    let case = |name, taco, baseline_name, baseline| Case {
+        name,
+        unit: "ms",
+        taco,
+        baseline_name,
+        baseline,
+        lower_is_better: true,
+    };
+    Ok((
+        config,
+        vec![
+            case(
+                "act p50, 1 client",
+                act1.0,
+                "bare model forward p50, batch 1",
+                bare1.0,
+            ),
+            case(
+                "act p99, 1 client",
+                act1.1,
+                "bare model forward p99, batch 1",
+                bare1.1,
+            ),
+            case(
+                "act p50, 1 client ",
+                act1.0,
+                "bare Zenoh round trip p50, same bytes",
+                echo1.0,
+            ),
+            case(
+                "act p99, 1 client ",
+                act1.1,
+                "bare Zenoh round trip p99, same bytes",
+                echo1.1,
+            ),
+            case(
+                "act p50, 8 clients",
+                act8.0,
+                "bare model forward p50, batch 8",
+                bare8.0,
+            ),
+            case(
+                "act p99, 8 clients",
+                act8.1,
+                "bare model forward p99, batch 8",
+                bare8.1,
+            ),
+            case(
+                "act p50, 8 clients ",
+                act8.0,
+                "bare Zenoh round trip p50, 8 clients",
+                echo8.0,
+            ),
+            case(
+                "act p99, 8 clients ",
+                act8.1,
+                "bare Zenoh round trip p99, 8 clients",
+                echo8.1,
+            ),
+        ],
+    ))
+}
