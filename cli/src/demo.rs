@@ -432,21 +432,7 @@ async fn eval_stage(out: &std::path::Path) -> anyhow::Result<EvalStage> {
         ));
         let info = Arc::new(Mutex::new(policy.info(name)));
         let (handle, _join) = EngineHandle::spawn(Engine::new(policy, 0), name, None)?;
-        let args = ServeArgs {
-            checkpoint: Some(ck.meta_path.clone()),
-            model: None,
-            name: Some(name.into()),
-            no_follow: true,
-            cache: out.join("checkpoint-cache"),
-            device: taco_trainer::DevicePreference::Cpu,
-            threads: None,
-            batch_window_ms: 2.0,
-            seed: 0,
-            datasets: None,
-            fetch_timeout_s: 10.0,
-            duration_s: None,
-            bus: taco_bus::BusArgs::loopback(None, &[]),
-        };
+        let args = ServeArgs::in_process(out.join("checkpoint-cache"));
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let sb = server_bus.clone();
         let task = tokio::spawn(async move {

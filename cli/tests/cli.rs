@@ -25,16 +25,14 @@ fn help_lists_every_subcommand() {
 
 #[test]
 fn subcommands_not_built_yet_say_so_and_fail() {
-    for sub in ["web"] {
-        let out = taco().args([sub, "--some-flag", "x"]).output().unwrap();
-        assert_eq!(out.status.code(), Some(3), "taco {sub}");
-        let err = String::from_utf8(out.stderr).unwrap();
-        assert!(
-            err.contains("not available yet") && err.contains("issue"),
-            "taco {sub}: {err}"
-        );
-        assert!(out.stdout.is_empty(), "taco {sub} printed to stdout");
-    }
+    let out = taco().args(["web", "--some-flag", "x"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(3), "taco web");
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains("not available yet") && err.contains("issue"),
+        "taco web: {err}"
+    );
+    assert!(out.stdout.is_empty(), "taco web printed to stdout");
 }
 
 #[test]

@@ -78,6 +78,28 @@ pub struct ServeArgs {
     pub bus: BusArgs,
 }
 
+impl ServeArgs {
+    /// The flags of a server whose engine the caller built and whose bus it opened (tests,
+    /// the benchmark, the demo): nothing to load or follow, CPU, 2 ms batching window.
+    pub fn in_process(cache: PathBuf) -> Self {
+        Self {
+            checkpoint: None,
+            model: None,
+            name: None,
+            no_follow: true,
+            cache,
+            device: DevicePreference::Cpu,
+            threads: None,
+            batch_window_ms: 2.0,
+            seed: 0,
+            datasets: None,
+            fetch_timeout_s: 10.0,
+            duration_s: None,
+            bus: BusArgs::loopback(None, &[]),
+        }
+    }
+}
+
 /// Why the server stopped or could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
@@ -277,11 +299,18 @@ pub async fn serve(
                         if let Some(stop) = loops.remove(&robot) {
                             let _ = stop.send(true);
                         }
+                        let robot_bus = match bus.for_robot(&robot) {
+                            Ok(b) => b,
+                            Err(e) => {
+                                tracing::warn!(key = %received.raw.key, error = %e, "policy control for an invalid robot id ignored");
+                                continue;
+                            }
+                        };
                         let (tx, rx) = watch::channel(false);
                         loops.insert(robot.clone(), tx);
                         closed_loops += 1;
                         let ctx = LoopContext {
-                            bus: bus.for_robot(&robot)?,
+                            bus: robot_bus,
                             handle: handle.clone(),
                             info: info.clone(),
                             robots: robots.clone(),

@@ -45,21 +45,7 @@ async fn a_python_client_acts_through_the_documented_wire_format() {
     let bus = Bus::open(&BusArgs::loopback(Some(port), &[]))
         .await
         .unwrap();
-    let args = ServeArgs {
-        checkpoint: None,
-        model: None,
-        name: None,
-        no_follow: true,
-        cache: dir.path().join("cache"),
-        device: taco_trainer::DevicePreference::Cpu,
-        threads: Some(1),
-        batch_window_ms: 2.0,
-        seed: 0,
-        datasets: None,
-        fetch_timeout_s: 10.0,
-        duration_s: None,
-        bus: BusArgs::loopback(None, &[]),
-    };
+    let args = ServeArgs::in_process(dir.path().join("cache"));
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let server_bus = bus.clone();
     let server = tokio::spawn(async move {

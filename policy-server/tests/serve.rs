@@ -9,7 +9,7 @@ use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use taco_bus::{Bus, BusArgs, Delivery};
+use taco_bus::{Bus, Delivery};
 use taco_policy_server::engine::{Engine, Pending};
 use taco_policy_server::handle::EngineHandle;
 use taco_policy_server::model::{LoadedPolicy, fresh_checkpoint};
@@ -179,6 +179,7 @@ async fn start(ck: &Checkpoint, name: &str, model: Option<&str>, cache: &Path) -
     let (handle, _join) = EngineHandle::spawn(Engine::new(policy, 0), name, Some(1)).unwrap();
     let mut args = serve_args(cache);
     args.model = model.map(str::to_owned);
+    args.no_follow = model.is_none();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let task = tokio::spawn(async move {
         serve(&server_bus, &handle, &shared, &args, async {
@@ -207,21 +208,7 @@ async fn start(ck: &Checkpoint, name: &str, model: Option<&str>, cache: &Path) -
 }
 
 fn serve_args(cache: &Path) -> ServeArgs {
-    ServeArgs {
-        checkpoint: None,
-        model: None,
-        name: None,
-        no_follow: false,
-        cache: cache.to_owned(),
-        device: taco_trainer::DevicePreference::Cpu,
-        threads: Some(1),
-        batch_window_ms: 2.0,
-        seed: 0,
-        datasets: None,
-        fetch_timeout_s: 10.0,
-        duration_s: None,
-        bus: BusArgs::loopback(None, &[]),
-    }
+    ServeArgs::in_process(cache.to_owned())
 }
 
 async fn act(bus: &Bus, name: &str, req: &ActRequest) -> Result<ActReply, taco_bus::QueryError> {

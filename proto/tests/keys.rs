@@ -43,6 +43,10 @@ fn shared_topics_follow_the_design() {
     assert_eq!(k.policy_info("tacorl").unwrap(), "lab/policies/tacorl/info");
     assert_eq!(k.policy_act("tacorl").unwrap(), "lab/policies/tacorl/act");
     assert_eq!(
+        k.policy_status("tacorl").unwrap(),
+        "lab/policies/tacorl/status"
+    );
+    assert_eq!(
         k.model_checkpoint("tacorl").unwrap(),
         "lab/models/tacorl/checkpoint"
     );

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 use serde_json::{Value, json};
-use taco_bus::{Bus, BusArgs};
+use taco_bus::Bus;
 use taco_policy_server::engine::{Engine, Pending};
 use taco_policy_server::handle::EngineHandle;
 use taco_policy_server::model::{LoadedPolicy, fresh_checkpoint};
@@ -192,21 +192,7 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
     let (server_bus, client) = Bus::loopback_pair().await?;
     let (handle, join) = EngineHandle::spawn(Engine::new(load()?, 0), "bench", Some(threads))?;
     let shared = Arc::new(Mutex::new(info.clone()));
-    let args = ServeArgs {
-        checkpoint: None,
-        model: None,
-        name: None,
-        no_follow: true,
-        cache: dir.path().join("cache"),
-        device: taco_trainer::DevicePreference::Cpu,
-        threads: None,
-        batch_window_ms: 2.0,
-        seed: 0,
-        datasets: None,
-        fetch_timeout_s: 10.0,
-        duration_s: None,
-        bus: BusArgs::loopback(None, &[]),
-    };
+    let args = ServeArgs::in_process(dir.path().join("cache"));
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let sb = server_bus.clone();
     let server = tokio::spawn(async move {
