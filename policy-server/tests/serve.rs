@@ -454,8 +454,8 @@ async fn follows_a_checkpoint_announced_by_a_trainer() {
 }
 
 /// A closed loop against the real simulator node: the server subscribes to the robot's state
-/// and scene, sends `robot/cmd` targets at 15 Hz, and stops by itself when the simulator
-/// goes away (its inputs older than 200 ms).
+/// and scene, sends `robot/cmd` targets at 15 Hz, stops on `stop`, starts again, and stops by
+/// itself when the simulator goes away (its inputs older than 200 ms).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_closed_loop_drives_the_simulator_and_stops_on_stale_sensors() {
     let dir = tempfile::tempdir().unwrap();
@@ -531,6 +531,34 @@ async fn a_closed_loop_drives_the_simulator_and_stops_on_stale_sensors() {
         .msg;
     assert_eq!(st.closed_loop_robots, vec!["r1".to_owned()]);
 
+    // Stop: the commands end; start again: they resume with a fresh controller.
+    let stop = PolicyControl {
+        stamp_ns: now_ns(),
+        seq: 2,
+        command: PolicyCommand::Stop,
+    };
+    bus.put(&bus.keys().policy_control(), &stop).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    while cmds.try_recv().is_some() {}
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert!(cmds.try_recv().is_none(), "commands kept coming after stop");
+    let restart = PolicyControl {
+        seq: 3,
+        ..control.clone()
+    };
+    bus.put(&bus.keys().policy_control(), &restart)
+        .await
+        .unwrap();
+    let again = tokio::time::timeout(Duration::from_secs(5), cmds.recv())
+        .await
+        .unwrap()
+        .unwrap()
+        .msg;
+    assert_eq!(
+        again.seq, 1,
+        "a restarted loop starts a new command sequence"
+    );
+
     // The simulator stops: no state arrives, the loop must stop within ~200 ms + a tick.
     sim_stop.send(()).unwrap();
     let report = sim.await.unwrap();
@@ -556,7 +584,7 @@ async fn a_closed_loop_drives_the_simulator_and_stops_on_stale_sensors() {
     }
     assert!(stopped, "the closed loop is still listed");
     s.stop.send(()).unwrap();
-    assert_eq!(s.task.await.unwrap().closed_loops, 1);
+    assert_eq!(s.task.await.unwrap().closed_loops, 2);
 }
 
 /// `taco eval`'s rollouts against the served policy, over the bus: every case is scored,
