@@ -1,9 +1,10 @@
 //! The inference thread: one thread owns the [`Engine`] (and so every tensor of the served
 //! model), off the async runtime. Requests queue on a channel; the thread takes every request
 //! waiting — up to [`MAX_BATCH`] — into one forward pass. While more than one session is
-//! active it also waits up to a short window (`--batch-window-ms`, 2 ms) after the first
-//! request for the others: concurrent clients' requests arrive a fraction of a millisecond
-//! apart and would otherwise each get a pass of their own. A lone client never waits. A checkpoint swap is a message on the same channel:
+//! active it also waits, up to a short window (`--batch-window-ms`, 2 ms) after the first
+//! request, for the other active sessions' requests (and no longer once they are all in):
+//! concurrent clients' requests arrive a fraction of a millisecond apart and would otherwise
+//! each get a pass of their own. A lone client never waits. A checkpoint swap is a message on the same channel:
 //! requests queued before it are answered by the old checkpoint, those after by the new one.
 
 use std::sync::mpsc;
@@ -138,12 +139,13 @@ fn run(mut engine: Engine, name: &str, rx: &mpsc::Receiver<Job>, window: Duratio
                 let mut batch = vec![(p, reply)];
                 // Everything already waiting joins this pass, up to the first non-act job;
                 // with several sessions active, so does what arrives within the window.
-                let concurrent = engine.active_sessions(2) > 1;
+                // The window closes early once every recently active session has a request in.
+                let expected = engine.active_sessions(2).min(MAX_BATCH);
                 let deadline = Instant::now() + window;
                 while batch.len() < MAX_BATCH {
                     let job = match rx.try_recv() {
                         Ok(j) => Some(j),
-                        Err(_) if concurrent => {
+                        Err(_) if batch.len() < expected => {
                             let left = deadline.saturating_duration_since(Instant::now());
                             if left.is_zero() {
                                 None
