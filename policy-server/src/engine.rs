@@ -59,6 +59,9 @@ struct Session {
 
 /// Sessions are dropped after this long without a request.
 const SESSION_IDLE_S: u64 = 600;
+/// At most this many sessions are kept; the least recently used goes first (a session holds
+/// its goal as tensors, up to a megabyte for the paper's image sizes).
+pub const MAX_SESSIONS: usize = 512;
 /// Requests per forward pass at most.
 pub const MAX_BATCH: usize = 64;
 /// Latency samples kept for the status percentiles.
@@ -166,11 +169,11 @@ impl Engine {
         self.stats.swaps += 1;
     }
 
-    /// Sessions used within `window_s`.
-    pub fn active_sessions(&self, window_s: u64) -> usize {
+    /// Sessions used within `window`.
+    pub fn active_sessions(&self, window: std::time::Duration) -> usize {
         self.sessions
             .values()
-            .filter(|s| s.last_used.elapsed().as_secs() < window_s)
+            .filter(|s| s.last_used.elapsed() < window)
             .count()
     }
 
@@ -245,6 +248,16 @@ impl Engine {
             .map_err(|e| ActError::new(ErrorCode::WrongShape, format!("goal: {e}")))?;
         let plan_id = existing.map_or(0, |s| s.plan_id);
         let rng = Rng::new(seed_of(self.seed, &req.session_id));
+        if existing.is_none() && self.sessions.len() >= MAX_SESSIONS {
+            let oldest = self
+                .sessions
+                .iter()
+                .min_by_key(|(_, s)| s.last_used)
+                .map(|(id, _)| id.clone());
+            if let Some(id) = oldest {
+                self.sessions.remove(&id);
+            }
+        }
         self.sessions.insert(
             req.session_id.clone(),
             Session {

@@ -5,6 +5,8 @@
 use std::path::Path;
 
 use taco_proto::conventions::{robot_obs_of_scene, scene_obs};
+
+use crate::model::is_depth_frame;
 use taco_proto::{
     Blob, CameraSpec, CompressedImage, Goal, ImageFrame, Observation, RawImage, WireMessage,
 };
@@ -74,7 +76,7 @@ pub fn fit_observation(obs: &Observation, cameras: &[CameraSpec]) -> Result<Obse
         let img = obs
             .images
             .iter()
-            .find(|i| i.camera == spec.camera && (i.encoding == "16UC1") == depth)
+            .find(|i| i.camera == spec.camera && is_depth_frame(i) == Some(depth))
             .ok_or_else(|| format!("no {} image for camera {:?}", spec.encoding, spec.camera))?;
         images.push(fit_frame(img, spec).map_err(|e| format!("camera {}: {e}", spec.camera))?);
     }

@@ -1,10 +1,12 @@
 //! The inference thread: one thread owns the [`Engine`] (and so every tensor of the served
 //! model), off the async runtime. Requests queue on a channel; the thread takes every request
-//! waiting — up to [`MAX_BATCH`] — into one forward pass. While more than one session is
-//! active it also waits, up to a short window (`--batch-window-ms`, 2 ms) after the first
-//! request, for the other active sessions' requests (and no longer once they are all in):
-//! concurrent clients' requests arrive a fraction of a millisecond apart and would otherwise
-//! each get a pass of their own. A lone client never waits. A checkpoint swap is a message on the same channel:
+//! waiting — up to [`MAX_BATCH`] — into one forward pass. While more than one session has
+//! sent a request in the last half second it also waits, up to a short window
+//! (`--batch-window-ms`, 2 ms) after the first request, for the other active sessions'
+//! requests (and no longer once they are all in): concurrent clients' requests arrive a
+//! fraction of a millisecond apart and would otherwise each get a pass of their own. A lone
+//! client does not wait. A panic inside libtorch (tch reports some errors so) answers the
+//! requests of that pass with `internal` and the thread goes on. A checkpoint swap is a message on the same channel:
 //! requests queued before it are answered by the old checkpoint, those after by the new one.
 
 use std::sync::mpsc;
@@ -30,6 +32,9 @@ pub struct Snapshot {
     pub latency_p99_ms: f64,
     pub mean_batch: f64,
 }
+
+/// A session counts as active for batching when it sent a request this recently.
+const ACTIVE_WINDOW: Duration = Duration::from_millis(500);
 
 /// How long the first request of a pass waits for concurrent sessions' requests.
 pub const DEFAULT_BATCH_WINDOW: Duration = Duration::from_millis(2);
@@ -140,7 +145,7 @@ fn run(mut engine: Engine, name: &str, rx: &mpsc::Receiver<Job>, window: Duratio
                 // Everything already waiting joins this pass, up to the first non-act job;
                 // with several sessions active, so does what arrives within the window.
                 // The window closes early once every recently active session has a request in.
-                let expected = engine.active_sessions(2).min(MAX_BATCH);
+                let expected = engine.active_sessions(ACTIVE_WINDOW).min(MAX_BATCH);
                 let deadline = Instant::now() + window;
                 while batch.len() < MAX_BATCH {
                     let job = match rx.try_recv() {
@@ -165,7 +170,22 @@ fn run(mut engine: Engine, name: &str, rx: &mpsc::Receiver<Job>, window: Duratio
                     }
                 }
                 let (pending, replies): (Vec<_>, Vec<_>) = batch.into_iter().unzip();
-                let results = engine.act(pending, now_ns);
+                let n = pending.len();
+                let results = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    engine.act(pending, now_ns)
+                }))
+                .unwrap_or_else(|panic| {
+                    let what = panic_message(&panic);
+                    tracing::error!(error = %what, "inference failed");
+                    (0..n)
+                        .map(|_| {
+                            Err(ActError {
+                                code: ErrorCode::Internal,
+                                message: format!("inference failed: {what}"),
+                            })
+                        })
+                        .collect()
+                });
                 for (reply, result) in replies.into_iter().zip(results) {
                     // A client that gave up is not an error of the server.
                     let _ = reply.send(result);
@@ -180,7 +200,7 @@ fn run(mut engine: Engine, name: &str, rx: &mpsc::Receiver<Job>, window: Duratio
                 let _ = reply.send(Snapshot {
                     info: engine.policy().info(name),
                     device: format!("{:?}", engine.policy().device).to_lowercase(),
-                    sessions: engine.active_sessions(60),
+                    sessions: engine.active_sessions(Duration::from_secs(60)),
                     requests: s.requests,
                     errors: s.errors,
                     swaps: s.swaps,
@@ -192,4 +212,12 @@ fn run(mut engine: Engine, name: &str, rx: &mpsc::Receiver<Job>, window: Duratio
             }
         }
     }
+}
+
+fn panic_message(panic: &Box<dyn std::any::Any + Send>) -> String {
+    panic
+        .downcast_ref::<String>()
+        .cloned()
+        .or_else(|| panic.downcast_ref::<&str>().map(|s| (*s).to_owned()))
+        .unwrap_or_else(|| "a panic without a message".into())
 }

@@ -454,6 +454,26 @@ pub fn draw_normal(rng: &mut Rng, n: usize) -> Vec<f32> {
         .collect()
 }
 
+/// Whether a frame is depth (`16UC1`, or a 16-bit greyscale PNG) or colour (`rgb8`, JPEG, an
+/// 8-bit PNG); `None` for anything else. A PNG's kind is read from its IHDR header, since
+/// colour and depth streams of one camera share its name.
+pub fn is_depth_frame(img: &ImageFrame) -> Option<bool> {
+    match img.encoding.as_str() {
+        "16UC1" => Some(true),
+        "rgb8" | "jpeg" => Some(false),
+        "png" => {
+            let d = &img.data.0;
+            // Signature (8), IHDR length (4) and type (4), width (4), height (4), then bit
+            // depth and colour type.
+            if d.len() < 26 || &d[12..16] != b"IHDR" {
+                return None;
+            }
+            Some(d[24] == 16 && d[25] == 0)
+        }
+        _ => None,
+    }
+}
+
 fn find_image<'a>(
     obs: &'a Observation,
     camera: &str,
@@ -461,16 +481,7 @@ fn find_image<'a>(
 ) -> Result<&'a ImageFrame, ShapeError> {
     obs.images
         .iter()
-        .find(|i| {
-            i.camera == camera
-                && match i.encoding.as_str() {
-                    "16UC1" => depth,
-                    "rgb8" | "jpeg" => !depth,
-                    // A PNG may be either; the camera name decides which stream it is.
-                    "png" => true,
-                    _ => false,
-                }
-        })
+        .find(|i| i.camera == camera && is_depth_frame(i) == Some(depth))
         .ok_or_else(|| {
             ShapeError(format!(
                 "no {} image for camera {camera:?}",

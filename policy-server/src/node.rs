@@ -32,6 +32,9 @@ use crate::goals;
 use crate::handle::EngineHandle;
 use crate::model::{LoadError, LoadedPolicy};
 
+/// Act requests being answered at once, at most; more are refused with `not_ready`.
+pub const MAX_IN_FLIGHT: usize = 256;
+
 /// Flags of `taco serve`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ServeArgs {
@@ -230,9 +233,45 @@ pub async fn serve(
     let mut loops: HashMap<String, watch::Sender<bool>> = HashMap::new();
     let robots: Arc<Mutex<Vec<String>>> = Arc::default();
     let mut closed_loops = 0u64;
-    let mut status_tick = tokio::time::interval(Duration::from_secs(1));
-    let mut status_seq = 0u64;
+    let in_flight = Arc::new(tokio::sync::Semaphore::new(MAX_IN_FLIGHT));
+    // The newest announcement not yet served; one swap task at a time drains it.
+    let pending: Arc<Mutex<Option<CheckpointAnnouncement>>> = Arc::default();
     let swapping = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    // Status goes out from its own task, so that a busy inference queue never delays
+    // control messages (a stop).
+    let status_task = {
+        let (handle, robots, name) = (handle.clone(), robots.clone(), name.clone());
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_secs(1));
+            let mut seq = 0u64;
+            loop {
+                tick.tick().await;
+                let Some(s) = handle.snapshot().await else {
+                    return;
+                };
+                seq += 1;
+                let status = PolicyStatus {
+                    stamp_ns: now_ns(),
+                    seq,
+                    name: name.clone(),
+                    model: s.info.model.clone(),
+                    checkpoint_id: s.info.checkpoint_id.clone(),
+                    device: s.device.clone(),
+                    sessions: s.sessions as u32,
+                    closed_loop_robots: robots.lock().map(|r| r.clone()).unwrap_or_default(),
+                    requests: s.requests,
+                    errors: s.errors,
+                    swaps: s.swaps,
+                    latency_p50_ms: s.latency_p50_ms,
+                    latency_p99_ms: s.latency_p99_ms,
+                    mean_batch: s.mean_batch,
+                };
+                if let Err(e) = status_pub.put(&status).await {
+                    tracing::debug!(error = %e, "status not sent");
+                }
+            }
+        })
+    };
     let shutdown = taco_bus::node::until(shutdown, args.duration_s);
     tokio::pin!(shutdown);
     loop {
@@ -242,7 +281,17 @@ pub async fn serve(
                 let request = r?;
                 let received_ns = now_ns();
                 let handle = handle.clone();
+                // Bounded work in flight: past it a client is told to come back, not queued.
+                let Ok(permit) = in_flight.clone().try_acquire_owned() else {
+                    tokio::spawn(async move {
+                        let _ = request
+                            .reply_err(ErrorCode::NotReady, "busy: too many requests in flight")
+                            .await;
+                    });
+                    continue;
+                };
                 tokio::spawn(async move {
+                    let _permit = permit;
                     let Some(req) = request.payload.clone() else {
                         let _ = request
                             .reply_err(ErrorCode::BadRequest, "act needs an ActRequest payload (CBOR)")
@@ -271,25 +320,22 @@ pub async fn serve(
             }
             r = async { match follow.as_mut() { Some(s) => s.recv().await, None => std::future::pending().await } } => {
                 let ann = r?.msg;
-                let current = info.lock().map(|i| i.checkpoint_id.clone()).unwrap_or_default();
-                if ann.checkpoint_id == current || swapping.swap(true, std::sync::atomic::Ordering::SeqCst) {
+                if let Ok(mut p) = pending.lock() {
+                    *p = Some(ann);
+                }
+                if swapping.swap(true, std::sync::atomic::Ordering::SeqCst) {
+                    // The running swap task picks the newest one up when it is done.
                     continue;
                 }
-                let (bus, handle, info, swapping) = (bus.clone(), handle.clone(), info.clone(), swapping.clone());
-                let dest = args.cache.join(&ann.name);
-                let timeout = Duration::from_secs_f64(args.fetch_timeout_s.max(0.1));
-                let device = handle.device();
-                tokio::spawn(async move {
-                    match swap_in(&bus, &handle, &ann, &dest, timeout, device).await {
-                        Ok(new_info) => {
-                            if let Ok(mut i) = info.lock() {
-                                *i = new_info;
-                            }
-                        }
-                        Err(e) => tracing::warn!(checkpoint = %ann.checkpoint_id, error = %e, "checkpoint not swapped in"),
-                    }
-                    swapping.store(false, std::sync::atomic::Ordering::SeqCst);
-                });
+                tokio::spawn(swap_worker(SwapWorker {
+                    bus: bus.clone(),
+                    handle: handle.clone(),
+                    info: info.clone(),
+                    swapping: swapping.clone(),
+                    pending: pending.clone(),
+                    cache: args.cache.clone(),
+                    timeout: Duration::from_secs_f64(args.fetch_timeout_s.max(0.1)),
+                }));
             }
             r = control.recv() => {
                 let received = r?;
@@ -321,40 +367,17 @@ pub async fn serve(
                             tracing::info!(robot = %robot, reason = %reason, "closed loop stopped");
                         });
                     }
-                    PolicyCommand::Start { .. } => {}
-                    PolicyCommand::Stop => {
+                    // Another policy takes the robot: ours lets go.
+                    PolicyCommand::Start { .. } | PolicyCommand::Stop => {
                         if let Some(stop) = loops.remove(&robot) {
                             let _ = stop.send(true);
                         }
                     }
                 }
             }
-            _ = status_tick.tick() => {
-                if let Some(s) = handle.snapshot().await {
-                    status_seq += 1;
-                    let status = PolicyStatus {
-                        stamp_ns: now_ns(),
-                        seq: status_seq,
-                        name: name.clone(),
-                        model: s.info.model.clone(),
-                        checkpoint_id: s.info.checkpoint_id.clone(),
-                        device: s.device.clone(),
-                        sessions: s.sessions as u32,
-                        closed_loop_robots: robots.lock().map(|r| r.clone()).unwrap_or_default(),
-                        requests: s.requests,
-                        errors: s.errors,
-                        swaps: s.swaps,
-                        latency_p50_ms: s.latency_p50_ms,
-                        latency_p99_ms: s.latency_p99_ms,
-                        mean_batch: s.mean_batch,
-                    };
-                    if let Err(e) = status_pub.put(&status).await {
-                        tracing::debug!(error = %e, "status not sent");
-                    }
-                }
-            }
         }
     }
+    status_task.abort();
     for (_, stop) in loops.drain() {
         let _ = stop.send(true);
     }
@@ -365,6 +388,54 @@ pub async fn serve(
         swaps: s.as_ref().map_or(0, |s| s.swaps),
         closed_loops,
     })
+}
+
+struct SwapWorker {
+    bus: Bus,
+    handle: EngineHandle,
+    info: Arc<Mutex<PolicyInfo>>,
+    swapping: Arc<std::sync::atomic::AtomicBool>,
+    pending: Arc<Mutex<Option<CheckpointAnnouncement>>>,
+    cache: PathBuf,
+    timeout: Duration,
+}
+
+/// Swaps in the newest pending announcement until none is left; one worker at a time (the
+/// `swapping` flag), so announcements that arrive during a fetch are not lost, only
+/// superseded by newer ones.
+async fn swap_worker(w: SwapWorker) {
+    use std::sync::atomic::Ordering;
+    loop {
+        loop {
+            let next = w.pending.lock().ok().and_then(|mut p| p.take());
+            let Some(ann) = next else { break };
+            let current = w
+                .info
+                .lock()
+                .map(|i| i.checkpoint_id.clone())
+                .unwrap_or_default();
+            if ann.checkpoint_id == current {
+                continue;
+            }
+            let dest = w.cache.join(&ann.name);
+            match swap_in(&w.bus, &w.handle, &ann, &dest, w.timeout, w.handle.device()).await {
+                Ok(new_info) => {
+                    if let Ok(mut i) = w.info.lock() {
+                        *i = new_info;
+                    }
+                }
+                Err(e) => {
+                    tracing::warn!(checkpoint = %ann.checkpoint_id, error = %e, "checkpoint not swapped in");
+                }
+            }
+        }
+        w.swapping.store(false, Ordering::SeqCst);
+        // One may have come in after the last take and before the store.
+        let more = w.pending.lock().map(|p| p.is_some()).unwrap_or(false);
+        if !more || w.swapping.swap(true, Ordering::SeqCst) {
+            return;
+        }
+    }
 }
 
 async fn swap_in(
@@ -434,8 +505,10 @@ async fn closed_loop(
         Ok(reason) => reason,
         Err(e) => format!("error: {e}"),
     };
-    if let Ok(mut r) = ctx.robots.lock() {
-        r.retain(|x| x != robot);
+    if let Ok(mut r) = ctx.robots.lock()
+        && let Some(i) = r.iter().position(|x| x == robot)
+    {
+        r.remove(i);
     }
     reason
 }
@@ -447,7 +520,7 @@ async fn drive(
     timeout_s: Option<f64>,
     stop: &mut watch::Receiver<bool>,
 ) -> Result<String, ServeError> {
-    let info = ctx
+    let mut info = ctx
         .info
         .lock()
         .map(|i| i.clone())
@@ -489,7 +562,8 @@ async fn drive(
     let started = tokio::time::Instant::now();
     // Inputs get a grace period to arrive after subscribing.
     let grace = Duration::from_millis(1000);
-    let session = format!("closed-loop/{robot}");
+    // A fresh session per loop: a restarted loop must not inherit the last one's plan.
+    let session = format!("closed-loop/{robot}/{}", now_ns());
     let mut first = true;
     let mut steps = 0u64;
     tracing::info!(robot, policy = %info.name, checkpoint = %info.checkpoint_id, "closed loop started");
@@ -574,17 +648,36 @@ async fn drive(
             goal: if first { Some(goal_obs.clone()) } else { None },
         };
         first = false;
-        let reply = match ctx
-            .handle
-            .act(Pending {
-                request,
-                received_ns: now,
-            })
-            .await
-        {
+        let answer = tokio::select! {
+            _ = stop.changed() => return Ok(format!("stopped after {steps} steps")),
+            a = ctx.handle.act(Pending { request, received_ns: now }) => a,
+        };
+        let reply = match answer {
             Ok(r) => r,
             Err(e) => return Ok(format!("the model refused the input: {}", e.message)),
         };
+        if reply.checkpoint_id != info.checkpoint_id {
+            // A swap: go on only if the new checkpoint reads and acts the same way.
+            let now_info = ctx
+                .info
+                .lock()
+                .map(|i| i.clone())
+                .unwrap_or_else(|_| info.clone());
+            let same = now_info.cameras == info.cameras
+                && now_info.scene_obs_dim == info.scene_obs_dim
+                && now_info.action == info.action
+                && now_info.rate_hz == info.rate_hz;
+            if !same {
+                return Ok(format!(
+                    "checkpoint swapped to {} with other inputs or actions",
+                    reply.checkpoint_id
+                ));
+            }
+            info.checkpoint_id = reply.checkpoint_id.clone();
+        }
+        if *stop.borrow() {
+            return Ok(format!("stopped after {steps} steps"));
+        }
         let cmd = match controller.command(&reply.action, &robot_state.base_from_tcp, now_ns()) {
             Ok(c) => c,
             Err(e) => return Ok(format!("measured pose refused: {e}")),

@@ -82,8 +82,10 @@ pub fn apply_relative_action(
     Isometry3::from_parts(Translation3::from(p), r)
 }
 
-/// `target` held within `max_m` per axis and `max_rad` of rotation of the measured `tcp`, as
-/// the reference's environment clips its targets (so a blocked arm is not wound up).
+/// `target` held within `max_m` per axis and `max_rad` of rotation of the measured `tcp`, like
+/// the reference's environment clips its targets (so a blocked arm is not wound up). The
+/// reference bounds each Euler component by `max_rad`; this bounds the rotation angle, which
+/// is the stricter of the two and does not depend on the Euler convention.
 pub fn clip_around(
     target: &Isometry3<f64>,
     tcp: &Isometry3<f64>,

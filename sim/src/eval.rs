@@ -15,8 +15,10 @@
 //! - **Goals** are the rendered camera images of the end state (plus its robot_obs and
 //!   scene_obs, for state models); the start state is restored exactly (the robot at rest).
 //! - **Protocols**: single task (success when the task holds, 6 s), two tasks with one goal
-//!   (10 s; 1 and 2 achieved), chains of 5 goals (10 s per subgoal, no reset in between; the
-//!   chain ends at the first subgoal missed; 1..5 in a row). Average length = mean tasks done.
+//!   (10 s; 1 and 2 holding at once), chains of 5 goals (10 s per subgoal, no reset in
+//!   between; after a subgoal's time limit the next one is given anyway, as in the paper;
+//!   1..5 in a row). Average length = mean tasks done in a row; `mean_achieved` counts every
+//!   subgoal reached (the reference's score).
 //! - The **oracle policy** replays the recorded commands from the start state: the harness's
 //!   own ceiling.
 
@@ -168,7 +170,8 @@ impl Default for GoalSetConfig {
             two_tasks: 1000,
             chains: 500,
             start_stride: 3,
-            min_steps: 5,
+            // The reference's `10 < seq_len` at 30 Hz.
+            min_steps: 6,
             single_s: 6.0,
             two_tasks_s: 10.0,
             // The paper allows 6 s (180 steps at 30 Hz); the scripted operator moves slower
@@ -426,6 +429,11 @@ pub struct Rollout {
     limit: usize,
     goal_start: Facts,
     achieved: BTreeSet<Task>,
+    /// Single / two tasks: most of the goal's tasks holding at one check.
+    best: usize,
+    /// Chains: subgoals reached before the first one missed, and whether one was missed.
+    in_a_row: usize,
+    broken: bool,
     target: Option<Isometry3<f64>>,
     ticks_per_step: u32,
     rejected: u64,
@@ -438,8 +446,10 @@ pub struct Rollout {
 pub struct RolloutResult {
     pub protocol: Protocol,
     pub start: usize,
-    /// Tasks done: 0/1 (single), 0–2 (two tasks), subgoals in a row (chains).
+    /// Tasks done: 0/1 (single), 0–2 at once (two tasks), subgoals in a row (chains).
     pub score: usize,
+    /// Chains: subgoals reached at all (the reference's |achieved ∩ evaluated|); else = score.
+    pub achieved: usize,
     pub out_of: usize,
     pub tasks: Vec<String>,
     pub steps: usize,
@@ -459,6 +469,9 @@ impl Rollout {
             steps: 0,
             limit: cfg.limit_steps(case.protocol, log.rate_hz),
             achieved: BTreeSet::new(),
+            best: 0,
+            in_a_row: 0,
+            broken: false,
             target: None,
             ticks_per_step: log.ticks_per_step,
             rejected: 0,
@@ -525,28 +538,53 @@ impl Rollout {
                 self.rejected += 1;
             }
             self.scene.step(TICK_NS);
-            if self.check() {
+            // A subgoal reached mid-step does not cut the step short (the oracle's
+            // recorded commands stay on their ticks); only the end of the rollout does.
+            self.check();
+            if self.done {
                 break;
             }
         }
         self.steps += 1;
         self.steps_in_goal += 1;
         if !self.done && self.steps_in_goal >= self.limit {
+            match self.case.protocol {
+                // As the paper: after the time limit the next subgoal is given anyway; the
+                // chain is no longer "in a row" from here.
+                Protocol::Chain => {
+                    self.broken = true;
+                    self.next_subgoal(Facts::of(&self.scene));
+                }
+                Protocol::Single | Protocol::TwoTasks => self.done = true,
+            }
+        }
+    }
+
+    fn next_subgoal(&mut self, now: Facts) {
+        self.goal += 1;
+        self.steps_in_goal = 0;
+        self.goal_start = now;
+        if self.goal >= self.case.goals.len() {
             self.done = true;
         }
     }
 
-    /// Scores the current state; true when the rollout ended (success, or chain over).
-    fn check(&mut self) -> bool {
+    /// Scores the current state: the tasks of the goal that hold *now* (the reference's
+    /// `set(selected) == set(completed)` at one check), and for chains the subgoal's task.
+    fn check(&mut self) {
         let now = Facts::of(&self.scene);
         match self.case.protocol {
             Protocol::Single | Protocol::TwoTasks => {
-                for &t in &self.case.tasks[0] {
-                    if holds(t, &self.goal_start, &now) {
-                        self.achieved.insert(t);
-                    }
+                let holding: Vec<Task> = self.case.tasks[0]
+                    .iter()
+                    .copied()
+                    .filter(|&t| holds(t, &self.goal_start, &now))
+                    .collect();
+                if holding.len() > self.best {
+                    self.best = holding.len();
+                    self.achieved = holding.into_iter().collect();
                 }
-                if self.achieved.len() == self.case.tasks[0].len() {
+                if self.best == self.case.tasks[0].len() {
                     self.done = true;
                 }
             }
@@ -554,18 +592,14 @@ impl Rollout {
                 let t = self.case.tasks[self.goal][0];
                 if holds(t, &self.goal_start, &now) {
                     self.achieved.insert(t);
-                    self.goal += 1;
-                    self.steps_in_goal = 0;
-                    self.goal_start = now;
-                    if self.goal == self.case.goals.len() {
-                        self.done = true;
+                    if !self.broken {
+                        self.in_a_row += 1;
                     }
                     // The next subgoal's image goes out with the next request.
-                    return true;
+                    self.next_subgoal(now);
                 }
             }
         }
-        self.done
     }
 
     pub fn result(&self) -> RolloutResult {
@@ -573,12 +607,16 @@ impl Rollout {
             Protocol::Single | Protocol::TwoTasks => {
                 (self.achieved.len(), self.case.tasks[0].len())
             }
-            Protocol::Chain => (self.goal, self.case.goals.len()),
+            Protocol::Chain => (self.in_a_row, self.case.goals.len()),
         };
         RolloutResult {
             protocol: self.case.protocol,
             start: self.case.start,
             score,
+            achieved: match self.case.protocol {
+                Protocol::Chain => self.achieved.len(),
+                _ => score,
+            },
             out_of,
             tasks: self.case.tasks.iter().flatten().map(Task::name).collect(),
             steps: self.steps,
@@ -597,6 +635,8 @@ pub struct ProtocolScore {
     /// Fraction of rollouts with at least k tasks done, k = 1..=n.
     pub in_a_row: Vec<f64>,
     pub avg_len: f64,
+    /// Mean tasks reached at all (chains go on after a missed subgoal, as in the paper).
+    pub mean_achieved: f64,
 }
 
 /// Scores the results of one protocol.
@@ -626,6 +666,7 @@ pub fn score(protocol: Protocol, results: &[RolloutResult]) -> ProtocolScore {
         per_task,
         in_a_row,
         avg_len: results.iter().map(|r| r.score as f64).sum::<f64>() / n,
+        mean_achieved: results.iter().map(|r| r.achieved as f64).sum::<f64>() / n,
     }
 }
 
@@ -730,6 +771,7 @@ pub fn score_json(s: &ProtocolScore) -> serde_json::Value {
         "rollouts": s.rollouts,
         "in_a_row": s.in_a_row,
         "avg_len": s.avg_len,
+        "mean_achieved": s.mean_achieved,
         "per_task": s.per_task.iter().map(|(k, (ok, n))| (k.clone(), serde_json::json!({"success": ok, "rollouts": n, "rate": *ok as f64 / (*n).max(1) as f64}))).collect::<serde_json::Map<_, _>>(),
     })
 }

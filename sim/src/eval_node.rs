@@ -162,6 +162,7 @@ pub async fn run_policy(
     let mut next = 0;
     let mut active: Vec<Active> = Vec::new();
     let mut results = Vec::new();
+    let mut checkpoint: Option<String> = None;
     loop {
         while active.len() < parallel.max(1) && next < cases.len() {
             let case = &cases[next];
@@ -216,6 +217,21 @@ pub async fn run_policy(
         while let Some(joined) = set.join_next().await {
             let (slot, r) = joined.map_err(|e| policy_err(policy, e))?;
             let reply = r?.map_err(|e| policy_err(policy, e))?;
+            // Scores of a mixture of checkpoints would be labelled with one of them.
+            match &checkpoint {
+                None => checkpoint = Some(reply.checkpoint_id.clone()),
+                Some(c) if *c != reply.checkpoint_id => {
+                    return Err(policy_err(
+                        policy,
+                        format!(
+                            "the served checkpoint changed during the evaluation ({c} → {}); \
+                             serve it with --no-follow",
+                            reply.checkpoint_id
+                        ),
+                    ));
+                }
+                Some(_) => {}
+            }
             actions[slot] = Some(reply.action);
         }
         for (a, action) in active.iter_mut().zip(actions) {

@@ -123,4 +123,20 @@ fn a_policy_that_does_nothing_scores_nothing() {
     assert!(!results.is_empty());
     let s = score(Protocol::Single, &results);
     assert!(s.avg_len < 0.2, "an idle policy scored {:?}", s.in_a_row);
+
+    // A chain goes on to the next subgoal when one times out (as the paper): an idle policy
+    // sits through all five limits and reaches none in a row.
+    let long = record_play(1_000_003, 12.0, 15, |_, _| {});
+    let chain = &goal_sets(&long, &cfg).chains[0];
+    let mut r = Rollout::new(chain, &long, &cfg).unwrap();
+    let gripper = f32::from(long.states[chain.start].gripper_action);
+    let mut goals_seen = std::collections::BTreeSet::new();
+    while !r.is_done() {
+        goals_seen.insert(r.goal_index());
+        r.step_action(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gripper], &spec);
+    }
+    let res = r.result();
+    assert_eq!(goals_seen.len(), 5, "every subgoal was shown");
+    assert_eq!(res.steps, 5 * cfg.limit_steps(Protocol::Chain, 15));
+    assert_eq!(res.score, 0);
 }
