@@ -132,7 +132,8 @@ pub fn resolve(
                 .join(format!("{rate_hz}hz"))
                 .join(format!("{episode_id}.mcap"));
             let mut step = None;
-            let mut images = Vec::new();
+            // In the model's camera order, whatever the file's.
+            let mut images: Vec<Option<ImageFrame>> = vec![None; cameras.len()];
             taco_dataset::derived::for_each_item(&path, |item| {
                 match item {
                     taco_dataset::derived::DerivedItem::Step(s) if s.seq == *frame_index => {
@@ -144,14 +145,14 @@ pub fn resolve(
                         encoding,
                         data,
                     } if seq == *frame_index => {
-                        for spec in cameras {
+                        for (slot, spec) in images.iter_mut().zip(cameras) {
                             let kind = if spec.encoding == "16UC1" {
                                 "depth"
                             } else {
                                 "rgb"
                             };
                             if stream == format!("{}/{kind}", spec.camera) {
-                                images.push(fit_wire_image(encoding, data, spec)?);
+                                *slot = Some(fit_wire_image(encoding, data, spec)?);
                             }
                         }
                     }
@@ -162,12 +163,15 @@ pub fn resolve(
             .map_err(|e| GoalError(e.to_string()))?;
             let step = step
                 .ok_or_else(|| GoalError(format!("{}: no step {frame_index}", path.display())))?;
-            if images.len() != cameras.len() {
-                return Err(GoalError(format!(
-                    "{}: step {frame_index} lacks camera frames the model reads",
-                    path.display()
-                )));
-            }
+            let images = images
+                .into_iter()
+                .collect::<Option<Vec<_>>>()
+                .ok_or_else(|| {
+                    GoalError(format!(
+                        "{}: step {frame_index} lacks camera frames the model reads",
+                        path.display()
+                    ))
+                })?;
             Ok(Observation {
                 robot_obs: step.robot_obs.iter().map(|&v| v as f32).collect(),
                 scene_obs: step.scene_obs.iter().map(|&v| v as f32).collect(),

@@ -454,8 +454,9 @@ async fn follows_a_checkpoint_announced_by_a_trainer() {
 }
 
 /// A closed loop against the real simulator node: the server subscribes to the robot's state
-/// and scene, sends `robot/cmd` targets at 15 Hz, stops on `stop`, starts again, and stops by
-/// itself when the simulator goes away (its inputs older than 200 ms).
+/// and scene, sends `robot/cmd` targets at 15 Hz, stops on `stop`, on another policy's start
+/// for the robot and on its timeout, and stops by itself when the simulator goes away (its
+/// inputs older than 200 ms).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_closed_loop_drives_the_simulator_and_stops_on_stale_sensors() {
     let dir = tempfile::tempdir().unwrap();
@@ -559,6 +560,53 @@ async fn a_closed_loop_drives_the_simulator_and_stops_on_stale_sensors() {
         "a restarted loop starts a new command sequence"
     );
 
+    // Another policy takes the robot: ours lets go.
+    let other = PolicyControl {
+        stamp_ns: now_ns(),
+        seq: 4,
+        command: PolicyCommand::Start {
+            policy: "someone-else".into(),
+            goal: Goal::Scene {
+                scene: Box::new(taco_sim::scene::Scene::default().snapshot(0)),
+            },
+            timeout_s: None,
+        },
+    };
+    bus.put(&bus.keys().policy_control(), &other).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    while cmds.try_recv().is_some() {}
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert!(
+        cmds.try_recv().is_none(),
+        "commands kept coming after another policy took the robot"
+    );
+
+    // A loop with a 1 s timeout ends by itself.
+    let mut timed = control.clone();
+    timed.seq = 5;
+    if let PolicyCommand::Start { timeout_s, .. } = &mut timed.command {
+        *timeout_s = Some(1.0);
+    }
+    bus.put(&bus.keys().policy_control(), &timed).await.unwrap();
+    tokio::time::timeout(Duration::from_secs(5), cmds.recv())
+        .await
+        .unwrap()
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(1600)).await;
+    while cmds.try_recv().is_some() {}
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert!(
+        cmds.try_recv().is_none(),
+        "commands kept coming after the timeout"
+    );
+    let mut last = control.clone();
+    last.seq = 6;
+    bus.put(&bus.keys().policy_control(), &last).await.unwrap();
+    tokio::time::timeout(Duration::from_secs(5), cmds.recv())
+        .await
+        .unwrap()
+        .unwrap();
+
     // The simulator stops: no state arrives, the loop must stop within ~200 ms + a tick.
     sim_stop.send(()).unwrap();
     let report = sim.await.unwrap();
@@ -584,7 +632,7 @@ async fn a_closed_loop_drives_the_simulator_and_stops_on_stale_sensors() {
     }
     assert!(stopped, "the closed loop is still listed");
     s.stop.send(()).unwrap();
-    assert_eq!(s.task.await.unwrap().closed_loops, 2);
+    assert_eq!(s.task.await.unwrap().closed_loops, 4);
 }
 
 /// `taco eval`'s rollouts against the served policy, over the bus: every case is scored,
