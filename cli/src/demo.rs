@@ -414,8 +414,7 @@ struct EvalStage {
 /// `taco serve` and `taco eval --compare demo-lmp,demo-tacorl --oracle`, small goal sets.
 #[cfg(feature = "torch")]
 async fn eval_stage(out: &std::path::Path) -> anyhow::Result<EvalStage> {
-    use std::sync::{Arc, Mutex};
-    use taco_policy_server::{Engine, EngineHandle, LoadedPolicy, ServeArgs};
+    use taco_policy_server::{LoadedPolicy, ServeArgs};
     let (server_bus, client) = Bus::loopback_pair().await?;
     let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
         .map_err(anyhow::Error::msg)?;
@@ -430,13 +429,11 @@ async fn eval_stage(out: &std::path::Path) -> anyhow::Result<EvalStage> {
             policy.id,
             policy.algorithm.name()
         ));
-        let info = Arc::new(Mutex::new(policy.info(name)));
-        let (handle, _join) = EngineHandle::spawn(Engine::new(policy, 0), name, None)?;
         let args = ServeArgs::in_process(out.join("checkpoint-cache"));
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let sb = server_bus.clone();
         let task = tokio::spawn(async move {
-            taco_policy_server::node::serve(&sb, &handle, &info, &args, async {
+            taco_policy_server::node::serve_policy(&sb, policy, name, &args, async {
                 let _ = stopped.await;
             })
             .await

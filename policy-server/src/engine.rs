@@ -134,6 +134,9 @@ fn seed_of(seed: u64, session_id: &str) -> u64 {
 struct Row {
     index: usize,
     session_id: String,
+    stamp_ns: u64,
+    seq: u64,
+    queue_ns: u64,
     obs: Obs,
     preprocess_ns: u64,
     replan: bool,
@@ -218,7 +221,7 @@ impl Engine {
     }
 
     /// Prepares a session for `req`: creates or resets it on a new goal or checkpoint.
-    fn prepare(&mut self, req: &ActRequest) -> Result<bool, ActError> {
+    fn prepare(&mut self, req: &ActRequest) -> Result<(), ActError> {
         let policy = &self.policy;
         let existing = self.sessions.get(&req.session_id);
         let reset = match (existing, &req.goal) {
@@ -236,7 +239,7 @@ impl Engine {
             (Some(s), None) => s.checkpoint_id != policy.id,
         };
         if !reset {
-            return Ok(false);
+            return Ok(());
         }
         let goal_raw = match (&req.goal, existing) {
             (Some(g), _) => g.clone(),
@@ -272,7 +275,7 @@ impl Engine {
                 last_used: Instant::now(),
             },
         );
-        Ok(true)
+        Ok(())
     }
 
     fn pass(
@@ -282,12 +285,11 @@ impl Engine {
     ) -> Vec<(usize, Result<ActReply, ActError>)> {
         let mut results = Vec::new();
         let mut rows = Vec::new();
-        let mut meta = HashMap::new();
         for (index, p) in batch {
             let t0 = Instant::now();
             let req = &p.request;
             let queue_ns = start_ns.saturating_sub(p.received_ns);
-            let prepared = self.prepare(req).and_then(|_| {
+            let prepared = self.prepare(req).and_then(|()| {
                 self.policy
                     .preprocess(&req.observation)
                     .map_err(|e| ActError::new(ErrorCode::WrongShape, format!("observation: {e}")))
@@ -297,10 +299,12 @@ impl Engine {
                     let s = self.sessions.get(&req.session_id).expect("prepared above");
                     let replan =
                         s.plan.is_none() || s.steps_since_plan >= self.policy.plan_duration_steps();
-                    meta.insert(index, (req.stamp_ns, req.seq, queue_ns));
                     rows.push(Row {
                         index,
                         session_id: req.session_id.clone(),
+                        stamp_ns: req.stamp_ns,
+                        seq: req.seq,
+                        queue_ns,
                         obs,
                         preprocess_ns: t0.elapsed().as_nanos() as u64,
                         replan,
@@ -317,19 +321,18 @@ impl Engine {
         let inference_ns = t_inf.elapsed().as_nanos() as u64;
         self.stats.record_batch(rows.len());
         for (row, action) in rows.iter().zip(actions) {
-            let (stamp, seq, queue_ns) = meta[&row.index];
             let plan_id = self.sessions.get(&row.session_id).map_or(0, |s| s.plan_id);
             results.push((
                 row.index,
                 Ok(ActReply {
                     session_id: row.session_id.clone(),
-                    request_stamp_ns: stamp,
-                    request_seq: seq,
+                    request_stamp_ns: row.stamp_ns,
+                    request_seq: row.seq,
                     action,
                     plan_id,
                     checkpoint_id: self.policy.id.clone(),
                     timing: ServerTiming {
-                        queue_ns,
+                        queue_ns: row.queue_ns,
                         preprocess_ns: row.preprocess_ns,
                         inference_ns,
                     },

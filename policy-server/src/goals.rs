@@ -6,10 +6,8 @@ use std::path::Path;
 
 use taco_proto::conventions::{robot_obs_of_scene, scene_obs};
 
-use crate::model::is_depth_frame;
-use taco_proto::{
-    Blob, CameraSpec, CompressedImage, Goal, ImageFrame, Observation, RawImage, WireMessage,
-};
+use crate::model::{frame_pixels, is_depth_frame};
+use taco_proto::{Blob, CameraSpec, Goal, ImageFrame, Observation};
 
 /// Why a goal cannot be used.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -34,38 +32,19 @@ pub fn fit_wire_image(
     })
 }
 
-/// An image of an observation brought to `spec` (raw frames are wrapped as a RawImage and
-/// resized like every other frame; compressed ones decoded first).
+/// An image of an observation brought to `spec` (raw frames resized like every other frame;
+/// compressed ones decoded first).
 fn fit_frame(img: &ImageFrame, spec: &CameraSpec) -> Result<ImageFrame, String> {
-    if img.encoding == spec.encoding && (img.width, img.height) == (spec.width, spec.height) {
-        return Ok(img.clone());
-    }
-    match img.encoding.as_str() {
-        "jpeg" | "png" => {
-            let msg = CompressedImage {
-                timestamp: None,
-                frame_id: String::new(),
-                data: img.data.0.clone().into(),
-                format: img.encoding.clone(),
-            };
-            let bytes = msg.encode().map_err(|e| e.to_string())?;
-            fit_wire_image(CompressedImage::ENCODING, &bytes, spec)
-        }
-        raw => {
-            let bpp = if raw == "16UC1" { 2 } else { 3 };
-            let msg = RawImage {
-                timestamp: None,
-                frame_id: String::new(),
-                width: img.width,
-                height: img.height,
-                encoding: raw.to_owned(),
-                step: img.width * bpp,
-                data: img.data.0.clone().into(),
-            };
-            let bytes = msg.encode().map_err(|e| e.to_string())?;
-            fit_wire_image(RawImage::ENCODING, &bytes, spec)
-        }
-    }
+    let depth = spec.encoding == "16UC1";
+    let data =
+        taco_trainer::cache::fit_pixels(frame_pixels(img, depth)?, depth, spec.width, spec.height)?;
+    Ok(ImageFrame {
+        camera: spec.camera.clone(),
+        encoding: spec.encoding.clone(),
+        width: spec.width,
+        height: spec.height,
+        data: Blob(data),
+    })
 }
 
 /// `obs` with its images at the model's sizes.

@@ -15,6 +15,7 @@
 use std::path::Path;
 
 use taco_proto::{ActionSpec, CameraSpec, ImageFrame, Observation, PolicyInfo};
+use taco_trainer::cache::{Pixels, decode_compressed, fit_pixels};
 use taco_trainer::checkpoint::{ActionSpecMeta, Checkpoint, CheckpointError};
 use taco_trainer::config::{Algorithm, ModalityKind, TrainConfig};
 use taco_trainer::cql::VisualActor;
@@ -305,7 +306,7 @@ impl LoadedPolicy {
                     width,
                 } => {
                     let img = find_image(obs, camera, false)?;
-                    let pixels = rgb_pixels(img, *width, *height)?;
+                    let pixels = cache_bytes(img, false, *width, *height)?;
                     Ok(Tensor::from_slice(&pixels)
                         .view([i64::from(*height), i64::from(*width), 3])
                         .permute([2, 0, 1])
@@ -319,7 +320,10 @@ impl LoadedPolicy {
                     width,
                 } => {
                     let img = find_image(obs, camera, true)?;
-                    let mm = depth_mm(img, *width, *height)?;
+                    let mm: Vec<i16> = cache_bytes(img, true, *width, *height)?
+                        .chunks_exact(2)
+                        .map(|c| i16::from_le_bytes([c[0], c[1]]))
+                        .collect();
                     let (near, far) = (self.depth_near_m, self.depth_far_m);
                     let m = Tensor::from_slice(&mm)
                         .view([1, i64::from(*height), i64::from(*width)])
@@ -501,54 +505,32 @@ fn check_size(img: &ImageFrame, w: u32, h: u32) -> Result<(), ShapeError> {
     }
 }
 
-fn rgb_pixels(img: &ImageFrame, w: u32, h: u32) -> Result<Vec<u8>, ShapeError> {
-    check_size(img, w, h)?;
+/// An image frame's pixels as it came (raw, or a JPEG / PNG decoded), before any resizing.
+pub fn frame_pixels(img: &ImageFrame, depth: bool) -> Result<Pixels, String> {
     match img.encoding.as_str() {
-        "rgb8" => Ok(img.data.0.clone()),
-        _ => {
-            let decoded = image::load_from_memory(&img.data.0)
-                .map_err(|e| ShapeError(format!("{} image does not decode: {e}", img.camera)))?
-                .to_rgb8();
-            if decoded.dimensions() != (w, h) {
-                return Err(ShapeError(format!(
-                    "{} image decodes to {:?}, the header says {w}×{h}",
-                    img.camera,
-                    decoded.dimensions()
-                )));
-            }
-            Ok(decoded.into_raw())
-        }
+        "jpeg" | "png" => decode_compressed(&img.data.0, depth),
+        raw => Ok(Pixels {
+            width: img.width,
+            height: img.height,
+            encoding: raw.to_owned(),
+            data: img.data.0.clone(),
+        }),
     }
 }
 
-fn depth_mm(img: &ImageFrame, w: u32, h: u32) -> Result<Vec<i16>, ShapeError> {
+/// The frame as the training cache stores it (rgb8 bytes, or int16 LE millimetres), which it
+/// must already be the model's size for.
+fn cache_bytes(img: &ImageFrame, depth: bool, w: u32, h: u32) -> Result<Vec<u8>, ShapeError> {
     check_size(img, w, h)?;
-    let mm: Vec<u16> = match img.encoding.as_str() {
-        "16UC1" => img
-            .data
-            .0
-            .chunks_exact(2)
-            .map(|c| u16::from_le_bytes([c[0], c[1]]))
-            .collect(),
-        _ => {
-            let decoded = image::load_from_memory(&img.data.0)
-                .map_err(|e| ShapeError(format!("{} depth does not decode: {e}", img.camera)))?
-                .to_luma16();
-            if decoded.dimensions() != (w, h) {
-                return Err(ShapeError(format!(
-                    "{} depth decodes to {:?}, the header says {w}×{h}",
-                    img.camera,
-                    decoded.dimensions()
-                )));
-            }
-            decoded.into_raw()
-        }
-    };
-    // As the training cache stores depth: int16 millimetres, saturated.
-    Ok(mm
-        .into_iter()
-        .map(|v| v.min(i16::MAX as u16) as i16)
-        .collect())
+    let pixels = frame_pixels(img, depth)
+        .map_err(|e| ShapeError(format!("{} image does not decode: {e}", img.camera)))?;
+    if (pixels.width, pixels.height) != (w, h) {
+        return Err(ShapeError(format!(
+            "{} image decodes to {}×{}, the header says {w}×{h}",
+            img.camera, pixels.width, pixels.height
+        )));
+    }
+    fit_pixels(pixels, depth, w, h).map_err(|e| ShapeError(format!("{}: {e}", img.camera)))
 }
 
 /// Loads checkpoint `path` (a run directory, its `checkpoints/`, or one checkpoint's JSON).
@@ -559,7 +541,7 @@ pub fn load_path(path: &Path, device: Device) -> Result<LoadedPolicy, LoadError>
 
 /// A checkpoint of `algorithm` with `cfg`'s initial (seeded) weights, written to `dir` as the
 /// trainer writes one: the serving path's fixture for the benchmark and for tests that need
-/// no trained behaviour. Low-dimensional inputs get zero mean and unit std; `scene_obs_dim`
+/// no trained behaviour. Low-dimensional inputs are not normalised; `scene_obs_dim`
 /// is the width of `scene_obs` when the config reads it.
 pub fn fresh_checkpoint(
     dir: &Path,
@@ -568,40 +550,19 @@ pub fn fresh_checkpoint(
     cfg: &TrainConfig,
     scene_obs_dim: i64,
 ) -> Result<Checkpoint, CheckpointError> {
-    use taco_trainer::checkpoint::{CheckpointMeta, ModalitySpec, ObservationSpec};
+    use taco_trainer::checkpoint::CheckpointMeta;
+    use taco_trainer::train::{action_spec, build_learner, observation_spec_with};
     let dims = ObsDims {
         robot_obs: taco_proto::conventions::ROBOT_OBS_DIM as i64,
         scene_obs: scene_obs_dim,
     };
     tch::manual_seed(cfg.seed as i64);
-    let learner = taco_trainer::train::build_learner(algorithm, cfg, &dims, Device::Cpu);
-    let modalities = cfg
-        .modality_kinds()
-        .into_iter()
-        .map(|(name, kind)| {
-            let (h, w) = cfg.image(&name).map_or((0, 0), |i| (i.height, i.width));
-            let dim = match kind {
-                ModalityKind::RobotObs => dims.robot_obs,
-                ModalityKind::SceneObs => dims.scene_obs,
-                _ => 0,
-            };
-            let (k, camera) = match kind {
-                ModalityKind::Rgb(c) => ("rgb", Some(c.to_owned())),
-                ModalityKind::Depth(c) => ("depth", Some(c.to_owned())),
-                _ => ("state", None),
-            };
-            ModalitySpec {
-                name,
-                kind: k.into(),
-                camera,
-                height: h,
-                width: w,
-                dim,
-                mean: vec![0.0; dim as usize],
-                std: vec![1.0; dim as usize],
-            }
-        })
-        .collect();
+    let learner = build_learner(algorithm, cfg, &dims, Device::Cpu);
+    let dim = |name: &str| match ModalityKind::of(name) {
+        Some(ModalityKind::RobotObs) => dims.robot_obs,
+        Some(ModalityKind::SceneObs) => dims.scene_obs,
+        _ => 0,
+    };
     let meta = CheckpointMeta {
         id: id.to_owned(),
         model: algorithm.name().to_owned(),
@@ -610,19 +571,8 @@ pub fn fresh_checkpoint(
         metrics: serde_json::Value::Null,
         saved_ns: taco_proto::now_ns(),
         dataset: None,
-        observation: Some(ObservationSpec {
-            modalities,
-            depth_near_m: cfg.data.depth_near_m,
-            depth_far_m: cfg.data.depth_far_m,
-        }),
-        action: Some(ActionSpecMeta {
-            dim: 7,
-            frame: cfg.data.action_frame.clone(),
-            rate_hz: 15,
-            pos_scale_m: 0.04,
-            rot_scale_rad: 0.1,
-            plan_duration_steps: 15,
-        }),
+        observation: Some(observation_spec_with(cfg, dim, |_| None)),
+        action: Some(action_spec(cfg, 15, &serde_json::Value::Null)),
         init_from: None,
     };
     Checkpoint::save(dir, learner.var_store(), meta)

@@ -175,28 +175,36 @@ pub async fn run(
         .clone()
         .or_else(|| args.model.clone())
         .unwrap_or_else(|| policy.algorithm.name().replace('_', "-"));
-    taco_proto::validate_id("policy", &name)?;
-    let info = Arc::new(Mutex::new(policy.info(&name)));
-    tracing::info!(policy = %name, checkpoint = %policy.id, model = policy.algorithm.name(), device = ?device, "serving");
-    let window = Duration::from_secs_f64(args.batch_window_ms.clamp(0.0, 1000.0) / 1e3);
-    let (handle, join) = EngineHandle::spawn_with_window(
-        Engine::new(policy, args.seed),
-        &name,
-        args.threads,
-        window,
-    )
-    .map_err(|e| ServeError::Thread(e.to_string()))?;
-    let report = serve(&bus, &handle, &info, &args, shutdown).await;
-    drop(handle);
-    let _ = tokio::task::spawn_blocking(move || join.join()).await;
-    let report = report?;
+    let report = serve_policy(&bus, policy, &name, &args, shutdown).await?;
     bus.close().await?;
     Ok(report)
 }
 
-/// The bus side of a server whose inference thread is `handle` (also used by the tests and
-/// the benchmark with an engine they built).
-pub async fn serve(
+/// Serves `policy` as `name` on `bus` until `shutdown` (or `--duration-s`): the inference
+/// thread (`args`' threads, seed and batching window) and the bus side. [`run`] calls it after
+/// loading; tests, the benchmark and the demo call it with a policy they loaded themselves.
+pub async fn serve_policy(
+    bus: &Bus,
+    policy: LoadedPolicy,
+    name: &str,
+    args: &ServeArgs,
+    shutdown: impl Future<Output = ()>,
+) -> Result<ServeReport, ServeError> {
+    taco_proto::validate_id("policy", name)?;
+    let info = Arc::new(Mutex::new(policy.info(name)));
+    tracing::info!(policy = %name, checkpoint = %policy.id, model = policy.algorithm.name(), device = ?policy.device, "serving");
+    let window = Duration::from_secs_f64(args.batch_window_ms.clamp(0.0, 1000.0) / 1e3);
+    let (handle, join) =
+        EngineHandle::spawn_with_window(Engine::new(policy, args.seed), name, args.threads, window)
+            .map_err(|e| ServeError::Thread(e.to_string()))?;
+    let report = serve(bus, &handle, &info, args, shutdown).await;
+    drop(handle);
+    let _ = tokio::task::spawn_blocking(move || join.join()).await;
+    report
+}
+
+/// The bus side of a server whose inference thread is `handle`.
+async fn serve(
     bus: &Bus,
     handle: &EngineHandle,
     info: &Arc<Mutex<PolicyInfo>>,

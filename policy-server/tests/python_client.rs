@@ -7,13 +7,10 @@
 
 use std::path::PathBuf;
 use std::process::Command;
-use std::sync::{Arc, Mutex};
 
 use taco_bus::{Bus, BusArgs};
-use taco_policy_server::engine::Engine;
-use taco_policy_server::handle::EngineHandle;
 use taco_policy_server::model::{LoadedPolicy, fresh_checkpoint};
-use taco_policy_server::node::{ServeArgs, serve};
+use taco_policy_server::node::{ServeArgs, serve_policy};
 use taco_trainer::config::{Algorithm, TrainConfig};
 
 fn python() -> PathBuf {
@@ -39,17 +36,16 @@ async fn a_python_client_acts_through_the_documented_wire_format() {
     let cfg = TrainConfig::resolve("cpu", None, &[]).unwrap();
     let ck = fresh_checkpoint(dir.path(), "lmp-00000042", Algorithm::Lmp, &cfg, 0).unwrap();
     let policy = LoadedPolicy::load(&ck, tch::Device::Cpu).unwrap();
-    let info = Arc::new(Mutex::new(policy.info("py")));
-    let (handle, _join) = EngineHandle::spawn(Engine::new(policy, 0), "py", Some(1)).unwrap();
     let port = free_port();
     let bus = Bus::open(&BusArgs::loopback(Some(port), &[]))
         .await
         .unwrap();
-    let args = ServeArgs::in_process(dir.path().join("cache"));
+    let mut args = ServeArgs::in_process(dir.path().join("cache"));
+    args.threads = Some(1);
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let server_bus = bus.clone();
     let server = tokio::spawn(async move {
-        serve(&server_bus, &handle, &info, &args, async {
+        serve_policy(&server_bus, policy, "py", &args, async {
             let _ = stopped.await;
         })
         .await

@@ -6,14 +6,13 @@
 #![allow(clippy::unwrap_used)] // a test fails loudly by design
 
 use std::path::Path;
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use taco_bus::{Bus, Delivery};
 use taco_policy_server::engine::{Engine, Pending};
 use taco_policy_server::handle::EngineHandle;
 use taco_policy_server::model::{LoadedPolicy, fresh_checkpoint};
-use taco_policy_server::node::{ServeArgs, serve};
+use taco_policy_server::node::{ServeArgs, serve_policy};
 use taco_proto::{
     ActReply, ActRequest, Blob, EeCommand, ErrorCode, Goal, ImageFrame, Observation, PolicyCommand,
     PolicyControl, PolicyInfo, PolicyStatus, now_ns,
@@ -175,40 +174,29 @@ async fn start(ck: &Checkpoint, name: &str, model: Option<&str>, cache: &Path) -
     let (server_bus, client) = Bus::loopback_pair().await.unwrap();
     let policy = LoadedPolicy::load(ck, tch::Device::Cpu).unwrap();
     let info = policy.info(name);
-    let shared = Arc::new(Mutex::new(info.clone()));
-    let (handle, _join) = EngineHandle::spawn(Engine::new(policy, 0), name, Some(1)).unwrap();
-    let mut args = serve_args(cache);
+    let mut args = ServeArgs::in_process(cache.to_owned());
     args.model = model.map(str::to_owned);
     args.no_follow = model.is_none();
+    args.threads = Some(1);
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let served = name.to_owned();
     let task = tokio::spawn(async move {
-        serve(&server_bus, &handle, &shared, &args, async {
+        serve_policy(&server_bus, policy, &served, &args, async {
             let _ = stopped.await;
         })
         .await
         .unwrap()
     });
     // Wait until the handshake answers.
-    let key = client.keys().policy_info(name).unwrap();
-    for _ in 0..100 {
-        if let Ok(Ok(_)) = client
-            .get_one::<ActRequest, PolicyInfo>(&key, None, Duration::from_millis(500))
-            .await
-        {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    taco_sim::eval_node::handshake(&client, name, Duration::from_secs(10))
+        .await
+        .unwrap();
     Served {
         client,
         stop,
         task,
         info,
     }
-}
-
-fn serve_args(cache: &Path) -> ServeArgs {
-    ServeArgs::in_process(cache.to_owned())
 }
 
 async fn act(bus: &Bus, name: &str, req: &ActRequest) -> Result<ActReply, taco_bus::QueryError> {
@@ -453,6 +441,23 @@ async fn follows_a_checkpoint_announced_by_a_trainer() {
     assert_eq!(s.task.await.unwrap().swaps, 1);
 }
 
+/// Waits `settle_ms` for the loop to notice, drops what was sent meanwhile, and checks that
+/// nothing more arrives within `quiet_ms`.
+async fn assert_commands_end(
+    cmds: &mut taco_bus::Subscriber<EeCommand>,
+    settle_ms: u64,
+    quiet_ms: u64,
+    after: &str,
+) {
+    tokio::time::sleep(Duration::from_millis(settle_ms)).await;
+    while cmds.try_recv().is_some() {}
+    tokio::time::sleep(Duration::from_millis(quiet_ms)).await;
+    assert!(
+        cmds.try_recv().is_none(),
+        "commands kept coming after {after}"
+    );
+}
+
 /// A closed loop against the real simulator node: the server subscribes to the robot's state
 /// and scene, sends `robot/cmd` targets at 15 Hz, stops on `stop`, on another policy's start
 /// for the robot and on its timeout, and stops by itself when the simulator goes away (its
@@ -539,10 +544,7 @@ async fn a_closed_loop_drives_the_simulator_and_stops_on_stale_sensors() {
         command: PolicyCommand::Stop,
     };
     bus.put(&bus.keys().policy_control(), &stop).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(400)).await;
-    while cmds.try_recv().is_some() {}
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    assert!(cmds.try_recv().is_none(), "commands kept coming after stop");
+    assert_commands_end(&mut cmds, 400, 500, "stop").await;
     let restart = PolicyControl {
         seq: 3,
         ..control.clone()
@@ -573,13 +575,7 @@ async fn a_closed_loop_drives_the_simulator_and_stops_on_stale_sensors() {
         },
     };
     bus.put(&bus.keys().policy_control(), &other).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(400)).await;
-    while cmds.try_recv().is_some() {}
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    assert!(
-        cmds.try_recv().is_none(),
-        "commands kept coming after another policy took the robot"
-    );
+    assert_commands_end(&mut cmds, 400, 500, "another policy took the robot").await;
 
     // A loop with a 1 s timeout ends by itself.
     let mut timed = control.clone();
@@ -592,13 +588,7 @@ async fn a_closed_loop_drives_the_simulator_and_stops_on_stale_sensors() {
         .await
         .unwrap()
         .unwrap();
-    tokio::time::sleep(Duration::from_millis(1600)).await;
-    while cmds.try_recv().is_some() {}
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    assert!(
-        cmds.try_recv().is_none(),
-        "commands kept coming after the timeout"
-    );
+    assert_commands_end(&mut cmds, 1600, 500, "the timeout").await;
     let mut last = control.clone();
     last.seq = 6;
     bus.put(&bus.keys().policy_control(), &last).await.unwrap();
@@ -611,13 +601,7 @@ async fn a_closed_loop_drives_the_simulator_and_stops_on_stale_sensors() {
     sim_stop.send(()).unwrap();
     let report = sim.await.unwrap();
     assert!(report.commands_accepted > 0, "{report:?}");
-    tokio::time::sleep(Duration::from_millis(600)).await;
-    while cmds.try_recv().is_some() {}
-    tokio::time::sleep(Duration::from_millis(700)).await;
-    assert!(
-        cmds.try_recv().is_none(),
-        "commands kept coming after the sensors went stale"
-    );
+    assert_commands_end(&mut cmds, 600, 700, "the sensors went stale").await;
     let mut stopped = false;
     for _ in 0..5 {
         let st = tokio::time::timeout(Duration::from_secs(3), status.recv())

@@ -6,7 +6,7 @@
 //! nalgebra's `from_euler_angles` / `euler_angles`. Euler angles appear only in datasets; the
 //! wire carries quaternions `(x, y, z, w)`.
 
-use crate::robot::{ARM_JOINTS, RobotState};
+use crate::robot::{ARM_JOINTS, Pose, RobotState};
 use crate::scene::SceneState;
 
 /// Length of `robot_obs`: tcp_pos (3), tcp_euler (3), gripper_width (1), joints (7), gripper_action (1).
@@ -52,12 +52,28 @@ pub fn quat_from_euler_xyz([roll, pitch, yaw]: [f64; 3]) -> [f64; 4] {
 
 /// `robot_obs` in the CALVIN layout from a robot state.
 pub fn robot_obs(state: &RobotState) -> [f64; ROBOT_OBS_DIM] {
+    layout(
+        &state.base_from_tcp,
+        state.gripper_width_m,
+        &state.joint_positions_rad,
+        state.gripper_action,
+    )
+}
+
+fn layout(
+    tcp: &Pose,
+    gripper_width_m: f64,
+    joints_rad: &[f64],
+    gripper_action: i8,
+) -> [f64; ROBOT_OBS_DIM] {
     let mut obs = [0.0; ROBOT_OBS_DIM];
-    obs[..3].copy_from_slice(&state.base_from_tcp.pos_m);
-    obs[3..6].copy_from_slice(&euler_xyz_from_quat(state.base_from_tcp.quat_xyzw));
-    obs[6] = state.gripper_width_m;
-    obs[7..7 + ARM_JOINTS].copy_from_slice(&state.joint_positions_rad);
-    obs[14] = f64::from(state.gripper_action);
+    obs[..3].copy_from_slice(&tcp.pos_m);
+    obs[3..6].copy_from_slice(&euler_xyz_from_quat(tcp.quat_xyzw));
+    obs[6] = gripper_width_m;
+    for (o, q) in obs[7..7 + ARM_JOINTS].iter_mut().zip(joints_rad) {
+        *o = *q;
+    }
+    obs[14] = f64::from(gripper_action);
     obs
 }
 
@@ -91,13 +107,10 @@ pub fn scene_obs(s: &SceneState) -> (Vec<String>, Vec<f64>) {
 
 /// `robot_obs` of a scene state (the robot part of a simulator snapshot).
 pub fn robot_obs_of_scene(s: &SceneState) -> [f64; ROBOT_OBS_DIM] {
-    let mut obs = [0.0; ROBOT_OBS_DIM];
-    obs[..3].copy_from_slice(&s.base_from_tcp.pos_m);
-    obs[3..6].copy_from_slice(&euler_xyz_from_quat(s.base_from_tcp.quat_xyzw));
-    obs[6] = s.gripper_width_m;
-    for (o, q) in obs[7..7 + ARM_JOINTS].iter_mut().zip(&s.arm_joints_rad) {
-        *o = *q;
-    }
-    obs[14] = f64::from(s.gripper_action);
-    obs
+    layout(
+        &s.base_from_tcp,
+        s.gripper_width_m,
+        &s.arm_joints_rad,
+        s.gripper_action,
+    )
 }

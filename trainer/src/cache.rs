@@ -348,10 +348,44 @@ struct ImageSink {
     written: Vec<bool>,
 }
 
+/// A decoded image before it is brought to a modality's size.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Pixels {
+    pub width: u32,
+    pub height: u32,
+    /// `rgb8` or `16UC1` (little-endian millimetres).
+    pub encoding: String,
+    pub data: Vec<u8>,
+}
+
+/// A JPEG or PNG file as pixels: 16-bit greyscale for depth, rgb8 otherwise.
+pub fn decode_compressed(data: &[u8], depth: bool) -> Result<Pixels, String> {
+    let decoded = image::load_from_memory(data).map_err(|e| e.to_string())?;
+    Ok(if depth {
+        let d = decoded.to_luma16();
+        let (width, height) = d.dimensions();
+        Pixels {
+            width,
+            height,
+            encoding: "16UC1".into(),
+            data: d.as_raw().iter().flat_map(|v| v.to_le_bytes()).collect(),
+        }
+    } else {
+        let rgb = decoded.to_rgb8();
+        let (width, height) = rgb.dimensions();
+        Pixels {
+            width,
+            height,
+            encoding: "rgb8".into(),
+            data: rgb.into_raw(),
+        }
+    })
+}
+
 /// Decodes a frame to the modality's size: rgb → `H·W·3` bytes, depth → `H·W` i16 LE bytes.
 /// `encoding` is the wire type (`foxglove.RawImage` or `foxglove.CompressedImage`). The policy
-/// server feeds live frames through this same function, so a served model sees its inputs
-/// resized exactly as in training.
+/// server feeds live frames through [`fit_pixels`], the second half of this, so a served model
+/// sees its inputs resized exactly as in training.
 pub fn decode_frame(
     encoding: &str,
     data: &[u8],
@@ -359,26 +393,33 @@ pub fn decode_frame(
     width: u32,
     height: u32,
 ) -> Result<Vec<u8>, String> {
-    let (w, h, pixels, raw_encoding) = if encoding == RawImage::ENCODING {
+    let pixels = if encoding == RawImage::ENCODING {
         let img = taco_proto::decode::<RawImage>(encoding, data).map_err(|e| e.to_string())?;
-        (img.width, img.height, img.data.to_vec(), img.encoding)
+        Pixels {
+            width: img.width,
+            height: img.height,
+            encoding: img.encoding,
+            data: img.data.to_vec(),
+        }
     } else if encoding == CompressedImage::ENCODING {
         let img =
             taco_proto::decode::<CompressedImage>(encoding, data).map_err(|e| e.to_string())?;
-        let decoded = image::load_from_memory(&img.data).map_err(|e| e.to_string())?;
-        if depth {
-            let d = decoded.to_luma16();
-            let (w, h) = d.dimensions();
-            let bytes = d.as_raw().iter().flat_map(|v| v.to_le_bytes()).collect();
-            (w, h, bytes, "16UC1".to_owned())
-        } else {
-            let rgb = decoded.to_rgb8();
-            let (w, h) = rgb.dimensions();
-            (w, h, rgb.into_raw(), "rgb8".to_owned())
-        }
+        decode_compressed(&img.data, depth)?
     } else {
         return Err(format!("{encoding:?} is not an image"));
     };
+    fit_pixels(pixels, depth, width, height)
+}
+
+/// Pixels at `width × height`: colour resized bilinearly (kept when already that size), depth
+/// by nearest neighbour and saturated to int16 millimetres, as the cache stores them.
+pub fn fit_pixels(p: Pixels, depth: bool, width: u32, height: u32) -> Result<Vec<u8>, String> {
+    let Pixels {
+        width: w,
+        height: h,
+        encoding: raw_encoding,
+        data: pixels,
+    } = p;
     if depth {
         if raw_encoding != "16UC1" || pixels.len() != (w * h * 2) as usize {
             return Err(format!(

@@ -183,12 +183,26 @@ pub fn resolve_checkpoint(path: &Path) -> Result<Checkpoint, CheckpointError> {
 }
 
 fn observation_spec(cfg: &TrainConfig, cache: &Cache) -> ObservationSpec {
+    observation_spec_with(
+        cfg,
+        |name| cache.dim(name),
+        |name| cache.meta.normalisation.get(name),
+    )
+}
+
+/// The observation spec a checkpoint records: per modality its kind, camera, image size or
+/// width, and normalisation; `dim` and `norm` answer for the low-dimensional modalities.
+pub fn observation_spec_with<'a>(
+    cfg: &TrainConfig,
+    dim: impl Fn(&str) -> i64,
+    norm: impl Fn(&str) -> Option<&'a crate::cache::Normalisation>,
+) -> ObservationSpec {
     let modalities = cfg
         .modality_kinds()
         .into_iter()
         .map(|(name, kind)| {
             let (h, w) = cfg.image(&name).map_or((0, 0), |i| (i.height, i.width));
-            let norm = cache.meta.normalisation.get(&name);
+            let norm = norm(&name);
             let (kind_name, camera) = match kind {
                 ModalityKind::Rgb(c) => ("rgb", Some(c.to_owned())),
                 ModalityKind::Depth(c) => ("depth", Some(c.to_owned())),
@@ -199,7 +213,7 @@ fn observation_spec(cfg: &TrainConfig, cache: &Cache) -> ObservationSpec {
                 camera,
                 height: if kind.is_image() { h } else { 0 },
                 width: if kind.is_image() { w } else { 0 },
-                dim: if kind.is_image() { 0 } else { cache.dim(&name) },
+                dim: if kind.is_image() { 0 } else { dim(&name) },
                 mean: if kind.is_image() {
                     Vec::new()
                 } else {
@@ -227,6 +241,30 @@ fn derive_params(cache: &Cache) -> serde_json::Value {
         .ok()
         .flatten()
         .map_or(serde_json::Value::Null, |s| s.params)
+}
+
+/// The action spec a checkpoint records: relative actions in the config's frame, scaled as
+/// the derivation's parameters say (DESIGN.md §5's 0.04 m / 0.1 rad at 15 Hz when absent),
+/// re-planned every 15 steps as the reference evaluates.
+pub fn action_spec(
+    cfg: &TrainConfig,
+    rate_hz: u32,
+    derive_params: &serde_json::Value,
+) -> ActionSpecMeta {
+    let param = |k: &str, default: f64| {
+        derive_params
+            .get(k)
+            .and_then(serde_json::Value::as_f64)
+            .unwrap_or(default)
+    };
+    ActionSpecMeta {
+        dim: 7,
+        frame: cfg.data.action_frame.clone(),
+        rate_hz,
+        pos_scale_m: param("rel_pos_scale_m", 0.04),
+        rot_scale_rad: param("rel_rot_scale_rad", 0.1),
+        plan_duration_steps: 15,
+    }
 }
 
 pub fn build_learner(
@@ -459,21 +497,7 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
         frames: cache.meta.frames,
         derive_params: derive_params(&cache),
     };
-    let params = &dataset.derive_params;
-    let action = ActionSpecMeta {
-        dim: 7,
-        frame: cfg.data.action_frame.clone(),
-        rate_hz: cache.meta.rate_hz,
-        pos_scale_m: params
-            .get("rel_pos_scale_m")
-            .and_then(serde_json::Value::as_f64)
-            .unwrap_or(0.04),
-        rot_scale_rad: params
-            .get("rel_rot_scale_rad")
-            .and_then(serde_json::Value::as_f64)
-            .unwrap_or(0.1),
-        plan_duration_steps: 15,
-    };
+    let action = action_spec(&cfg, cache.meta.rate_hz, &dataset.derive_params);
     let observation = observation_spec(&cfg, &cache);
 
     let mut validate = |learner: &dyn Learner| -> Option<Metrics> {

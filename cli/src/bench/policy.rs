@@ -5,16 +5,14 @@
 //! The model is the cpu preset's TACO-RL (64² static camera) with initial weights: the
 //! latency does not depend on what the weights learned.
 
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 use serde_json::{Value, json};
 use taco_bus::Bus;
 use taco_policy_server::engine::{Engine, Pending};
-use taco_policy_server::handle::EngineHandle;
 use taco_policy_server::model::{LoadedPolicy, fresh_checkpoint};
-use taco_policy_server::node::{ServeArgs, serve};
+use taco_policy_server::node::{ServeArgs, serve_policy};
 use taco_proto::{
     ActReply, ActRequest, Blob, ImageFrame, Observation, PolicyInfo, WireMessage, now_ns,
 };
@@ -88,25 +86,22 @@ fn bare(policy: LoadedPolicy, info: &PolicyInfo, rows: usize, n: u64) -> anyhow:
     Ok(out)
 }
 
-async fn served_clients(
-    bus: &Bus,
-    info: &PolicyInfo,
-    clients: usize,
-    n: u64,
-) -> anyhow::Result<Vec<u64>> {
-    let key = bus.keys().policy_act(&info.name)?;
+/// `clients` concurrent clients, each timing `n` sequential calls of `call(client, step)`
+/// (the first three are warm-up); every client's latencies, ns.
+async fn concurrent<F, Fut>(clients: usize, n: u64, call: F) -> anyhow::Result<Vec<u64>>
+where
+    F: Fn(usize, u64) -> Fut + Send + Sync + 'static,
+    Fut: Future<Output = anyhow::Result<()>> + Send,
+{
+    let call = std::sync::Arc::new(call);
     let mut set = tokio::task::JoinSet::new();
     for c in 0..clients {
-        let (bus, key, info) = (bus.clone(), key.clone(), info.clone());
+        let call = call.clone();
         set.spawn(async move {
             let mut lat = Vec::new();
-            let session = format!("client-{c}-{}", now_ns());
             for step in 0..n {
-                let req = request(&info, &session, step);
                 let t = Instant::now();
-                bus.get_one::<ActRequest, ActReply>(&key, Some(&req), Duration::from_secs(10))
-                    .await?
-                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                call(c, step).await?;
                 if step > 2 {
                     lat.push(t.elapsed().as_nanos() as u64);
                 }
@@ -121,6 +116,28 @@ async fn served_clients(
     Ok(all)
 }
 
+/// Act requests through the policy server, one session per client.
+async fn served_clients(
+    bus: &Bus,
+    info: &PolicyInfo,
+    clients: usize,
+    n: u64,
+) -> anyhow::Result<Vec<u64>> {
+    let key = bus.keys().policy_act(&info.name)?;
+    let (bus, info, run) = (bus.clone(), info.clone(), now_ns());
+    concurrent(clients, n, move |c, step| {
+        let (bus, key) = (bus.clone(), key.clone());
+        let req = request(&info, &format!("client-{c}-{run}"), step);
+        async move {
+            bus.get_one::<ActRequest, ActReply>(&key, Some(&req), Duration::from_secs(10))
+                .await?
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            Ok(())
+        }
+    })
+    .await
+}
+
 /// The same payload bytes to a raw Zenoh queryable that answers with reply-sized bytes.
 async fn echo_clients(
     client: &Bus,
@@ -129,40 +146,29 @@ async fn echo_clients(
     clients: usize,
     n: u64,
 ) -> anyhow::Result<Vec<u64>> {
-    let mut set = tokio::task::JoinSet::new();
-    for _ in 0..clients {
-        let (bus, payload) = (client.clone(), payload.to_vec());
-        set.spawn(async move {
-            let mut lat = Vec::new();
-            for step in 0..n {
-                let t = Instant::now();
-                let replies = bus
-                    .session()
-                    .get("bench/policy/echo")
-                    .payload(payload.clone())
-                    .timeout(Duration::from_secs(10))
-                    .await
-                    .map_err(|e| anyhow::anyhow!("{e}"))?;
-                let reply = replies
-                    .recv_async()
-                    .await
-                    .map_err(|e| anyhow::anyhow!("{e}"))?;
-                anyhow::ensure!(
-                    reply.result().map(|s| s.payload().len()).unwrap_or(0) == reply_len,
-                    "echo reply has the wrong size"
-                );
-                if step > 2 {
-                    lat.push(t.elapsed().as_nanos() as u64);
-                }
-            }
-            anyhow::Ok(lat)
-        });
-    }
-    let mut all = Vec::new();
-    while let Some(r) = set.join_next().await {
-        all.extend(r??);
-    }
-    Ok(all)
+    let (bus, payload) = (client.clone(), payload.to_vec());
+    concurrent(clients, n, move |_, _| {
+        let (bus, payload) = (bus.clone(), payload.clone());
+        async move {
+            let replies = bus
+                .session()
+                .get("bench/policy/echo")
+                .payload(payload)
+                .timeout(Duration::from_secs(10))
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let reply = replies
+                .recv_async()
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            anyhow::ensure!(
+                reply.result().map(|s| s.payload().len()).unwrap_or(0) == reply_len,
+                "echo reply has the wrong size"
+            );
+            Ok(())
+        }
+    })
+    .await
 }
 
 pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
@@ -190,35 +196,22 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
 
     // Served, over loopback Zenoh.
     let (server_bus, client) = Bus::loopback_pair().await?;
-    let (handle, join) = EngineHandle::spawn(Engine::new(load()?, 0), "bench", Some(threads))?;
-    let shared = Arc::new(Mutex::new(info.clone()));
     let args = ServeArgs::in_process(dir.path().join("cache"));
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let sb = server_bus.clone();
+    let (sb, policy) = (server_bus.clone(), load()?);
     let server = tokio::spawn(async move {
-        serve(&sb, &handle, &shared, &args, async {
+        serve_policy(&sb, policy, "bench", &args, async {
             let _ = stopped.await;
         })
         .await
     });
-    let info_key = client.keys().policy_info("bench")?;
-    let mut ready = false;
-    for _ in 0..100 {
-        if let Ok(Ok(_)) = client
-            .get_one::<ActRequest, PolicyInfo>(&info_key, None, Duration::from_millis(500))
-            .await
-        {
-            ready = true;
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    anyhow::ensure!(ready, "the policy server did not answer its handshake");
+    taco_sim::eval_node::handshake(&client, "bench", Duration::from_secs(10))
+        .await
+        .context("the policy server did not answer its handshake")?;
     let act1 = p50_p99_ms(served_clients(&client, &info, 1, n).await?);
     let act8 = p50_p99_ms(served_clients(&client, &info, CLIENTS, n).await?);
     stop.send(()).ok();
     server.await??;
-    let _ = tokio::task::spawn_blocking(move || join.join()).await;
 
     // Bare Zenoh round trip of the same bytes.
     let payload = request(&info, "echo", 1).encode()?;
