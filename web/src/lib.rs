@@ -1,5 +1,25 @@
-//! The taco browser dashboard: axum server with an embedded front end.
+//! The taco browser dashboard (`taco web`): an axum server with its front end embedded in the
+//! binary (plain JS, no CDN: it works offline).
 //!
-//! Not built yet: this crate is a placeholder in the workspace so that the crate map and the
-//! dependency rules hold from the start. Its work is issue 8; `taco` reports the
-//! subcommand as not available until then.
+//! - [`store`]: where episodes come from — a local dataset root, or dataset services over
+//!   Zenoh (`--remote`).
+//! - [`mcap_index`]: episode files read through their MCAP index, one chunk at a time.
+//! - [`episodes`]: the browser's rows, an episode's detail, series, frames and curation.
+//! - [`frames`]: recorded frames (RGB, depth colour-mapped) as JPEGs.
+//! - [`live`]: the newest status and frame of every robot and policy, for the live view.
+//! - [`runs`]: training runs (metrics, checkpoints) and evaluation results.
+//! - [`app`]: the routes and the guard (loopback by default, tokens, host check).
+//! - [`node`]: `taco web`'s flags, the server and its subscriptions.
+
+pub mod app;
+pub mod episodes;
+pub mod error;
+pub mod frames;
+pub mod live;
+pub mod mcap_index;
+pub mod node;
+pub mod runs;
+pub mod store;
+
+pub use error::ApiError;
+pub use node::{Dashboard, WebArgs, WebError};

@@ -1,0 +1,1361 @@
+//! What the dashboard knows about episodes: the browser's rows (sidecar + cadence + motion
+//! quality flags), one episode's detail (channels, cameras, events), its time series and frames
+//! read on demand through the MCAP index, and curation edits written to the sidecar.
+//!
+//! Time in every answer is seconds from the episode's start (the sidecar's `start_ns`, else the
+//! raw file's first message), for the raw 30 Hz view and the derived views alike, so switching
+//! views keeps the playback time.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::{Arc, Mutex, PoisonError};
+
+use serde::{Deserialize, Serialize};
+use taco_dataset::{EpisodeId, Sidecar};
+use taco_proto::conventions::robot_obs;
+use taco_proto::{DerivedStep, EeCommand, RobotState, TeleopEvent, WireMessage};
+
+use crate::error::ApiError;
+use crate::frames::{self, DepthRange};
+use crate::mcap_index::{ChunkCache, McapIndex, Msg, ReadAt};
+use crate::store::{Listed, Opened, Store, check_dataset, parse_id};
+
+/// Shorter episodes are flagged `short`, seconds.
+pub const SHORT_S: f64 = 3.0;
+/// An episode whose TCP stays within this box (each axis) and whose gripper does not move is
+/// `still`, metres.
+pub const STILL_RANGE_M: f64 = 0.02;
+/// An episode whose 99th-percentile TCP jerk exceeds this is `jerky`, m/s³.
+pub const JERKY_P99_M_S3: f64 = 400.0;
+/// Chunks read to judge motion (evenly spread; all of them for short episodes).
+const QUALITY_CHUNKS: usize = 24;
+/// Chunks read for the events lane before it is sampled.
+const EVENT_CHUNKS: usize = 400;
+/// Camera gaps longer than this many periods are drawn as drops.
+const DROP_PERIODS: f64 = 1.5;
+/// Most drop events listed for one episode.
+const MAX_DROP_EVENTS: usize = 500;
+/// Most series points asked for in one request.
+const MAX_POINTS: usize = 20_000;
+
+/// Labels of `robot_obs` (CALVIN layout).
+pub const ROBOT_OBS_LABELS: [&str; 15] = [
+    "tcp_x",
+    "tcp_y",
+    "tcp_z",
+    "tcp_rx",
+    "tcp_ry",
+    "tcp_rz",
+    "gripper_width",
+    "j1",
+    "j2",
+    "j3",
+    "j4",
+    "j5",
+    "j6",
+    "j7",
+    "gripper_action",
+];
+/// Labels of absolute and relative actions.
+pub const ACTION_LABELS: [&str; 7] = ["x", "y", "z", "rx", "ry", "rz", "gripper"];
+
+/// Which file of an episode a request reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum View {
+    /// The raw recording (30 Hz cameras).
+    Raw,
+    /// A derived dataset at this rate.
+    Derived(u32),
+}
+
+impl View {
+    pub fn parse(s: &str) -> Result<Self, ApiError> {
+        if s == "raw" {
+            return Ok(Self::Raw);
+        }
+        s.strip_suffix("hz")
+            .and_then(|r| r.parse().ok())
+            .filter(|r| (1..=1000).contains(r))
+            .map(Self::Derived)
+            .ok_or_else(|| ApiError::BadRequest(format!("view {s:?} is not `raw` or `<n>hz`")))
+    }
+
+    pub fn name(self) -> String {
+        match self {
+            Self::Raw => "raw".into(),
+            Self::Derived(r) => format!("{r}hz"),
+        }
+    }
+
+    fn rel(self, id: &EpisodeId) -> String {
+        match self {
+            Self::Raw => format!("raw/{id}.mcap"),
+            Self::Derived(r) => format!("derived/{r}hz/{id}.mcap"),
+        }
+    }
+
+    /// The camera stream (`static/rgb`) of a channel topic of this view's file.
+    fn stream_of(self, topic: &str) -> Option<String> {
+        match self {
+            Self::Raw => {
+                let rest = topic.split_once("/camera/")?.1;
+                (rest.ends_with("/rgb") || rest.ends_with("/depth")).then(|| rest.to_owned())
+            }
+            Self::Derived(_) => topic.strip_prefix("camera/").map(str::to_owned),
+        }
+    }
+}
+
+/// One row of the episode browser.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpisodeSummary {
+    pub dataset: String,
+    pub id: String,
+    pub robot: String,
+    pub start_ns: u64,
+    pub start_utc: String,
+    pub date: String,
+    pub duration_s: f64,
+    pub frames: u64,
+    pub bytes: u64,
+    pub achieved_hz: Option<f64>,
+    pub target_hz: Option<f64>,
+    pub drops: u64,
+    pub skew_ms: Option<f64>,
+    pub tags: Vec<String>,
+    pub success: Option<bool>,
+    pub notes: String,
+    pub excluded: bool,
+    pub incomplete: bool,
+    pub flags: Vec<String>,
+    pub cadence_flags: Vec<String>,
+    pub derived_rates_hz: Vec<u32>,
+    /// Why the episode cannot be read, if it cannot.
+    pub error: Option<String>,
+    /// Motion figures behind the `still` / `jerky` flags.
+    pub motion: Option<Motion>,
+}
+
+/// How the TCP moved, from the robot states of (a sample of) the episode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Motion {
+    /// Largest extent of the TCP positions along one axis, m.
+    pub tcp_range_m: f64,
+    pub gripper_range_m: f64,
+    /// 99th percentile of |jerk| between consecutive states, m/s³.
+    pub jerk_p99_m_s3: f64,
+    pub states_read: u64,
+}
+
+/// The episode browser's answer.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeList {
+    pub episodes: Vec<EpisodeSummary>,
+    pub stats: ListStats,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ListStats {
+    pub count: usize,
+    pub total_hours: f64,
+    pub histogram: Histogram,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Histogram {
+    pub edges_s: Vec<f64>,
+    pub counts: Vec<u64>,
+}
+
+/// A histogram of episode lengths with round bin widths.
+pub fn length_histogram(durations_s: &[f64]) -> Histogram {
+    let max = durations_s.iter().copied().fold(0.0, f64::max);
+    let width = [
+        1.0, 2.0, 5.0, 10.0, 15.0, 30.0, 60.0, 120.0, 300.0, 600.0, 1800.0,
+    ]
+    .into_iter()
+    .find(|w| max / w <= 12.0)
+    .unwrap_or(3600.0);
+    let bins = ((max / width).floor() as usize + 1).max(1);
+    let mut counts = vec![0; bins];
+    for d in durations_s {
+        let b = ((d / width).floor() as usize).min(bins - 1);
+        counts[b] += 1;
+    }
+    Histogram {
+        edges_s: (0..=bins).map(|i| i as f64 * width).collect(),
+        counts,
+    }
+}
+
+/// An event on the episode's timeline.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TimelineEvent {
+    pub t_s: f64,
+    pub kind: String,
+    pub label: String,
+    pub detail: BTreeMap<String, String>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ChannelInfo {
+    pub topic: String,
+    pub messages: u64,
+    pub hz: Option<f64>,
+    pub schema: String,
+}
+
+/// One episode in full.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeDetail {
+    #[serde(flatten)]
+    pub summary: EpisodeSummary,
+    pub end_ns: u64,
+    pub operator: Option<String>,
+    pub calibration_id: Option<String>,
+    pub source: String,
+    pub views: Vec<String>,
+    pub rates_hz: BTreeMap<String, f64>,
+    pub cameras: BTreeMap<String, Vec<String>>,
+    pub channels: Vec<ChannelInfo>,
+    pub events: Vec<TimelineEvent>,
+    /// False when the events lane was read from a sample of the file's chunks.
+    pub events_complete: bool,
+    pub cadence: Option<taco_dataset::cadence::Cadence>,
+    pub salvage: Option<taco_dataset::sidecar::SalvageInfo>,
+}
+
+/// Query of a series request.
+#[derive(Debug, Clone, Deserialize)]
+pub struct SeriesQuery {
+    pub view: Option<String>,
+    pub from_s: Option<f64>,
+    pub to_s: Option<f64>,
+    pub max_points: Option<usize>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SeriesGroup {
+    pub name: String,
+    pub labels: Vec<String>,
+    pub t_s: Vec<f64>,
+    /// One column per label.
+    pub values: Vec<Vec<Option<f64>>>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Series {
+    pub view: String,
+    pub from_s: f64,
+    pub to_s: f64,
+    /// False when the answer is a sample of the window (ask for a narrower one for detail).
+    pub complete: bool,
+    pub groups: Vec<SeriesGroup>,
+}
+
+/// Query of a frame request.
+#[derive(Debug, Clone, Deserialize)]
+pub struct FrameQuery {
+    pub view: Option<String>,
+    pub stream: String,
+    pub t_s: f64,
+    pub near_m: Option<f64>,
+    pub far_m: Option<f64>,
+}
+
+/// A frame for the browser.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    pub jpeg: Vec<u8>,
+    /// The frame's time from the episode's start.
+    pub t_s: f64,
+}
+
+/// A curation edit: fields left out are unchanged.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CurationPatch {
+    pub tags: Option<Vec<String>>,
+    /// `null` clears the verdict; absent leaves it.
+    #[serde(default, deserialize_with = "some_option")]
+    pub success: Option<Option<bool>>,
+    pub notes: Option<String>,
+    pub excluded: Option<bool>,
+    #[serde(default)]
+    pub add_tags: Vec<String>,
+    #[serde(default)]
+    pub remove_tags: Vec<String>,
+}
+
+/// Tells `"field": null` (Some(None)) from an absent field (None).
+fn some_option<'de, D, T>(d: D) -> Result<Option<Option<T>>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Deserialize<'de>,
+{
+    Option::<T>::deserialize(d).map(Some)
+}
+
+/// An episode named in a bulk request.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq, Eq)]
+pub struct EpisodeRef {
+    pub dataset: String,
+    pub id: String,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct BulkRequest {
+    pub episodes: Vec<EpisodeRef>,
+    #[serde(flatten)]
+    pub patch: CurationPatch,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct BulkError {
+    pub dataset: String,
+    pub id: String,
+    pub error: String,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct BulkReply {
+    pub updated: usize,
+    pub errors: Vec<BulkError>,
+}
+
+/// Most tags on one episode, and longest tag / notes.
+const MAX_TAGS: usize = 64;
+const MAX_TAG_CHARS: usize = 64;
+const MAX_NOTES_BYTES: usize = 64 * 1024;
+
+fn clean_tag(t: &str) -> Result<String, ApiError> {
+    let t = t.trim();
+    if t.is_empty() || t.chars().count() > MAX_TAG_CHARS || t.chars().any(char::is_control) {
+        return Err(ApiError::BadRequest(format!(
+            "tag {t:?} must be 1..={MAX_TAG_CHARS} printable characters"
+        )));
+    }
+    Ok(t.to_owned())
+}
+
+impl CurationPatch {
+    /// Applies the edit to a sidecar, validating every field first (nothing changes on error).
+    pub fn apply(&self, s: &mut Sidecar) -> Result<(), ApiError> {
+        let mut tags = match &self.tags {
+            Some(t) => t
+                .iter()
+                .map(|t| clean_tag(t))
+                .collect::<Result<Vec<_>, _>>()?,
+            None => s.tags.clone(),
+        };
+        for t in &self.add_tags {
+            tags.push(clean_tag(t)?);
+        }
+        let remove: Vec<String> = self
+            .remove_tags
+            .iter()
+            .map(|t| t.trim().to_owned())
+            .collect();
+        tags.retain(|t| !remove.contains(t));
+        let mut seen = std::collections::BTreeSet::new();
+        tags.retain(|t| seen.insert(t.clone()));
+        if tags.len() > MAX_TAGS {
+            return Err(ApiError::BadRequest(format!("at most {MAX_TAGS} tags")));
+        }
+        if let Some(n) = &self.notes {
+            if n.len() > MAX_NOTES_BYTES {
+                return Err(ApiError::BadRequest(format!(
+                    "notes are {} bytes; at most {MAX_NOTES_BYTES}",
+                    n.len()
+                )));
+            }
+            s.notes.clone_from(n);
+        }
+        s.tags = tags;
+        if let Some(v) = self.success {
+            s.success = v;
+        }
+        if let Some(x) = self.excluded {
+            s.excluded = x;
+        }
+        Ok(())
+    }
+}
+
+/// Bounded map of recently used values (indexes, motion figures).
+#[derive(Debug)]
+struct Lru<V> {
+    entries: Mutex<VecDeque<(String, V)>>,
+    cap: usize,
+}
+
+impl<V: Clone> Lru<V> {
+    fn new(cap: usize) -> Self {
+        Self {
+            entries: Mutex::new(VecDeque::new()),
+            cap,
+        }
+    }
+
+    fn get(&self, key: &str) -> Option<V> {
+        let mut e = self.entries.lock().unwrap_or_else(PoisonError::into_inner);
+        let pos = e.iter().position(|(k, _)| k == key)?;
+        let entry = e.remove(pos)?;
+        let v = entry.1.clone();
+        e.push_back(entry);
+        Some(v)
+    }
+
+    fn put(&self, key: String, v: V) {
+        let mut e = self.entries.lock().unwrap_or_else(PoisonError::into_inner);
+        e.retain(|(k, _)| *k != key);
+        e.push_back((key, v));
+        while e.len() > self.cap {
+            e.pop_front();
+        }
+    }
+}
+
+/// The dashboard's episode logic over a [`Store`].
+#[derive(Debug)]
+pub struct Episodes {
+    store: Store,
+    chunks: ChunkCache,
+    indexes: Lru<Arc<McapIndex>>,
+    motion: Lru<Option<Motion>>,
+    /// The depth colour range of each depth stream of a file, from its first frame.
+    depth_ranges: Lru<Option<DepthRange>>,
+    /// Serialises sidecar read-modify-writes (a bulk edit and a single edit of one episode).
+    curation: Mutex<()>,
+}
+
+/// An opened episode file with its index.
+struct File {
+    opened: Opened,
+    index: Arc<McapIndex>,
+}
+
+impl File {
+    fn read(&self) -> &dyn ReadAt {
+        self.opened.file.as_ref()
+    }
+}
+
+fn utc_of(id: &EpisodeId) -> (String, String) {
+    // `YYYYMMDDTHHMMSSZ` → ISO 8601 and the date.
+    let s = id.start_utc();
+    if s.len() == 16 && s.is_ascii() {
+        let date = format!("{}-{}-{}", &s[0..4], &s[4..6], &s[6..8]);
+        let iso = format!("{date}T{}:{}:{}Z", &s[9..11], &s[11..13], &s[13..15]);
+        (iso, date)
+    } else {
+        (s.to_owned(), String::new())
+    }
+}
+
+fn secs(t_ns: u64, origin_ns: u64) -> f64 {
+    (t_ns as f64 - origin_ns as f64) / 1e9
+}
+
+fn to_ns(t_s: f64, origin_ns: u64) -> u64 {
+    if !t_s.is_finite() {
+        return origin_ns;
+    }
+    (origin_ns as f64 + t_s * 1e9).max(0.0) as u64
+}
+
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+fn percentile(mut xs: Vec<f64>, q: f64) -> f64 {
+    if xs.is_empty() {
+        return 0.0;
+    }
+    xs.sort_by(f64::total_cmp);
+    let i = ((xs.len() - 1) as f64 * q).round() as usize;
+    xs[i.min(xs.len() - 1)]
+}
+
+/// Motion figures from consecutive robot states (`runs`: states of one chunk each, in order;
+/// jerk is only taken inside a run, never across a skipped stretch).
+pub fn motion_of(runs: &[Vec<(u64, [f64; 3], f64)>]) -> Option<Motion> {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    let (mut g_lo, mut g_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    let mut jerks = Vec::new();
+    let mut n = 0u64;
+    for run in runs {
+        for (_, p, g) in run {
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+            g_lo = g_lo.min(*g);
+            g_hi = g_hi.max(*g);
+            n += 1;
+        }
+        for w in run.windows(4) {
+            let dt: Vec<f64> = w
+                .windows(2)
+                .map(|p| (p[1].0 as f64 - p[0].0 as f64) / 1e9)
+                .collect();
+            if dt.iter().any(|d| *d <= 1e-4 || *d > 0.2) {
+                continue;
+            }
+            let v: Vec<[f64; 3]> = (0..3)
+                .map(|i| std::array::from_fn(|a| (w[i + 1].1[a] - w[i].1[a]) / dt[i]))
+                .collect();
+            let acc: Vec<[f64; 3]> = (0..2)
+                .map(|i| {
+                    let h = (dt[i] + dt[i + 1]) / 2.0;
+                    std::array::from_fn(|a| (v[i + 1][a] - v[i][a]) / h)
+                })
+                .collect();
+            let h = (dt[0] + 2.0 * dt[1] + dt[2]) / 4.0;
+            let j: f64 = (0..3)
+                .map(|a| ((acc[1][a] - acc[0][a]) / h).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            jerks.push(j);
+        }
+    }
+    (n > 0).then(|| Motion {
+        tcp_range_m: (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max),
+        gripper_range_m: g_hi - g_lo,
+        jerk_p99_m_s3: percentile(jerks, 0.99),
+        states_read: n,
+    })
+}
+
+/// Evenly spread picks of `k` out of `items` (all when `k ≥ len`).
+fn spread<T: Copy>(items: &[T], k: usize) -> Vec<T> {
+    if k >= items.len() {
+        return items.to_vec();
+    }
+    let k = k.max(1);
+    (0..k).map(|i| items[i * items.len() / k]).collect()
+}
+
+impl Episodes {
+    pub fn new(store: Store) -> Self {
+        Self {
+            store,
+            chunks: ChunkCache::default(),
+            indexes: Lru::new(64),
+            motion: Lru::new(4096),
+            depth_ranges: Lru::new(1024),
+            curation: Mutex::new(()),
+        }
+    }
+
+    pub fn store(&self) -> &Store {
+        &self.store
+    }
+
+    fn open(&self, dataset: &str, id: &EpisodeId, view: View) -> Result<File, ApiError> {
+        let opened = self.store.open(dataset, &view.rel(id))?;
+        let index = match self.indexes.get(&opened.key) {
+            Some(i) => i,
+            None => {
+                let i = Arc::new(McapIndex::read(opened.file.as_ref())?);
+                self.indexes.put(opened.key.clone(), Arc::clone(&i));
+                i
+            }
+        };
+        Ok(File { opened, index })
+    }
+
+    /// Messages of `channels` within `[from_ns, to_ns]` in time order, from every chunk that
+    /// holds them, or from an even sample of those chunks when there are more than
+    /// `max_messages` in the window (the flag says which).
+    fn messages(
+        &self,
+        file: &File,
+        channels: &[u16],
+        from_ns: u64,
+        to_ns: u64,
+        max_messages: usize,
+    ) -> Result<(Vec<Vec<Msg>>, bool), ApiError> {
+        let all = file.index.chunks_with(channels, 0, u64::MAX);
+        let total: u64 = channels
+            .iter()
+            .filter_map(|id| file.index.channels.get(id))
+            .map(|c| c.messages)
+            .sum();
+        let per_chunk = (total as f64 / all.len().max(1) as f64).max(1.0);
+        let window = file.index.chunks_with(channels, from_ns, to_ns);
+        let budget = ((max_messages as f64 / per_chunk).ceil() as usize).max(2);
+        let picked = spread(&window, budget);
+        let complete = picked.len() == window.len();
+        let mut runs = Vec::with_capacity(picked.len());
+        for i in picked {
+            let msgs = self
+                .chunks
+                .get(&file.opened.key, &file.index, file.read(), i)?;
+            let mut run: Vec<Msg> = msgs
+                .iter()
+                .filter(|m| channels.contains(&m.channel_id))
+                .filter(|m| (from_ns..=to_ns).contains(&m.log_time_ns))
+                .cloned()
+                .collect();
+            run.sort_by_key(|m| m.log_time_ns);
+            runs.push(run);
+        }
+        Ok((runs, complete))
+    }
+
+    fn channel_ending(index: &McapIndex, suffix: &str) -> Option<u16> {
+        index
+            .channels
+            .values()
+            .find(|c| c.topic.ends_with(suffix))
+            .map(|c| c.id)
+    }
+
+    /// Motion figures of an episode's raw file (cached per file version).
+    fn motion(&self, file: &File) -> Option<Motion> {
+        if let Some(m) = self.motion.get(&file.opened.key) {
+            return m;
+        }
+        let m = (|| {
+            let state = Self::channel_ending(&file.index, "/robot/state")?;
+            let per_chunk = file.index.channels.get(&state)?.messages as usize
+                / file.index.chunk_count().max(1);
+            let (runs, _) = self
+                .messages(
+                    file,
+                    &[state],
+                    0,
+                    u64::MAX,
+                    QUALITY_CHUNKS * per_chunk.max(1),
+                )
+                .ok()?;
+            let runs: Vec<Vec<(u64, [f64; 3], f64)>> = runs
+                .iter()
+                .map(|run| {
+                    run.iter()
+                        .filter_map(|m| RobotState::decode(&m.data).ok())
+                        .map(|s| (s.stamp_ns, s.base_from_tcp.pos_m, s.gripper_width_m))
+                        .filter(|(_, p, g)| p.iter().all(|v| v.is_finite()) && g.is_finite())
+                        .collect()
+                })
+                .collect();
+            motion_of(&runs)
+        })();
+        self.motion.put(file.opened.key.clone(), m);
+        m
+    }
+
+    /// The browser row of one listed episode; a file that cannot be read gives a row with its
+    /// error, never a failure of the whole list.
+    pub fn summary(&self, listed: &Listed) -> EpisodeSummary {
+        let (start_utc, date) = utc_of(&listed.id);
+        let mut row = EpisodeSummary {
+            dataset: listed.dataset.clone(),
+            id: listed.id.to_string(),
+            robot: listed.id.robot().to_owned(),
+            start_ns: 0,
+            start_utc,
+            date,
+            duration_s: 0.0,
+            frames: 0,
+            bytes: listed.raw_bytes,
+            achieved_hz: None,
+            target_hz: None,
+            drops: 0,
+            skew_ms: None,
+            tags: Vec::new(),
+            success: None,
+            notes: String::new(),
+            excluded: false,
+            incomplete: listed.partial,
+            flags: Vec::new(),
+            cadence_flags: Vec::new(),
+            derived_rates_hz: listed.derived_rates_hz.clone(),
+            error: None,
+            motion: None,
+        };
+        let mut errors = Vec::new();
+        let sidecar = match self.store.sidecar(&listed.dataset, &listed.id) {
+            Ok(s) => s,
+            Err(e) => {
+                errors.push(e.to_string());
+                None
+            }
+        };
+        if let Some(s) = &sidecar {
+            row.start_ns = s.start_ns;
+            row.duration_s = s.duration_s;
+            row.tags.clone_from(&s.tags);
+            row.success = s.success;
+            row.notes.clone_from(&s.notes);
+            row.excluded = s.excluded;
+            row.incomplete |= s.incomplete;
+            row.drops = s.dropped.values().sum();
+            if let Some(c) = &s.cadence {
+                row.cadence_flags.clone_from(&c.flags);
+                row.skew_ms = c
+                    .camera_skew
+                    .iter()
+                    .map(|k| k.p95_ms)
+                    .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))));
+                let mut worst: Option<(f64, f64, f64)> = None;
+                for (topic, ch) in &c.channels {
+                    if let Some(target) = ch.target_hz.filter(|t| *t > 0.0) {
+                        row.drops += ch.missing_by_seq.max(ch.missing_by_stamp);
+                        let ratio = ch.achieved_hz / target;
+                        if worst.is_none_or(|w| ratio < w.0) {
+                            worst = Some((ratio, ch.achieved_hz, target));
+                        }
+                        if row.frames == 0 && topic.ends_with("/rgb") {
+                            row.frames = ch.messages;
+                        }
+                    }
+                }
+                if let Some((ratio, achieved, target)) = worst {
+                    row.achieved_hz = Some(achieved);
+                    row.target_hz = Some(target);
+                    if ratio < taco_dataset::cadence::MIN_RATE_FRACTION {
+                        row.flags.push("low_rate".into());
+                    }
+                }
+            }
+        }
+        if listed.partial {
+            errors.push(
+                "only a .partial file: being recorded, or cut short by a crash (the collector \
+                 salvages it at its next start)"
+                    .into(),
+            );
+        } else {
+            match self.open(&listed.dataset, &listed.id, View::Raw) {
+                Ok(file) => {
+                    if row.start_ns == 0 {
+                        row.start_ns = file.index.start_ns;
+                    }
+                    if row.duration_s <= 0.0 {
+                        row.duration_s = secs(file.index.end_ns, file.index.start_ns);
+                    }
+                    if row.frames == 0 {
+                        row.frames = file
+                            .index
+                            .channels
+                            .values()
+                            .find(|c| View::Raw.stream_of(&c.topic).is_some())
+                            .map_or(0, |c| c.messages);
+                    }
+                    row.motion = self.motion(&file);
+                }
+                Err(e) => errors.push(e.to_string()),
+            }
+        }
+        if let Some(m) = row.motion {
+            if m.tcp_range_m < STILL_RANGE_M && m.gripper_range_m < STILL_RANGE_M / 4.0 {
+                row.flags.push("still".into());
+            }
+            if m.jerk_p99_m_s3 > JERKY_P99_M_S3 {
+                row.flags.push("jerky".into());
+            }
+        }
+        if row.duration_s < SHORT_S {
+            row.flags.push("short".into());
+        }
+        if row.incomplete {
+            row.flags.push("incomplete".into());
+        }
+        if row.excluded {
+            row.flags.push("excluded".into());
+        }
+        if !errors.is_empty() {
+            row.error = Some(errors.join("; "));
+        }
+        row
+    }
+
+    /// Every episode of every dataset, with the length statistics.
+    pub fn list(&self) -> Result<EpisodeList, ApiError> {
+        let mut episodes = Vec::new();
+        for dataset in self.store.datasets() {
+            for listed in self.store.episodes(&dataset)? {
+                episodes.push(self.summary(&listed));
+            }
+        }
+        let durations: Vec<f64> = episodes.iter().map(|e| e.duration_s).collect();
+        Ok(EpisodeList {
+            stats: ListStats {
+                count: episodes.len(),
+                total_hours: durations.iter().sum::<f64>() / 3600.0,
+                histogram: length_histogram(&durations),
+            },
+            episodes,
+        })
+    }
+
+    fn listed(&self, dataset: &str, id: &str) -> Result<Listed, ApiError> {
+        check_dataset(dataset)?;
+        let id = parse_id(id)?;
+        if !self.store.datasets().iter().any(|d| d == dataset) {
+            return Err(ApiError::NotFound(format!("dataset {dataset}")));
+        }
+        self.store.episode(dataset, &id)
+    }
+
+    /// The time origin of an episode: its sidecar's start, else the raw file's first message.
+    fn origin_ns(&self, listed: &Listed) -> Result<u64, ApiError> {
+        if let Some(s) = self.store.sidecar(&listed.dataset, &listed.id)? {
+            if s.start_ns > 0 {
+                return Ok(s.start_ns);
+            }
+        }
+        Ok(self
+            .open(&listed.dataset, &listed.id, View::Raw)?
+            .index
+            .start_ns)
+    }
+
+    fn view_of(listed: &Listed, view: Option<&str>) -> Result<View, ApiError> {
+        let view = View::parse(view.unwrap_or("raw"))?;
+        if let View::Derived(r) = view {
+            if !listed.derived_rates_hz.contains(&r) {
+                return Err(ApiError::NotFound(format!(
+                    "episode {} has no {r} Hz derived file (run `taco derive --rate-hz {r}`)",
+                    listed.id
+                )));
+            }
+        }
+        Ok(view)
+    }
+
+    /// One episode in full: `Broken` when its file cannot be read.
+    pub fn detail(&self, dataset: &str, id: &str) -> Result<EpisodeDetail, ApiError> {
+        let listed = self.listed(dataset, id)?;
+        let summary = self.summary(&listed);
+        if listed.partial {
+            return Err(ApiError::Broken(summary.error.unwrap_or_default()));
+        }
+        let raw = self.open(dataset, &listed.id, View::Raw)?;
+        let sidecar = self.store.sidecar(dataset, &listed.id)?;
+        let origin = self.origin_ns(&listed)?;
+        let cadence = sidecar.as_ref().and_then(|s| s.cadence.clone());
+        let hz_of = |topic: &str| {
+            cadence
+                .as_ref()
+                .and_then(|c| c.channels.get(topic))
+                .map(|c| c.achieved_hz)
+        };
+        let channels = raw
+            .index
+            .channels
+            .values()
+            .map(|c| ChannelInfo {
+                topic: c.topic.clone(),
+                messages: c.messages,
+                hz: hz_of(&c.topic),
+                schema: c.schema.clone(),
+            })
+            .collect();
+        let mut views = vec!["raw".to_owned()];
+        let mut cameras = BTreeMap::new();
+        let mut rates_hz = BTreeMap::new();
+        let raw_cams = Self::cameras(&raw.index, View::Raw);
+        let raw_rate = cadence
+            .as_ref()
+            .and_then(|c| {
+                c.channels
+                    .iter()
+                    .filter(|(t, _)| View::Raw.stream_of(t).is_some())
+                    .find_map(|(_, ch)| ch.target_hz)
+            })
+            .unwrap_or(30.0);
+        rates_hz.insert("raw".to_owned(), raw_rate);
+        cameras.insert("raw".to_owned(), raw_cams);
+        for &r in &listed.derived_rates_hz {
+            let view = View::Derived(r);
+            if let Ok(f) = self.open(dataset, &listed.id, view) {
+                views.push(view.name());
+                cameras.insert(view.name(), Self::cameras(&f.index, view));
+                rates_hz.insert(view.name(), f64::from(r));
+            }
+        }
+        let (events, events_complete) = self.events(&raw, origin, raw_rate)?;
+        Ok(EpisodeDetail {
+            end_ns: sidecar
+                .as_ref()
+                .map(|s| s.end_ns)
+                .filter(|e| *e > 0)
+                .unwrap_or(raw.index.end_ns),
+            operator: sidecar.as_ref().and_then(|s| s.operator.clone()),
+            calibration_id: sidecar.as_ref().and_then(|s| s.calibration_id.clone()),
+            source: sidecar
+                .as_ref()
+                .map(|s| s.source.clone())
+                .unwrap_or_default(),
+            salvage: sidecar.as_ref().and_then(|s| s.salvage.clone()),
+            summary,
+            views,
+            rates_hz,
+            cameras,
+            channels,
+            events,
+            events_complete,
+            cadence,
+        })
+    }
+
+    fn cameras(index: &McapIndex, view: View) -> Vec<String> {
+        let mut out: Vec<String> = index
+            .channels
+            .values()
+            .filter(|c| c.messages > 0)
+            .filter_map(|c| view.stream_of(&c.topic))
+            .collect();
+        out.sort();
+        out.dedup();
+        out
+    }
+
+    /// The events lane: teleop events (engage, release, clamps, record start/stop…) and camera
+    /// drops (gaps in the first camera's frame times, from the message indexes).
+    fn events(
+        &self,
+        raw: &File,
+        origin: u64,
+        rate_hz: f64,
+    ) -> Result<(Vec<TimelineEvent>, bool), ApiError> {
+        let mut out = Vec::new();
+        let mut complete = true;
+        if let Some(ch) = Self::channel_ending(&raw.index, "/teleop/event") {
+            let (runs, all) = self.messages(raw, &[ch], 0, u64::MAX, EVENT_CHUNKS)?;
+            complete &= all;
+            for m in runs.iter().flatten() {
+                let Ok(e) = TeleopEvent::decode(&m.data) else {
+                    continue;
+                };
+                let kind = serde_json::to_value(e.kind)
+                    .ok()
+                    .and_then(|v| v.as_str().map(str::to_owned))
+                    .unwrap_or_default();
+                let mut label = kind.replace('_', " ");
+                if !e.detail.is_empty() {
+                    let d: Vec<String> = e.detail.iter().map(|(k, v)| format!("{k}={v}")).collect();
+                    label = format!("{label} ({})", d.join(", "));
+                }
+                out.push(TimelineEvent {
+                    t_s: secs(m.log_time_ns, origin),
+                    kind,
+                    label,
+                    detail: e.detail,
+                });
+            }
+        }
+        let camera = raw
+            .index
+            .channels
+            .values()
+            .find(|c| c.topic.ends_with("/rgb") && View::Raw.stream_of(&c.topic).is_some());
+        if let Some(cam) = camera {
+            let (times, all) = raw.index.message_times(raw.read(), cam.id, 20_000)?;
+            complete &= all;
+            let period_ns = 1e9 / rate_hz.max(1.0);
+            let mut drops = 0;
+            for w in times.windows(2) {
+                let gap = w[1].saturating_sub(w[0]) as f64;
+                if gap > DROP_PERIODS * period_ns && drops < MAX_DROP_EVENTS {
+                    let missing = (gap / period_ns).round() as u64 - 1;
+                    let stream = View::Raw.stream_of(&cam.topic).unwrap_or_default();
+                    out.push(TimelineEvent {
+                        t_s: secs(w[0], origin),
+                        kind: "drop".into(),
+                        label: format!("{stream}: gap of {:.0} ms (~{missing} frames)", gap / 1e6),
+                        detail: BTreeMap::from([
+                            ("stream".to_owned(), stream),
+                            ("gap_ms".to_owned(), format!("{:.1}", gap / 1e6)),
+                        ]),
+                    });
+                    drops += 1;
+                }
+            }
+        }
+        out.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+        Ok((out, complete))
+    }
+
+    /// Time series of one view over a window, at most `max_points` per group (sampled by whole
+    /// chunks beyond that, so every point shown is a real sample).
+    pub fn series(&self, dataset: &str, id: &str, q: &SeriesQuery) -> Result<Series, ApiError> {
+        let listed = self.listed(dataset, id)?;
+        let view = Self::view_of(&listed, q.view.as_deref())?;
+        let origin = self.origin_ns(&listed)?;
+        let file = self.open(dataset, &listed.id, view)?;
+        let from_s = q
+            .from_s
+            .filter(|v| v.is_finite())
+            .unwrap_or(f64::NEG_INFINITY);
+        let to_s = q.to_s.filter(|v| v.is_finite()).unwrap_or(f64::INFINITY);
+        if from_s > to_s {
+            return Err(ApiError::BadRequest("from_s is after to_s".into()));
+        }
+        let from_ns = if from_s.is_finite() {
+            to_ns(from_s, origin)
+        } else {
+            0
+        };
+        let to = if to_s.is_finite() {
+            to_ns(to_s, origin)
+        } else {
+            u64::MAX
+        };
+        let max_points = q.max_points.unwrap_or(2000).clamp(10, MAX_POINTS);
+        let mut groups = Vec::new();
+        let complete;
+        let group = |name: &str, labels: &[&str]| SeriesGroup {
+            name: name.to_owned(),
+            labels: labels.iter().map(|l| (*l).to_owned()).collect(),
+            t_s: Vec::new(),
+            values: vec![Vec::new(); labels.len()],
+        };
+        let push = |g: &mut SeriesGroup, t: f64, row: &[f64]| {
+            g.t_s.push(t);
+            for (col, v) in g.values.iter_mut().zip(row) {
+                col.push(finite(*v));
+            }
+        };
+        match view {
+            View::Raw => {
+                let state = Self::channel_ending(&file.index, "/robot/state");
+                let cmd = Self::channel_ending(&file.index, "/robot/cmd");
+                let ids: Vec<u16> = [state, cmd].into_iter().flatten().collect();
+                let (runs, all) = self.messages(&file, &ids, from_ns, to, max_points * 2)?;
+                complete = all;
+                let mut obs = group("robot_obs", &ROBOT_OBS_LABELS);
+                let mut actions = group("actions", &ACTION_LABELS);
+                let mut gripper = group("gripper", &["width_m", "action"]);
+                for m in runs.iter().flatten() {
+                    let t = secs(m.log_time_ns, origin);
+                    if Some(m.channel_id) == state {
+                        if let Ok(s) = RobotState::decode(&m.data) {
+                            push(&mut obs, t, &robot_obs(&s));
+                            push(
+                                &mut gripper,
+                                t,
+                                &[s.gripper_width_m, f64::from(s.gripper_action)],
+                            );
+                        }
+                    } else if let Ok(c) = EeCommand::decode(&m.data) {
+                        let e =
+                            taco_proto::conventions::euler_xyz_from_quat(c.base_from_tcp.quat_xyzw);
+                        let p = c.base_from_tcp.pos_m;
+                        push(
+                            &mut actions,
+                            t,
+                            &[
+                                p[0],
+                                p[1],
+                                p[2],
+                                e[0],
+                                e[1],
+                                e[2],
+                                f64::from(c.gripper_action),
+                            ],
+                        );
+                    }
+                }
+                groups.extend([obs, actions, gripper]);
+            }
+            View::Derived(_) => {
+                let step = file
+                    .index
+                    .channel(taco_dataset::derived::STEP_TOPIC)
+                    .map(|c| c.id)
+                    .ok_or_else(|| ApiError::Broken("the derived file has no steps".into()))?;
+                let (runs, all) = self.messages(&file, &[step], from_ns, to, max_points)?;
+                complete = all;
+                let mut obs = group("robot_obs", &ROBOT_OBS_LABELS);
+                let mut actions = group("actions", &ACTION_LABELS);
+                let mut world = group("rel_actions_world", &ACTION_LABELS);
+                let mut tcp = group("rel_actions_gripper", &ACTION_LABELS);
+                let mut gripper = group("gripper", &["width_m", "action"]);
+                for m in runs.iter().flatten() {
+                    let Ok(s) = DerivedStep::decode(&m.data) else {
+                        continue;
+                    };
+                    let t = secs(m.log_time_ns, origin);
+                    push(&mut obs, t, &s.robot_obs);
+                    push(&mut actions, t, &s.actions);
+                    push(&mut world, t, &s.rel_actions_world);
+                    push(&mut tcp, t, &s.rel_actions_gripper);
+                    let width = s.robot_obs.get(6).copied().unwrap_or(f64::NAN);
+                    let action = s.actions.get(6).copied().unwrap_or(f64::NAN);
+                    push(&mut gripper, t, &[width, action]);
+                }
+                groups.extend([obs, actions, world, tcp, gripper]);
+            }
+        }
+        let span_end = secs(file.index.end_ns, origin);
+        Ok(Series {
+            view: view.name(),
+            from_s: if from_s.is_finite() {
+                from_s
+            } else {
+                secs(file.index.start_ns, origin).min(0.0)
+            },
+            to_s: if to_s.is_finite() { to_s } else { span_end },
+            complete,
+            groups,
+        })
+    }
+
+    /// The frame of a camera stream at or just before `t_s` (the first frame before it starts).
+    pub fn frame(&self, dataset: &str, id: &str, q: &FrameQuery) -> Result<Frame, ApiError> {
+        let listed = self.listed(dataset, id)?;
+        let view = Self::view_of(&listed, q.view.as_deref())?;
+        if !q.t_s.is_finite() {
+            return Err(ApiError::BadRequest("t_s must be a number".into()));
+        }
+        let origin = self.origin_ns(&listed)?;
+        let file = self.open(dataset, &listed.id, view)?;
+        let channel = file
+            .index
+            .channels
+            .values()
+            .find(|c| view.stream_of(&c.topic).as_deref() == Some(q.stream.as_str()))
+            .ok_or_else(|| {
+                ApiError::NotFound(format!("camera stream {:?} in {}", q.stream, view.name()))
+            })?;
+        let t = to_ns(q.t_s, origin);
+        let mut found: Option<Msg> = None;
+        for i in file.index.chunks_before(channel.id, t) {
+            let msgs = self
+                .chunks
+                .get(&file.opened.key, &file.index, file.read(), i)?;
+            found = msgs
+                .iter()
+                .filter(|m| m.channel_id == channel.id && m.log_time_ns <= t)
+                .max_by_key(|m| m.log_time_ns)
+                .cloned();
+            if found.is_some() {
+                break;
+            }
+        }
+        if found.is_none() {
+            if let Some(i) = file.index.chunks_after(channel.id, t).next() {
+                let msgs = self
+                    .chunks
+                    .get(&file.opened.key, &file.index, file.read(), i)?;
+                found = msgs
+                    .iter()
+                    .filter(|m| m.channel_id == channel.id)
+                    .min_by_key(|m| m.log_time_ns)
+                    .cloned();
+            }
+        }
+        let m = found.ok_or_else(|| ApiError::NotFound(format!("a frame of {}", q.stream)))?;
+        let encoding = channel
+            .metadata
+            .get(taco_dataset::episode::ZENOH_ENCODING_KEY)
+            .cloned()
+            .unwrap_or_else(|| format!("application/protobuf;{}", channel.schema));
+        let auto = self
+            .depth_range(&file, channel.id, &encoding)?
+            .unwrap_or_default();
+        let range = DepthRange {
+            near_m: q.near_m.filter(|v| v.is_finite()).unwrap_or(auto.near_m),
+            far_m: q.far_m.filter(|v| v.is_finite()).unwrap_or(auto.far_m),
+        };
+        Ok(Frame {
+            jpeg: frames::to_jpeg(&encoding, &m.data, range)?,
+            t_s: secs(m.log_time_ns, origin),
+        })
+    }
+
+    /// The colour range of a depth stream, fixed for the whole file (from its first frame) so
+    /// that a colour means one distance throughout playback.
+    fn depth_range(
+        &self,
+        file: &File,
+        channel: u16,
+        encoding: &str,
+    ) -> Result<Option<DepthRange>, ApiError> {
+        let key = format!("{}#{channel}", file.opened.key);
+        if let Some(r) = self.depth_ranges.get(&key) {
+            return Ok(r);
+        }
+        let mut range = None;
+        if let Some(i) = file.index.chunks_after(channel, 0).next() {
+            let msgs = self
+                .chunks
+                .get(&file.opened.key, &file.index, file.read(), i)?;
+            if let Some(m) = msgs.iter().find(|m| m.channel_id == channel) {
+                range = frames::depth_range_of(encoding, &m.data);
+            }
+        }
+        self.depth_ranges.put(key, range);
+        Ok(range)
+    }
+
+    /// Applies a curation edit to an episode's sidecar (written atomically) and returns its row.
+    pub fn curate(
+        &self,
+        dataset: &str,
+        id: &str,
+        patch: &CurationPatch,
+    ) -> Result<EpisodeSummary, ApiError> {
+        let listed = self.listed(dataset, id)?;
+        {
+            let _one_writer = self.curation.lock().unwrap_or_else(PoisonError::into_inner);
+            let mut sidecar = self
+                .store
+                .sidecar(dataset, &listed.id)?
+                .unwrap_or_else(|| Sidecar {
+                    version: taco_dataset::sidecar::SIDECAR_VERSION,
+                    episode_id: listed.id.to_string(),
+                    dataset: dataset.to_owned(),
+                    robot: listed.id.robot().to_owned(),
+                    ..Sidecar::default()
+                });
+            patch.apply(&mut sidecar)?;
+            self.store.write_sidecar(dataset, &listed.id, &sidecar)?;
+        }
+        tracing::info!(dataset, episode = id, "curation saved");
+        Ok(self.summary(&listed))
+    }
+
+    /// A curation edit on many episodes; each one is written on its own (one failing does
+    /// not stop the others).
+    pub fn bulk(&self, req: &BulkRequest) -> Result<BulkReply, ApiError> {
+        if self.store.is_remote() {
+            return Err(crate::store::read_only());
+        }
+        // An invalid edit is refused once, before any episode changes.
+        req.patch.apply(&mut Sidecar::default())?;
+        let mut updated = 0;
+        let mut errors = Vec::new();
+        for e in &req.episodes {
+            match self.curate(&e.dataset, &e.id, &req.patch) {
+                Ok(_) => updated += 1,
+                Err(err) => errors.push(BulkError {
+                    dataset: e.dataset.clone(),
+                    id: e.id.clone(),
+                    error: err.to_string(),
+                }),
+            }
+        }
+        Ok(BulkReply { updated, errors })
+    }
+}
+
+impl McapIndex {
+    /// The log times of every message of `channel`, from the message indexes after each chunk
+    /// (no chunk is decompressed); at most `max_chunks` chunks are read, evenly spread (the
+    /// flag says whether all were).
+    pub fn message_times(
+        &self,
+        file: &dyn ReadAt,
+        channel: u16,
+        max_chunks: usize,
+    ) -> Result<(Vec<u64>, bool), ApiError> {
+        let all: Vec<usize> = self.chunks_with(&[channel], 0, u64::MAX);
+        let picked = spread(&all, max_chunks);
+        let mut times = Vec::new();
+        for i in &picked {
+            let Some((offset, len)) = self.message_index_span(*i, channel) else {
+                continue;
+            };
+            let buf = file.read_at(offset, len)?;
+            for record in mcap::read::LinearReader::sans_magic(&buf) {
+                match record {
+                    Ok(mcap::records::Record::MessageIndex(ix)) if ix.channel_id == channel => {
+                        times.extend(ix.records.iter().map(|r| r.log_time));
+                        break;
+                    }
+                    Ok(_) => continue,
+                    Err(_) => break,
+                }
+            }
+        }
+        times.sort_unstable();
+        Ok((times, picked.len() == all.len()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn histogram_bins_are_round_and_hold_every_episode() {
+        let h = length_histogram(&[0.5, 8.1, 9.9, 31.0, 59.0]);
+        assert_eq!(h.edges_s[1] - h.edges_s[0], 5.0);
+        assert_eq!(h.counts.iter().sum::<u64>(), 5);
+        assert_eq!(h.counts.len() + 1, h.edges_s.len());
+        assert!(*h.edges_s.last().unwrap() > 59.0);
+        let empty = length_histogram(&[]);
+        assert_eq!(empty.counts, vec![0]);
+    }
+
+    #[test]
+    fn motion_tells_still_smooth_and_jerky_apart() {
+        let dt = 33_333_333u64;
+        let run = |f: &dyn Fn(f64) -> f64| -> Vec<(u64, [f64; 3], f64)> {
+            (0..60)
+                .map(|i| {
+                    let t = i as f64 * dt as f64 / 1e9;
+                    (i * dt, [f(t), 0.0, 0.0], 0.04)
+                })
+                .collect()
+        };
+        let still = motion_of(&[run(&|_| 0.3)]).unwrap();
+        assert!(still.tcp_range_m < 1e-12 && still.jerk_p99_m_s3 < 1e-6);
+        let smooth = motion_of(&[run(&|t| 0.3 + 0.1 * (t * 2.0).sin())]).unwrap();
+        assert!(smooth.tcp_range_m > STILL_RANGE_M);
+        assert!(smooth.jerk_p99_m_s3 < JERKY_P99_M_S3 / 10.0, "{smooth:?}");
+        // A 1 cm tremor every other tick.
+        let jerky = motion_of(&[run(&|t| 0.3 + 0.01 * ((t * 30.0).round() % 2.0))]).unwrap();
+        assert!(jerky.jerk_p99_m_s3 > JERKY_P99_M_S3, "{jerky:?}");
+        assert!(motion_of(&[]).is_none());
+    }
+
+    #[test]
+    fn curation_patches_validate_before_changing_anything() {
+        let mut s = Sidecar {
+            tags: vec!["a".into()],
+            success: Some(true),
+            ..Sidecar::default()
+        };
+        let p: CurationPatch =
+            serde_json::from_str(r#"{"add_tags": [" b ", "a"], "notes": "n"}"#).unwrap();
+        p.apply(&mut s).unwrap();
+        assert_eq!(s.tags, ["a", "b"]);
+        assert_eq!(s.success, Some(true), "absent success is unchanged");
+        let clear: CurationPatch = serde_json::from_str(r#"{"success": null}"#).unwrap();
+        clear.apply(&mut s).unwrap();
+        assert_eq!(s.success, None);
+        let bad: CurationPatch =
+            serde_json::from_str(r#"{"tags": ["ok", ""], "excluded": true}"#).unwrap();
+        assert!(bad.apply(&mut s).is_err());
+        assert!(!s.excluded && s.tags == ["a", "b"], "nothing changed");
+        assert!(serde_json::from_str::<CurationPatch>(r#"{"colour": 1}"#).is_err());
+    }
+
+    #[test]
+    fn views_parse_and_name_streams() {
+        assert_eq!(View::parse("raw").unwrap(), View::Raw);
+        assert_eq!(View::parse("15hz").unwrap(), View::Derived(15));
+        assert!(View::parse("../x").is_err() && View::parse("0hz").is_err());
+        assert_eq!(
+            View::Raw.stream_of("taco/r1/camera/static/rgb").as_deref(),
+            Some("static/rgb")
+        );
+        assert_eq!(
+            View::Raw.stream_of("taco/r1/camera/static/calibration"),
+            None
+        );
+        assert_eq!(
+            View::Derived(15)
+                .stream_of("camera/gripper/depth")
+                .as_deref(),
+            Some("gripper/depth")
+        );
+    }
+}

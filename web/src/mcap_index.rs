@@ -1,0 +1,329 @@
+//! Reading an episode file through its MCAP index, never the whole file: the summary (footer →
+//! summary section), then single chunks by offset, decompressed on demand and kept in a small
+//! cache so that playback reads each chunk once. The bytes come from a [`ReadAt`], a local file
+//! or a dataset service on another machine, so the dashboard reads remote episodes the same way.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::io::SeekFrom;
+use std::sync::{Arc, Mutex, PoisonError};
+
+use mcap::records::{ChunkIndex, Record};
+use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+
+use crate::error::ApiError;
+
+/// Random access to the bytes of one file.
+pub trait ReadAt: Send + Sync {
+    /// The file's length, bytes.
+    fn len(&self) -> Result<u64, ApiError>;
+    /// `len` bytes from `offset` (fewer only at the end of the file).
+    fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, ApiError>;
+}
+
+/// A local file.
+#[derive(Debug)]
+pub struct LocalFile {
+    file: std::fs::File,
+    path: std::path::PathBuf,
+}
+
+impl LocalFile {
+    pub fn open(path: &std::path::Path) -> Result<Self, ApiError> {
+        let file = std::fs::File::open(path).map_err(|e| ApiError::io("opening", path, &e))?;
+        Ok(Self {
+            file,
+            path: path.to_owned(),
+        })
+    }
+}
+
+impl ReadAt for LocalFile {
+    fn len(&self) -> Result<u64, ApiError> {
+        self.file
+            .metadata()
+            .map(|m| m.len())
+            .map_err(|e| ApiError::io("reading", &self.path, &e))
+    }
+
+    fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, ApiError> {
+        use std::os::unix::fs::FileExt as _;
+        let mut buf = vec![0; usize::try_from(len).unwrap_or(usize::MAX).min(1 << 30)];
+        let mut done = 0;
+        while done < buf.len() {
+            match self.file.read_at(&mut buf[done..], offset + done as u64) {
+                Ok(0) => break,
+                Ok(n) => done += n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(ApiError::io("reading", &self.path, &e)),
+            }
+        }
+        buf.truncate(done);
+        Ok(buf)
+    }
+}
+
+/// One message of a decoded chunk.
+#[derive(Debug, Clone)]
+pub struct Msg {
+    pub channel_id: u16,
+    pub sequence: u32,
+    pub log_time_ns: u64,
+    pub publish_time_ns: u64,
+    pub data: Arc<[u8]>,
+}
+
+/// A channel of the file.
+#[derive(Debug, Clone)]
+pub struct Channel {
+    pub id: u16,
+    pub topic: String,
+    /// The schema name (`taco.RobotState`, `foxglove.RawImage`…).
+    pub schema: String,
+    pub messages: u64,
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// The index of one finished episode file.
+#[derive(Debug)]
+pub struct McapIndex {
+    pub bytes: u64,
+    pub start_ns: u64,
+    pub end_ns: u64,
+    pub channels: BTreeMap<u16, Channel>,
+    /// Chunks sorted by their first message time.
+    chunks: Vec<ChunkIndex>,
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+}
+
+fn broken(what: impl std::fmt::Display) -> ApiError {
+    ApiError::Broken(what.to_string())
+}
+
+impl McapIndex {
+    /// Reads the footer, the summary section and the metadata records. A file without a summary
+    /// (a `.partial` being written, or cut short by a crash) is `Broken`.
+    pub fn read(file: &dyn ReadAt) -> Result<Self, ApiError> {
+        let bytes = file.len()?;
+        let mut reader =
+            SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(bytes));
+        let mut pos = 0u64;
+        while let Some(event) = reader.next_event() {
+            match event.map_err(|e| broken(format!("not a complete MCAP file: {e}")))? {
+                SummaryReadEvent::ReadRequest(need) => {
+                    let got = file.read_at(pos, need as u64)?;
+                    reader.insert(got.len()).copy_from_slice(&got);
+                    reader.notify_read(got.len());
+                    pos += got.len() as u64;
+                }
+                SummaryReadEvent::SeekRequest(to) => {
+                    pos = match to {
+                        SeekFrom::Start(p) => p,
+                        SeekFrom::End(d) => bytes.saturating_add_signed(d),
+                        SeekFrom::Current(d) => pos.saturating_add_signed(d),
+                    };
+                    reader.notify_seeked(pos);
+                }
+            }
+        }
+        let summary = reader
+            .finish()
+            .ok_or_else(|| broken("the file has no summary (still being written, or cut short)"))?;
+        let counts = summary
+            .stats
+            .as_ref()
+            .map(|s| s.channel_message_counts.clone())
+            .unwrap_or_default();
+        let channels = summary
+            .channels
+            .iter()
+            .map(|(&id, c)| {
+                let schema = c
+                    .schema
+                    .as_ref()
+                    .map(|s| s.name.clone())
+                    .unwrap_or_default();
+                let ch = Channel {
+                    id,
+                    topic: c.topic.clone(),
+                    schema,
+                    messages: counts.get(&id).copied().unwrap_or(0),
+                    metadata: c.metadata.clone(),
+                };
+                (id, ch)
+            })
+            .collect();
+        let mut chunks = summary.chunk_indexes.clone();
+        chunks.sort_by_key(|c| (c.message_start_time, c.chunk_start_offset));
+        let (start_ns, end_ns) = summary
+            .stats
+            .as_ref()
+            .map(|s| (s.message_start_time, s.message_end_time))
+            .unwrap_or_default();
+        let mut metadata = BTreeMap::new();
+        for index in &summary.metadata_indexes {
+            let buf = file.read_at(index.offset, index.length.min(64 << 20))?;
+            for record in mcap::read::LinearReader::sans_magic(&buf) {
+                if let Ok(Record::Metadata(m)) = record {
+                    metadata.insert(m.name, m.metadata);
+                }
+            }
+        }
+        Ok(Self {
+            bytes,
+            start_ns,
+            end_ns,
+            channels,
+            chunks,
+            metadata,
+        })
+    }
+
+    /// The channel of `topic`.
+    pub fn channel(&self, topic: &str) -> Option<&Channel> {
+        self.channels.values().find(|c| c.topic == topic)
+    }
+
+    /// Number of chunks.
+    pub fn chunk_count(&self) -> usize {
+        self.chunks.len()
+    }
+
+    /// Chunks (their positions in time order) holding messages of any of `channels` and
+    /// overlapping `[from_ns, to_ns]`.
+    pub fn chunks_with(&self, channels: &[u16], from_ns: u64, to_ns: u64) -> Vec<usize> {
+        self.chunks
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c.message_end_time >= from_ns && c.message_start_time <= to_ns)
+            .filter(|(_, c)| {
+                // A writer without message indexes: every chunk may hold anything.
+                c.message_index_offsets.is_empty()
+                    || channels
+                        .iter()
+                        .any(|id| c.message_index_offsets.contains_key(id))
+            })
+            .map(|(i, _)| i)
+            .collect()
+    }
+
+    /// The chunks holding `channel` whose first message is at or before `t_ns`, newest first:
+    /// where the message at or just before `t_ns` is.
+    pub fn chunks_before(&self, channel: u16, t_ns: u64) -> impl Iterator<Item = usize> + '_ {
+        let end = self
+            .chunks
+            .partition_point(|c| c.message_start_time <= t_ns);
+        (0..end).rev().filter(move |&i| {
+            let c = &self.chunks[i];
+            c.message_index_offsets.is_empty() || c.message_index_offsets.contains_key(&channel)
+        })
+    }
+
+    /// The chunks holding `channel` that start after `t_ns`, oldest first.
+    pub fn chunks_after(&self, channel: u16, t_ns: u64) -> impl Iterator<Item = usize> + '_ {
+        let start = self
+            .chunks
+            .partition_point(|c| c.message_start_time <= t_ns);
+        (start..self.chunks.len()).filter(move |&i| {
+            let c = &self.chunks[i];
+            c.message_index_offsets.is_empty() || c.message_index_offsets.contains_key(&channel)
+        })
+    }
+
+    /// Where chunk `i`'s message index of `channel` starts, and the bytes from there to the end
+    /// of the chunk's message indexes.
+    pub fn message_index_span(&self, i: usize, channel: u16) -> Option<(u64, u64)> {
+        let c = self.chunks.get(i)?;
+        let start = *c.message_index_offsets.get(&channel)?;
+        let end = c.chunk_start_offset + c.chunk_length + c.message_index_length;
+        (end > start).then(|| (start, end - start))
+    }
+
+    /// Decompresses chunk `i` into its messages.
+    pub fn decode_chunk(&self, file: &dyn ReadAt, i: usize) -> Result<Vec<Msg>, ApiError> {
+        let c = self
+            .chunks
+            .get(i)
+            .ok_or_else(|| broken(format!("chunk {i} is not in the index")))?;
+        // The record is opcode (1) + length (8) + body.
+        let body = file.read_at(c.chunk_start_offset + 9, c.chunk_length.saturating_sub(9))?;
+        if (body.len() as u64) < c.chunk_length.saturating_sub(9) {
+            return Err(broken(format!(
+                "chunk at {} runs past the end of the file",
+                c.chunk_start_offset
+            )));
+        }
+        let (header, data) = match mcap::read::parse_record(mcap::records::op::CHUNK, &body) {
+            Ok(Record::Chunk { header, data }) => (header, data),
+            Ok(_) => return Err(broken("the chunk index points at something else")),
+            Err(e) => return Err(broken(format!("chunk at {}: {e}", c.chunk_start_offset))),
+        };
+        let mut out = Vec::new();
+        let reader = mcap::read::ChunkReader::new(header, &data)
+            .map_err(|e| broken(format!("chunk at {}: {e}", c.chunk_start_offset)))?;
+        for record in reader {
+            match record.map_err(|e| broken(format!("chunk at {}: {e}", c.chunk_start_offset)))? {
+                Record::Message { header, data } => out.push(Msg {
+                    channel_id: header.channel_id,
+                    sequence: header.sequence,
+                    log_time_ns: header.log_time,
+                    publish_time_ns: header.publish_time,
+                    data: Arc::from(data.as_ref()),
+                }),
+                _ => continue,
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// Recently decoded chunks, shared by every request (playback asks for neighbouring frames of
+/// the same chunk many times). Bounded by count and by bytes.
+#[derive(Debug, Default)]
+pub struct ChunkCache {
+    inner: Mutex<ChunkCacheInner>,
+}
+
+#[derive(Debug, Default)]
+struct ChunkCacheInner {
+    /// (file key, chunk) → messages, oldest first.
+    entries: VecDeque<((String, usize), Arc<Vec<Msg>>, usize)>,
+    bytes: usize,
+}
+
+/// Most bytes of decoded chunks kept.
+const CHUNK_CACHE_BYTES: usize = 256 << 20;
+
+impl ChunkCache {
+    /// Chunk `i` of the file `key` (a name that changes when the file does), decoded once.
+    pub fn get(
+        &self,
+        key: &str,
+        index: &McapIndex,
+        file: &dyn ReadAt,
+        i: usize,
+    ) -> Result<Arc<Vec<Msg>>, ApiError> {
+        let k = (key.to_owned(), i);
+        {
+            let mut inner = self.inner.lock().unwrap_or_else(PoisonError::into_inner);
+            if let Some(pos) = inner.entries.iter().position(|(ek, _, _)| *ek == k) {
+                let entry = inner.entries.remove(pos);
+                if let Some(entry) = entry {
+                    let msgs = Arc::clone(&entry.1);
+                    inner.entries.push_back(entry);
+                    return Ok(msgs);
+                }
+            }
+        }
+        let msgs = Arc::new(index.decode_chunk(file, i)?);
+        let size: usize = msgs.iter().map(|m| m.data.len() + 48).sum();
+        let mut inner = self.inner.lock().unwrap_or_else(PoisonError::into_inner);
+        inner.bytes += size;
+        inner.entries.push_back((k, Arc::clone(&msgs), size));
+        while inner.bytes > CHUNK_CACHE_BYTES && inner.entries.len() > 1 {
+            if let Some((_, _, s)) = inner.entries.pop_front() {
+                inner.bytes -= s;
+            }
+        }
+        Ok(msgs)
+    }
+}

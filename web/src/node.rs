@@ -1,0 +1,271 @@
+//! `taco web`: the dashboard on an address, its live subscriptions on the bus, and its flags.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use taco_bus::{Bus, BusArgs, BusError, Delivery};
+use tokio::task::JoinHandle;
+
+use crate::app::{AppState, Auth, router};
+use crate::episodes::Episodes;
+use crate::live::Live;
+use crate::runs::Runs;
+use crate::store::Store;
+
+/// Flags of `taco web`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct WebArgs {
+    /// Dataset root: every `<root>/<dataset>/` with a `raw/` folder is shown.
+    #[arg(long, default_value = "data")]
+    pub root: PathBuf,
+    /// Read the datasets through their dataset services on the bus (`taco dataset serve`)
+    /// instead of --root; name them with --dataset. Curation is then read-only.
+    #[arg(long)]
+    pub remote: bool,
+    /// A dataset to show with --remote (repeat for several).
+    #[arg(long = "dataset")]
+    pub datasets: Vec<String>,
+    /// Training runs: a run folder (with metrics.jsonl) or a folder of them (repeatable).
+    #[arg(long = "runs", default_value = "runs")]
+    pub runs: Vec<PathBuf>,
+    /// Evaluation results: a folder with eval.json, or a folder of them (repeatable).
+    #[arg(long = "evals", default_value = "eval")]
+    pub evals: Vec<PathBuf>,
+    /// Address to serve on. Anything but loopback needs --token.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub listen: SocketAddr,
+    /// Token every API call must carry (`Authorization: Bearer`, or the login cookie).
+    #[arg(long, env = "TACO_WEB_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Stop after this many seconds (tests); default: until Ctrl-C.
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+impl WebArgs {
+    /// The flags of a dashboard on loopback over `root` (demo, tests, bench).
+    pub fn local(root: PathBuf, runs: Vec<PathBuf>, evals: Vec<PathBuf>, port: u16) -> Self {
+        Self {
+            root,
+            remote: false,
+            datasets: Vec::new(),
+            runs,
+            evals,
+            listen: SocketAddr::from(([127, 0, 0, 1], port)),
+            token: None,
+            duration_s: None,
+            bus: BusArgs::loopback(None, &[]),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum WebError {
+    #[error("{0}")]
+    Usage(String),
+    #[error("listening on {addr}: {source}")]
+    Bind {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("serving: {0}")]
+    Serve(std::io::Error),
+}
+
+/// A random token (128 bits from the OS, hex).
+fn random_token() -> Result<String, WebError> {
+    use std::io::Read as _;
+    let mut b = [0u8; 16];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut b))
+        .map_err(|e| WebError::Usage(format!("reading /dev/urandom for a token: {e}")))?;
+    Ok(b.iter().map(|x| format!("{x:02x}")).collect())
+}
+
+/// A running dashboard.
+#[derive(Debug)]
+pub struct Dashboard {
+    pub addr: SocketAddr,
+    /// The token (given, or made at start).
+    pub token: String,
+    stop: tokio::sync::watch::Sender<bool>,
+    server: JoinHandle<std::io::Result<()>>,
+    feeds: Vec<JoinHandle<()>>,
+}
+
+impl Dashboard {
+    /// The dashboard's page.
+    pub fn url(&self) -> String {
+        format!("http://{}/", self.addr)
+    }
+
+    /// Stops serving (requests in progress finish) and ends the subscriptions.
+    pub async fn stop(self) -> Result<(), WebError> {
+        let _ = self.stop.send(true);
+        for f in self.feeds {
+            f.abort();
+        }
+        match self.server.await {
+            Ok(r) => r.map_err(WebError::Serve),
+            Err(e) => Err(WebError::Serve(std::io::Error::other(e))),
+        }
+    }
+}
+
+/// Checks the flags: another address than loopback needs a token; --remote needs datasets.
+pub fn check(args: &WebArgs) -> Result<(), WebError> {
+    taco_bus::node::check_duration_s(args.duration_s).map_err(WebError::Usage)?;
+    if !args.listen.ip().is_loopback() && args.token.as_deref().is_none_or(str::is_empty) {
+        return Err(WebError::Usage(format!(
+            "--listen {} is reachable from other machines: give --token (or TACO_WEB_TOKEN) so \
+             that only people with it can read and edit",
+            args.listen
+        )));
+    }
+    if let Some(t) = &args.token {
+        if t.len() < 8 || t.chars().any(|c| c.is_whitespace() || c == ';' || c == ',') {
+            return Err(WebError::Usage(
+                "--token must be at least 8 characters, without spaces, ';' or ','".into(),
+            ));
+        }
+    }
+    if args.remote && args.datasets.is_empty() {
+        return Err(WebError::Usage(
+            "--remote reads datasets from their dataset services: name them with --dataset".into(),
+        ));
+    }
+    for d in &args.datasets {
+        crate::store::check_dataset(d).map_err(|e| WebError::Usage(e.to_string()))?;
+    }
+    Ok(())
+}
+
+/// Subscribes the live view to every robot's status and cameras and every policy's status.
+async fn feeds(bus: &Bus, live: &Arc<Live>) -> Result<Vec<JoinHandle<()>>, WebError> {
+    let ns = bus.keys().namespace().to_owned();
+    let keys = [
+        (format!("{ns}/*/teleop/status"), 64),
+        (format!("{ns}/*/collector/status"), 64),
+        (format!("{ns}/policies/*/status"), 64),
+        (format!("{ns}/*/camera/*/rgb"), 16),
+        (format!("{ns}/*/camera/*/depth"), 16),
+    ];
+    let mut out = Vec::new();
+    for (key, depth) in keys {
+        let mut sub = bus.raw_subscriber(&key, Delivery::Queue(depth)).await?;
+        let live = Arc::clone(live);
+        let ns = ns.clone();
+        out.push(tokio::spawn(async move {
+            while let Ok(s) = sub.recv().await {
+                live.observe(
+                    &ns,
+                    &s.key,
+                    &s.encoding,
+                    &s.payload.to_bytes(),
+                    s.received_ns,
+                );
+            }
+        }));
+    }
+    Ok(out)
+}
+
+/// The dashboard's state for `args`, and the live subscriptions feeding it when a bus is given
+/// (the HTTP side without a socket: [`start`] serves it, tests drive [`router`] directly).
+pub async fn build(
+    bus: Option<Bus>,
+    args: &WebArgs,
+) -> Result<(AppState, Vec<JoinHandle<()>>), WebError> {
+    check(args)?;
+    let store = match (&bus, args.remote) {
+        (Some(bus), true) => Store::Remote {
+            bus: bus.clone(),
+            datasets: args.datasets.clone(),
+            rt: tokio::runtime::Handle::current(),
+        },
+        (None, true) => return Err(WebError::Usage("--remote needs the bus".into())),
+        (_, false) => Store::Local {
+            root: args.root.clone(),
+        },
+    };
+    let token = match &args.token {
+        Some(t) => t.clone(),
+        None => random_token()?,
+    };
+    let auth = Auth {
+        token,
+        required_for_reads: args.token.is_some(),
+        loopback: args.listen.ip().is_loopback(),
+    };
+    let live = Arc::new(Live::default());
+    let feeds = match &bus {
+        Some(bus) => feeds(bus, &live).await?,
+        None => Vec::new(),
+    };
+    let state = AppState {
+        episodes: Arc::new(Episodes::new(store)),
+        live,
+        runs: Arc::new(Runs {
+            run_dirs: args.runs.clone(),
+            eval_dirs: args.evals.clone(),
+        }),
+        auth: Arc::new(auth),
+        bus,
+    };
+    Ok((state, feeds))
+}
+
+/// Starts the dashboard on `args.listen` with `bus` for the live view, the record buttons and
+/// (with --remote) the datasets.
+pub async fn start(bus: Bus, args: &WebArgs) -> Result<Dashboard, WebError> {
+    let (state, feeds) = build(Some(bus), args).await?;
+    let token = state.auth.token.clone();
+    let listener = tokio::net::TcpListener::bind(args.listen)
+        .await
+        .map_err(|source| WebError::Bind {
+            addr: args.listen,
+            source,
+        })?;
+    let addr = listener.local_addr().map_err(|source| WebError::Bind {
+        addr: args.listen,
+        source,
+    })?;
+    let (stop, mut stopped) = tokio::sync::watch::channel(false);
+    let app = router(state);
+    let server = tokio::spawn(async move {
+        axum::serve(listener, app)
+            .with_graceful_shutdown(async move {
+                let _ = stopped.wait_for(|s| *s).await;
+            })
+            .await
+    });
+    tracing::info!(%addr, remote = args.remote, "dashboard serving");
+    Ok(Dashboard {
+        addr,
+        token,
+        stop,
+        server,
+        feeds,
+    })
+}
+
+/// `taco web`: serves until `shutdown` (or --duration-s).
+pub async fn run(
+    args: WebArgs,
+    shutdown: impl Future<Output = ()>,
+    on_ready: impl FnOnce(&Dashboard),
+) -> Result<(), WebError> {
+    check(&args)?;
+    let bus = Bus::open(&args.bus).await?;
+    let dashboard = start(bus.clone(), &args).await?;
+    on_ready(&dashboard);
+    taco_bus::node::until(shutdown, args.duration_s).await;
+    dashboard.stop().await?;
+    bus.close().await?;
+    Ok(())
+}

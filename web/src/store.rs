@@ -1,0 +1,399 @@
+//! Where the dashboard's episodes come from: the dataset folders under a local root, or, with
+//! `--remote`, the dataset services on the bus (`taco/datasets/<name>/…`: catalog, sidecars and
+//! byte ranges of files), so the dashboard can run on a laptop away from the robot. Both give
+//! the same things — dataset names, episode ids, sidecars, and files as [`ReadAt`] — and the rest
+//! of the dashboard does not know which it has.
+//!
+//! Blocking calls: handlers run them on tokio's blocking pool; the remote store waits for its
+//! Zenoh replies there with the runtime's handle.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, UNIX_EPOCH};
+
+use taco_bus::Bus;
+use taco_dataset::{DatasetLayout, EpisodeId, Sidecar};
+use taco_proto::collector::MAX_FILE_RANGE_BYTES;
+use taco_proto::{DatasetCatalog, FileRange};
+
+use crate::error::ApiError;
+use crate::mcap_index::{LocalFile, ReadAt};
+
+/// How long one remote query may take.
+const REMOTE_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// One episode as a store lists it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Listed {
+    pub dataset: String,
+    pub id: EpisodeId,
+    /// Only a `.partial` exists (being recorded, or a crash not yet salvaged).
+    pub partial: bool,
+    pub raw_bytes: u64,
+    pub derived_rates_hz: Vec<u32>,
+}
+
+/// A file opened from a store, with a key that changes whenever the file does (for caches).
+pub struct Opened {
+    pub file: Arc<dyn ReadAt>,
+    pub key: String,
+}
+
+impl std::fmt::Debug for Opened {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Opened").field("key", &self.key).finish()
+    }
+}
+
+/// The episodes' source.
+#[derive(Debug, Clone)]
+pub enum Store {
+    Local {
+        root: PathBuf,
+    },
+    Remote {
+        bus: Bus,
+        datasets: Vec<String>,
+        rt: tokio::runtime::Handle,
+    },
+}
+
+/// The refusal of an edit to a remote dataset.
+pub fn read_only() -> ApiError {
+    ApiError::ReadOnly(
+        "curation edits are made where the dataset lives: this dashboard reads it over --remote"
+            .into(),
+    )
+}
+
+/// Parses an episode id from a URL.
+pub fn parse_id(id: &str) -> Result<EpisodeId, ApiError> {
+    id.parse()
+        .map_err(|e: taco_dataset::EpisodeIdError| ApiError::BadRequest(e.to_string()))
+}
+
+/// Checks a dataset name from a URL (no path can be built from anything else).
+pub fn check_dataset(dataset: &str) -> Result<(), ApiError> {
+    DatasetLayout::new(Path::new("."), dataset)
+        .map(|_| ())
+        .map_err(|e| ApiError::BadRequest(e.to_string()))
+}
+
+fn mtime_ns(meta: &std::fs::Metadata) -> u128 {
+    meta.modified()
+        .ok()
+        .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
+        .map_or(0, |d| d.as_nanos())
+}
+
+impl Store {
+    pub fn is_remote(&self) -> bool {
+        matches!(self, Self::Remote { .. })
+    }
+
+    fn layout(root: &Path, dataset: &str) -> Result<DatasetLayout, ApiError> {
+        DatasetLayout::new(root, dataset).map_err(|e| ApiError::BadRequest(e.to_string()))
+    }
+
+    /// The dataset names, sorted.
+    pub fn datasets(&self) -> Vec<String> {
+        match self {
+            Self::Local { root } => {
+                let mut out: Vec<String> = std::fs::read_dir(root)
+                    .into_iter()
+                    .flatten()
+                    .flatten()
+                    .filter(|e| e.path().join("raw").is_dir())
+                    .filter_map(|e| e.file_name().into_string().ok())
+                    .filter(|n| check_dataset(n).is_ok())
+                    .collect();
+                out.sort();
+                out
+            }
+            Self::Remote { datasets, .. } => datasets.clone(),
+        }
+    }
+
+    /// The episodes of `dataset`, oldest first.
+    pub fn episodes(&self, dataset: &str) -> Result<Vec<Listed>, ApiError> {
+        check_dataset(dataset)?;
+        let mut out = match self {
+            Self::Local { root } => local_episodes(&Self::layout(root, dataset)?),
+            Self::Remote { .. } => {
+                let catalog: DatasetCatalog = self.remote_get(dataset, "catalog")?;
+                catalog
+                    .episodes
+                    .into_iter()
+                    .filter_map(|e| {
+                        Some(Listed {
+                            dataset: dataset.to_owned(),
+                            id: e.episode_id.parse().ok()?,
+                            partial: false,
+                            raw_bytes: e.raw_bytes,
+                            derived_rates_hz: e.derived_rates_hz,
+                        })
+                    })
+                    .collect()
+            }
+        };
+        out.sort_by(|a, b| a.id.cmp(&b.id));
+        Ok(out)
+    }
+
+    /// One episode of the listing (`NotFound` when the dataset has no such episode).
+    pub fn episode(&self, dataset: &str, id: &EpisodeId) -> Result<Listed, ApiError> {
+        match self {
+            Self::Local { root } => {
+                let layout = Self::layout(root, dataset)?;
+                local_episode(&layout, id)
+                    .ok_or_else(|| ApiError::NotFound(format!("episode {id} of {dataset}")))
+            }
+            Self::Remote { .. } => self
+                .episodes(dataset)?
+                .into_iter()
+                .find(|e| e.id == *id)
+                .ok_or_else(|| ApiError::NotFound(format!("episode {id} of {dataset}"))),
+        }
+    }
+
+    /// The sidecar of an episode, if it has one.
+    pub fn sidecar(&self, dataset: &str, id: &EpisodeId) -> Result<Option<Sidecar>, ApiError> {
+        match self {
+            Self::Local { root } => {
+                let path = Self::layout(root, dataset)?.sidecar(id);
+                Sidecar::read(&path).map_err(|e| ApiError::Broken(e.to_string()))
+            }
+            Self::Remote { bus, rt, .. } => {
+                let key = bus
+                    .keys()
+                    .dataset(dataset, &format!("sidecar/{id}"))
+                    .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+                let reply = rt
+                    .block_on(bus.get_bytes::<FileRange>(&key, None, REMOTE_TIMEOUT))
+                    .map_err(|e| {
+                        ApiError::Internal(format!("dataset service of {dataset}: {e}"))
+                    })?;
+                match reply {
+                    Ok(bytes) => serde_json::from_slice(&bytes)
+                        .map(Some)
+                        .map_err(|e| ApiError::Broken(format!("the sidecar of {id}: {e}"))),
+                    Err(e) if e.to_string().contains("not found") => Ok(None),
+                    Err(e) => Err(ApiError::Internal(e.to_string())),
+                }
+            }
+        }
+    }
+
+    /// Writes an episode's sidecar atomically (local datasets only).
+    pub fn write_sidecar(
+        &self,
+        dataset: &str,
+        id: &EpisodeId,
+        sidecar: &Sidecar,
+    ) -> Result<(), ApiError> {
+        match self {
+            Self::Local { root } => {
+                let path = Self::layout(root, dataset)?.sidecar(id);
+                sidecar
+                    .write(&path)
+                    .map_err(|e| ApiError::Internal(e.to_string()))
+            }
+            Self::Remote { .. } => Err(read_only()),
+        }
+    }
+
+    /// Opens a dataset file: `raw/<id>.mcap` or `derived/<n>hz/<id>.mcap`.
+    pub fn open(&self, dataset: &str, rel: &str) -> Result<Opened, ApiError> {
+        match self {
+            Self::Local { root } => {
+                let layout = Self::layout(root, dataset)?;
+                let path = local_path(&layout, rel)?;
+                let meta =
+                    std::fs::metadata(&path).map_err(|e| ApiError::io("opening", &path, &e))?;
+                let key = format!("{}:{}:{}", path.display(), meta.len(), mtime_ns(&meta));
+                Ok(Opened {
+                    file: Arc::new(LocalFile::open(&path)?),
+                    key,
+                })
+            }
+            Self::Remote { bus, rt, .. } => {
+                let key = bus
+                    .keys()
+                    .dataset(dataset, &format!("file/{rel}"))
+                    .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+                let file = RemoteFile {
+                    bus: bus.clone(),
+                    rt: rt.clone(),
+                    key,
+                    len: std::sync::OnceLock::new(),
+                };
+                let len = file.len()?;
+                if len == 0 {
+                    return Err(ApiError::NotFound(format!("{rel} of {dataset}")));
+                }
+                Ok(Opened {
+                    key: format!("{}:{len}", file.key),
+                    file: Arc::new(file),
+                })
+            }
+        }
+    }
+
+    fn remote_get<Rep: taco_proto::WireMessage>(
+        &self,
+        dataset: &str,
+        item: &str,
+    ) -> Result<Rep, ApiError> {
+        let Self::Remote { bus, rt, .. } = self else {
+            return Err(ApiError::Internal("not a remote store".into()));
+        };
+        let key = bus
+            .keys()
+            .dataset(dataset, item)
+            .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+        rt.block_on(bus.get_one::<FileRange, Rep>(&key, None, REMOTE_TIMEOUT))
+            .map_err(|e| ApiError::Internal(format!("dataset service of {dataset}: {e}")))?
+            .map_err(|e| ApiError::Internal(format!("dataset service of {dataset}: {e}")))
+    }
+}
+
+/// The file a dataset path names (`raw/<id>.mcap`, `derived/<n>hz/<id>.mcap`), built from the
+/// parsed id only.
+fn local_path(layout: &DatasetLayout, rel: &str) -> Result<PathBuf, ApiError> {
+    let bad = || ApiError::BadRequest(format!("{rel:?} is not an episode file"));
+    let parts: Vec<&str> = rel.split('/').collect();
+    match parts.as_slice() {
+        ["raw", f] => Ok(layout.raw(&parse_id(f.strip_suffix(".mcap").ok_or_else(bad)?)?)),
+        ["derived", r, f] => {
+            let rate: u32 = r
+                .strip_suffix("hz")
+                .and_then(|n| n.parse().ok())
+                .filter(|n| (1..=1000).contains(n))
+                .ok_or_else(bad)?;
+            Ok(layout.derived(rate, &parse_id(f.strip_suffix(".mcap").ok_or_else(bad)?)?))
+        }
+        _ => Err(bad()),
+    }
+}
+
+fn derived_rates(layout: &DatasetLayout) -> Vec<u32> {
+    let mut rates: Vec<u32> = std::fs::read_dir(layout.dir().join("derived"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| e.file_name().into_string().ok())
+        .filter_map(|n| n.strip_suffix("hz").and_then(|r| r.parse().ok()))
+        .filter(|r| (1..=1000).contains(r))
+        .collect();
+    rates.sort_unstable();
+    rates
+}
+
+fn local_episode(layout: &DatasetLayout, id: &EpisodeId) -> Option<Listed> {
+    let (partial, bytes) = match std::fs::metadata(layout.raw(id)) {
+        Ok(m) => (false, m.len()),
+        Err(_) => (true, std::fs::metadata(layout.raw_partial(id)).ok()?.len()),
+    };
+    let derived_rates_hz = derived_rates(layout)
+        .into_iter()
+        .filter(|r| layout.derived(*r, id).exists())
+        .collect();
+    Some(Listed {
+        dataset: layout.name().to_owned(),
+        id: id.clone(),
+        partial,
+        raw_bytes: bytes,
+        derived_rates_hz,
+    })
+}
+
+fn local_episodes(layout: &DatasetLayout) -> Vec<Listed> {
+    let mut ids: Vec<EpisodeId> = std::fs::read_dir(layout.raw_dir())
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| e.file_name().into_string().ok())
+        .filter_map(|n| {
+            n.strip_suffix(".mcap")
+                .or_else(|| n.strip_suffix(".mcap.partial"))
+                .and_then(|s| s.parse().ok())
+        })
+        .collect();
+    ids.sort();
+    ids.dedup();
+    ids.iter()
+        .filter_map(|id| local_episode(layout, id))
+        .collect()
+}
+
+/// A file of a remote dataset, read in ranges over the bus.
+struct RemoteFile {
+    bus: Bus,
+    rt: tokio::runtime::Handle,
+    key: String,
+    len: std::sync::OnceLock<u64>,
+}
+
+impl RemoteFile {
+    fn range(&self, offset: u64, len: u64) -> Result<Vec<u8>, ApiError> {
+        let req = FileRange { offset, len };
+        self.rt
+            .block_on(self.bus.get_bytes(&self.key, Some(&req), REMOTE_TIMEOUT))
+            .map_err(|e| ApiError::Internal(format!("{}: {e}", self.key)))?
+            .map_err(|e| {
+                if e.to_string().contains("not found") {
+                    ApiError::NotFound(self.key.clone())
+                } else {
+                    ApiError::Internal(format!("{}: {e}", self.key))
+                }
+            })
+    }
+
+    /// Whether the file has a byte at `offset` (the service answers past the end with none).
+    fn has_byte(&self, offset: u64) -> Result<bool, ApiError> {
+        Ok(!self.range(offset, 1)?.is_empty())
+    }
+}
+
+impl ReadAt for RemoteFile {
+    fn len(&self) -> Result<u64, ApiError> {
+        if let Some(&n) = self.len.get() {
+            return Ok(n);
+        }
+        // The service has no size query: find the end by doubling, then bisecting (~2 log₂ n
+        // one-byte reads, tens of milliseconds).
+        if !self.has_byte(0)? {
+            return Ok(*self.len.get_or_init(|| 0));
+        }
+        let mut lo = 0u64; // has a byte
+        let mut hi = 1u64 << 20;
+        while self.has_byte(hi)? {
+            lo = hi;
+            hi = hi.saturating_mul(2);
+        }
+        while hi - lo > 1 {
+            let mid = lo + (hi - lo) / 2;
+            if self.has_byte(mid)? {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        Ok(*self.len.get_or_init(|| lo + 1))
+    }
+
+    fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, ApiError> {
+        let mut out = Vec::with_capacity(usize::try_from(len).unwrap_or(0).min(64 << 20));
+        while (out.len() as u64) < len {
+            let at = offset + out.len() as u64;
+            let want = (len - out.len() as u64).min(MAX_FILE_RANGE_BYTES);
+            let got = self.range(at, want)?;
+            let short = (got.len() as u64) < want;
+            out.extend_from_slice(&got);
+            if short {
+                break;
+            }
+        }
+        Ok(out)
+    }
+}
