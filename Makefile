@@ -37,6 +37,7 @@ bench: setup bench-setup
 	$(CARGO) run --release -p taco -- bench derive --json
 	$(CARGO) run --release -p taco -- bench train --json
 	$(CARGO) run --release -p taco -- bench policy --json
+	$(CARGO) run --release -p taco -- bench web --json
 
 clean-venv:
 	rm -rf .venv .venv-bench .cargo/config.toml

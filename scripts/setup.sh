@@ -46,6 +46,28 @@ done
 "$venv/bin/python" -c 'import cbor2, zenoh, mcap, mcap_protobuf, numpy' \
   || { echo "setup: the Python interop packages do not import; delete .venv and re-run" >&2; exit 1; }
 
+# Browser tests (web/tests/browser.rs): Debian's chromium, driven by playwright-core from npm
+# (never a browser download). Installed only when missing.
+if ! have_cmd chromium; then
+  echo "setup: installing Debian's chromium for the dashboard's browser tests"
+  as_root=()
+  [ "$(id -u)" = 0 ] || as_root=(sudo)
+  export DEBIAN_FRONTEND=noninteractive
+  "${as_root[@]}" apt-get install -y --no-install-recommends chromium >/dev/null 2>&1 \
+    || { "${as_root[@]}" apt-get update >/dev/null && "${as_root[@]}" apt-get install -y --no-install-recommends chromium >/dev/null; } \
+    || { echo "setup: could not install chromium (apt-get install chromium)" >&2; exit 1; }
+fi
+for c in node npm; do
+  have_cmd "$c" || { echo "setup: '$c' is not on PATH; install Node.js (the browser tests need it)" >&2; exit 1; }
+done
+browser=$root/web/tests/browser
+want=$(sed -n 's/.*"playwright-core": *"\([^"]*\)".*/\1/p' "$browser/package.json")
+have=$(sed -n 's/.*"version": *"\([^"]*\)".*/\1/p' "$browser/node_modules/playwright-core/package.json" 2>/dev/null | head -1 || true)
+if [ "$want" != "$have" ]; then
+  echo "setup: installing playwright-core $want (npm, no browser download)"
+  (cd "$browser" && PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1 npm ci --no-audit --no-fund --loglevel=error)
+fi
+
 # Cargo: LIBTORCH for torch-sys, and an rpath so that binaries and tests run without
 # LD_LIBRARY_PATH. Written only when it changes, so cargo does not rebuild torch-sys.
 mkdir -p .cargo

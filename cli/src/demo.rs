@@ -27,10 +27,13 @@ pub struct DemoArgs {
     /// Wall-clock seconds to run the simulator with the scripted operator.
     #[arg(long, default_value_t = 14.0)]
     sim_seconds: f64,
-    /// Exit when the pipeline has run instead of keeping services up. (Nothing is kept up yet:
-    /// the dashboard arrives with issue 8; the flag is accepted so scripts can rely on it.)
+    /// Exit when the pipeline has run (after checking the dashboard on a free port) instead of
+    /// serving the dashboard until Ctrl-C.
     #[arg(long)]
     exit: bool,
+    /// Where the dashboard serves at the end of the demo.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    web_listen: std::net::SocketAddr,
 }
 
 fn bar(len: u64, what: &str) -> ProgressBar {
@@ -638,9 +641,120 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
             println!("    {line}");
         }
     }
-    println!("  not yet   dashboard (8)");
-    if !args.exit {
-        tracing::debug!("no long-running services yet; exiting");
+    web_stage(&args, sim.recorded.finalized.len()).await
+}
+
+/// Serves the dashboard over the demo's outputs (episodes, runs, evaluation), checks it the
+/// way the browser asks (list, an episode, its plot data and a frame of each camera), and
+/// keeps it up until Ctrl-C — or, with `--exit`, stops after the check (on a free port, so
+/// that tests never collide with a dashboard already on 8080).
+async fn web_stage(args: &DemoArgs, recorded: usize) -> anyhow::Result<()> {
+    let listen = if args.exit {
+        std::net::SocketAddr::from(([127, 0, 0, 1], 0))
+    } else {
+        args.web_listen
+    };
+    let mut web_args = taco_web::WebArgs::local(
+        args.out.join("data"),
+        vec![args.out.join("runs")],
+        vec![args.out.join("eval")],
+        0,
+    );
+    web_args.listen = listen;
+    let (bus, _peer) = Bus::loopback_pair().await?;
+    let dashboard = taco_web::node::start(bus, &web_args)
+        .await
+        .with_context(|| {
+            format!(
+                "starting the dashboard (another one on {listen}? pass --web-listen 127.0.0.1:PORT)"
+            )
+        })?;
+    let addr = dashboard.addr;
+    let checked = tokio::task::spawn_blocking(move || check_dashboard(addr)).await??;
+    ensure!(
+        checked.episodes >= recorded,
+        "the dashboard lists {} episodes; the demo recorded {recorded}",
+        checked.episodes
+    );
+    println!(
+        "  web       {} episodes ({:.1} s), {} runs, {} evaluation tables; one episode opened: {} plot groups, {} camera frames",
+        checked.episodes,
+        checked.total_s,
+        checked.runs,
+        checked.evals,
+        checked.groups,
+        checked.frames
+    );
+    if args.exit {
+        dashboard.stop().await?;
+        return Ok(());
     }
+    println!("\n  dashboard  {}   (Ctrl-C stops)", dashboard.url());
+    crate::ctrl_c().await;
+    dashboard.stop().await?;
     Ok(())
+}
+
+struct DashboardCheck {
+    episodes: usize,
+    total_s: f64,
+    runs: usize,
+    evals: usize,
+    groups: usize,
+    frames: usize,
+}
+
+fn check_dashboard(addr: std::net::SocketAddr) -> anyhow::Result<DashboardCheck> {
+    let mut c = crate::http::Client::connect(addr)?;
+    let ok = |r: crate::http::Reply, what: &str| -> anyhow::Result<crate::http::Reply> {
+        ensure!(
+            r.status == 200,
+            "dashboard {what}: HTTP {} {}",
+            r.status,
+            String::from_utf8_lossy(&r.body)
+        );
+        Ok(r)
+    };
+    let list = ok(c.get("/api/episodes")?, "episode list")?.json()?;
+    let episodes = list["episodes"].as_array().cloned().unwrap_or_default();
+    let first = episodes.first().context("the dashboard lists no episode")?;
+    let (dataset, id) = (
+        first["dataset"].as_str().unwrap_or_default(),
+        first["id"].as_str().unwrap_or_default(),
+    );
+    let detail = ok(c.get(&format!("/api/episodes/{dataset}/{id}"))?, "episode")?.json()?;
+    let series = ok(
+        c.get(&format!("/api/episodes/{dataset}/{id}/series?view=15hz"))?,
+        "plot data",
+    )?
+    .json()?;
+    let mut frames = 0;
+    for cam in detail["cameras"]["raw"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default()
+    {
+        let cam = cam.as_str().unwrap_or_default();
+        let r = ok(
+            c.get(&format!(
+                "/api/episodes/{dataset}/{id}/frame?stream={cam}&t_s=1.0"
+            ))?,
+            "frame",
+        )?;
+        ensure!(
+            r.header("content-type") == Some("image/jpeg"),
+            "frame of {cam} is not a JPEG"
+        );
+        frames += 1;
+    }
+    let runs = ok(c.get("/api/runs")?, "runs")?.json()?;
+    let evals = ok(c.get("/api/evals")?, "evaluations")?.json()?;
+    Ok(DashboardCheck {
+        episodes: episodes.len(),
+        total_s: list["stats"]["total_hours"].as_f64().unwrap_or(0.0) * 3600.0,
+        runs: runs["runs"].as_array().map_or(0, Vec::len),
+        evals: evals["evals"].as_array().map_or(0, Vec::len),
+        groups: series["groups"].as_array().map_or(0, Vec::len),
+        frames,
+    })
 }

@@ -6,6 +6,7 @@
 
 mod bench;
 mod demo;
+mod http;
 mod machine;
 #[cfg(feature = "torch")]
 mod train;
@@ -16,6 +17,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 /// Exit code of a subcommand whose crate is not built yet.
+#[cfg(not(feature = "torch"))]
 const EXIT_NOT_BUILT: u8 = 3;
 
 #[derive(Debug, Parser)]
@@ -63,7 +65,7 @@ enum Command {
     /// Evaluate served policies in the simulator with the paper's protocols.
     Eval(Box<taco_sim::eval_node::EvalArgs>),
     /// Browser dashboard.
-    Web(Pending),
+    Web(Box<taco_web::WebArgs>),
     /// Run the whole pipeline on this machine, with progress, and report what it measured.
     Demo(demo::DemoArgs),
     /// Run a benchmark against its baseline in the same run.
@@ -116,14 +118,6 @@ enum SimAction {
     Generate(taco_sim::generate::GenerateArgs),
 }
 
-fn not_built(name: &str, what: &str, issue: u32) -> ExitCode {
-    eprintln!(
-        "taco {name}: not available yet — {what} is not built (issue {issue}). \
-         Nothing was run."
-    );
-    ExitCode::from(EXIT_NOT_BUILT)
-}
-
 fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
@@ -174,7 +168,7 @@ fn main() -> ExitCode {
             return ExitCode::from(EXIT_NOT_BUILT);
         }
         Command::Eval(args) => run_async(|| eval(*args)),
-        Command::Web(_) => return not_built("web", "the dashboard (web/)", 8),
+        Command::Web(args) => run_async(|| web(*args)),
         Command::Demo(args) => run_async(|| demo::run(args)),
         Command::Bench(args) => run_async(|| bench::run(args)),
         Command::Schemas { out } => write_schemas(&out),
@@ -401,6 +395,14 @@ async fn serve(args: taco_policy_server::ServeArgs) -> anyhow::Result<()> {
         "serve: {} requests ({} refused), {} checkpoint swaps, {} closed loops",
         report.requests, report.errors, report.swaps, report.closed_loops
     );
+    Ok(())
+}
+
+async fn web(args: taco_web::WebArgs) -> anyhow::Result<()> {
+    taco_web::node::run(args, ctrl_c(), |d| {
+        println!("dashboard: {} (Ctrl-C stops)", d.url());
+    })
+    .await?;
     Ok(())
 }
 

@@ -24,15 +24,83 @@ fn help_lists_every_subcommand() {
 }
 
 #[test]
-fn subcommands_not_built_yet_say_so_and_fail() {
-    let out = taco().args(["web", "--some-flag", "x"]).output().unwrap();
-    assert_eq!(out.status.code(), Some(3), "taco web");
-    let err = String::from_utf8(out.stderr).unwrap();
+fn web_refuses_unsafe_or_impossible_flags() {
+    for (args, says) in [
+        (&["web", "--listen", "0.0.0.0:0"][..], "--token"),
+        (
+            &["web", "--listen", "0.0.0.0:0", "--token", "short"][..],
+            "at least 8",
+        ),
+        (&["web", "--remote"][..], "--dataset"),
+        (&["web", "--remote", "--dataset", "../x"][..], "dataset"),
+    ] {
+        let out = taco().args(args).env("RUST_LOG", "error").output().unwrap();
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8(out.stderr).unwrap();
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn web_serves_the_dashboard_until_its_duration_ends() {
+    use std::io::{Read as _, Write as _};
+    let root = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(root.path().join("play/raw")).unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let mut child = taco()
+        .args([
+            "web",
+            "--duration-s",
+            "20",
+            "--listen",
+            &format!("127.0.0.1:{port}"),
+            "--root",
+        ])
+        .arg(root.path())
+        .env("RUST_LOG", "error")
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let get = |path: &str| -> Option<String> {
+        let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).ok()?;
+        write!(
+            s,
+            "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
+        )
+        .ok()?;
+        let mut out = String::new();
+        s.read_to_string(&mut out).ok()?;
+        Some(out)
+    };
+    let mut answer = None;
+    for _ in 0..200 {
+        answer = get("/api/info");
+        if answer.is_some() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let info = answer.expect("the dashboard answers");
     assert!(
-        err.contains("not available yet") && err.contains("issue"),
-        "taco web: {err}"
+        info.starts_with("HTTP/1.1 200") && info.contains("\"datasets\":[\"play\"]"),
+        "{info}"
     );
-    assert!(out.stdout.is_empty(), "taco web printed to stdout");
+    let page = get("/").unwrap();
+    assert!(
+        page.contains("<html") || page.contains("<!doctype"),
+        "{page}"
+    );
+    child.kill().unwrap();
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains(&format!("http://127.0.0.1:{port}/")),
+        "{stdout}"
+    );
 }
 
 #[test]
@@ -168,6 +236,10 @@ fn demo_runs_to_its_end_and_exits() {
         stdout.contains("calibrated from the operator's gesture (cal-"),
         "{stdout}"
     );
+    // The dashboard served the demo's episodes, both runs and the evaluation, then stopped.
+    assert!(stdout.contains("  web       "), "{stdout}");
+    assert!(stdout.contains(" 2 runs, 1 evaluation tables"), "{stdout}");
+    assert!(!stdout.contains("Ctrl-C"), "--exit does not wait: {stdout}");
 }
 
 /// Runs `taco bench <name> --json`, checks the common shape, returns the object.
@@ -209,6 +281,9 @@ fn bench_prints_one_json_object_with_ratios() {
             "{path}"
         );
     }
+    let v = bench_json("web", "0.005");
+    assert_eq!(v["results"].as_array().unwrap().len(), 3);
+    assert!(v["config"]["plot_points"].as_u64().unwrap() > 100);
     let bad = taco().args(["bench", "nonexistent"]).output().unwrap();
     assert!(!bad.status.success());
 }

@@ -17,6 +17,7 @@ mod record;
 mod teleop;
 #[cfg(feature = "torch")]
 mod train;
+mod web;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 enum Name {
@@ -43,6 +44,9 @@ enum Name {
     /// bare model forward and a bare Zenoh round trip of the same payload.
     #[cfg(feature = "torch")]
     Policy,
+    /// The dashboard on a one-hour episode over HTTP: first frame and plot data against the
+    /// 2 s target and an index-less read, playback frames/s against JPEG encoding alone.
+    Web,
 }
 
 #[derive(Debug, clap::Args)]
@@ -446,6 +450,10 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
             policy::cases(args.scale)
                 .await
                 .context("policy benchmark")?,
+        ),
+        Name::Web => (
+            "web",
+            web::cases(args.scale).await.context("web benchmark")?,
         ),
         Name::Derive => (
             "derive",
