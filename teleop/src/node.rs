@@ -176,6 +176,10 @@ pub async fn run(
     let cmd_pub = bus.publisher::<EeCommand>(&keys.robot_cmd()).await?;
     let status_pub = bus.publisher::<TeleopStatus>(&keys.teleop_status()).await?;
     let event_pub = bus.publisher::<TeleopEvent>(&keys.teleop_event()).await?;
+    // Record events from others (the dashboard's buttons) keep `recording` in step.
+    let mut others = bus
+        .subscriber::<TeleopEvent>(&keys.teleop_event(), Delivery::Queue(64))
+        .await?;
     let _alive = bus.alive("teleop", keys.robot()).await?;
 
     let period = Duration::from_secs_f64(1.0 / args.rate_hz);
@@ -203,6 +207,9 @@ pub async fn run(
             state = states.recv() => {
                 let state = state?;
                 teleop.on_robot_state(&state.msg, state.raw.received_ns);
+            }
+            event = others.recv() => {
+                teleop.on_record_event(&event?.msg);
             }
             _ = ticker.tick() => {
                 ticks += 1;

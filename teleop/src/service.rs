@@ -161,6 +161,24 @@ impl Teleop {
         });
     }
 
+    /// A record event another sender put on the bus (the dashboard's Start / Stop buttons):
+    /// recording follows it, so that the status tells the truth and the menu's next press
+    /// toggles from there. Teleop's own events are ignored.
+    pub fn on_record_event(&mut self, event: &TeleopEvent) {
+        if event.origin == "teleop" {
+            return;
+        }
+        let recording = match event.kind {
+            TeleopEventKind::RecordStart => true,
+            TeleopEventKind::RecordStop => false,
+            _ => return,
+        };
+        if recording != self.recording {
+            self.recording = recording;
+            self.changed = true;
+        }
+    }
+
     /// Events since the last call, in order.
     pub fn take_events(&mut self) -> Vec<TeleopEvent> {
         std::mem::take(&mut self.events)

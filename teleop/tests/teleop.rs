@@ -2,7 +2,7 @@
 //! every safety rule.
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
-use taco_proto::{Pose, RobotState, TeleopEventKind, TeleopState, VrControllerState};
+use taco_proto::{Pose, RobotState, TeleopEvent, TeleopEventKind, TeleopState, VrControllerState};
 use taco_teleop::{Calibration, CalibrationError, Teleop, TeleopConfig};
 
 const MS: u64 = 1_000_000;
@@ -287,6 +287,26 @@ fn trigger_hysteresis_and_menu_press_and_hold() {
         kinds,
         [TeleopEventKind::RecordStart, TeleopEventKind::DiscardLast]
     );
+    // The dashboard's stop button: recording follows it, and the next press starts again.
+    let web_stop = TeleopEvent {
+        stamp_ns: 1,
+        seq: 1,
+        kind: TeleopEventKind::RecordStop,
+        origin: "web".into(),
+        detail: Default::default(),
+    };
+    t.on_record_event(&TeleopEvent {
+        origin: "teleop".into(),
+        ..web_stop.clone()
+    });
+    assert!(t.recording(), "teleop's own events are not applied twice");
+    t.on_record_event(&web_stop);
+    assert!(!t.recording() && t.status_changed());
+    assert!(!t.status(1).recording);
+    grip(&mut t, 0.0, true, 10);
+    grip(&mut t, 0.0, false, 200);
+    assert!(t.recording());
+    assert_eq!(t.take_events()[0].kind, TeleopEventKind::RecordStart);
     // record_start carries the whole calibration, so each episode records its frame.
     let cal = t.calibration().unwrap();
     let start = &events[0].detail;

@@ -601,8 +601,9 @@ function makePlot(o) {
     const item = h('button', {
       type: 'button', class: 'legend-item', 'data-testid': 'legend-item', 'data-label': s.label, title: `show/hide ${s.label}`,
       onclick: (e) => {
-        s.hidden = !s.hidden;
-        item.classList.toggle('off', !!s.hidden);
+        const cur = series[i] || s; // setData swaps the series objects: toggle the current one
+        cur.hidden = !cur.hidden;
+        item.classList.toggle('off', !!cur.hidden);
         e.currentTarget.blur();
         redraw();
       },
@@ -658,7 +659,8 @@ function makePlot(o) {
   }
   /** Swap the data (same legend): used by the histogram, which changes with the filter. */
   function setData(list, xRange) {
-    series = prep(list);
+    const hidden = new Set(series.filter((x) => x.hidden).map((x) => x.label));
+    series = prep(list).map((x) => (x.hidden === undefined && hidden.has(x.label) ? { ...x, hidden: true } : x));
     if (xRange) o.xRange = xRange;
     redraw();
   }
@@ -1128,6 +1130,7 @@ function buildEpisode(root, scope, ep, base, back, dataset, id) {
     for (const p of plots) p.setCursor(t);
     laneCursor.style.left = `${duration > 0 ? (t / duration) * 100 : 0}%`;
     for (const c of cams) pumpCamera(c);
+    maybeDetail();
   }
 
   function setTime(t, commit = false) {
@@ -1236,13 +1239,18 @@ function buildEpisode(root, scope, ep, base, back, dataset, id) {
     const tlabel = h('span', { class: 'cam-t' });
     const note = h('div', { class: 'cam-note', hidden: true });
     const tile = h('figure', { class: 'cam' }, h('div', { class: 'cam-frame' }, img, note), h('figcaption', null, h('span', { class: 'cam-name' }, stream), tlabel));
-    return { stream, img, tlabel, note, tile, busy: false, lastReq: null, shownT: null, url: null, retryAt: 0, retryTimer: 0, alive: true };
+    return { stream, img, tlabel, note, tile, busy: false, lastReq: null, shownT: null, url: null, pendingUrl: null, pendingDone: null, retryAt: 0, retryTimer: 0, alive: true };
   }
 
+  /** The tile is gone (view switch, page left): free its object URLs, also one still decoding. */
   function dropCamera(c) {
     c.alive = false;
+    c.img.onload = c.img.onerror = null;
     if (c.url) URL.revokeObjectURL(c.url);
     c.url = null;
+    if (c.pendingUrl) URL.revokeObjectURL(c.pendingUrl);
+    c.pendingUrl = null;
+    if (c.pendingDone) { const done = c.pendingDone; c.pendingDone = null; done(); }
   }
 
   function pumpCamera(c) {
@@ -1258,13 +1266,15 @@ function buildEpisode(root, scope, ep, base, back, dataset, id) {
     }
     c.busy = true;
     c.lastReq = t;
-    const url = `${base}/frame?view=${enc(view)}&stream=${enc(c.stream)}&t_s=${t.toFixed(4)}`;
+    // 6 decimals: a +1 frame step must never round below that frame's time
+    const url = `${base}/frame?view=${enc(view)}&stream=${enc(c.stream)}&t_s=${t.toFixed(6)}`;
     scope.api(url, { raw: true })
       .then(async (res) => {
         const ft = parseFloat(res.headers.get('x-frame-t-s'));
         const blob = await res.blob();
-        if (!c.alive) return;
+        if (!c.alive || !scope.alive) return;
         await showFrame(c, blob, Number.isFinite(ft) ? ft : t);
+        if (!c.alive) return;
         c.note.hidden = true;
         fill(c.note);
       })
@@ -1289,9 +1299,20 @@ function buildEpisode(root, scope, ep, base, back, dataset, id) {
 
   function showFrame(c, blob, ft) {
     return new Promise((resolve) => {
+      // the tile may have been dropped while the frame was in flight: no URL for a dead tile
+      if (!c.alive || !scope.alive) { resolve(); return; }
       const url = URL.createObjectURL(blob);
-      c.img.onload = () => {
+      c.pendingUrl = url;
+      c.pendingDone = resolve;
+      const settle = () => {
         c.img.onload = c.img.onerror = null;
+        if (c.pendingUrl === url) c.pendingUrl = null;
+        if (c.pendingDone === resolve) c.pendingDone = null;
+        if (!c.alive) { URL.revokeObjectURL(url); resolve(); return false; } // created, then cleaned up
+        return true;
+      };
+      c.img.onload = () => {
+        if (!settle()) return;
         if (c.url) URL.revokeObjectURL(c.url);
         c.url = url;
         c.shownT = ft;
@@ -1300,7 +1321,7 @@ function buildEpisode(root, scope, ep, base, back, dataset, id) {
         resolve();
       };
       c.img.onerror = () => {
-        c.img.onload = c.img.onerror = null;
+        if (!settle()) return;
         URL.revokeObjectURL(url);
         if (c.url) c.img.src = c.url;
         c.note.hidden = false;
@@ -1312,35 +1333,145 @@ function buildEpisode(root, scope, ep, base, back, dataset, id) {
   }
 
   /* ---- plots ---- */
+  // A long episode first answers `complete: false` (a sample) while the server reads the whole
+  // file in the background: re-ask the same URL with back-off until it is complete, and meanwhile
+  // fetch a full-resolution window around the cursor and draw it over the sample.
+  const DETAIL_HALF_S = 15;
+  const POLL_MAX_MS = 8000;
+  const POLL_FOR_MS = 120_000;
   let seriesReq = 0;
+  let seriesData = null; // the last whole-range answer
+  let detail = null; // { from, to, center, groups } full-resolution window around the cursor
+  let detailBusy = false;
+  let pollTimer = 0;
+  let plotGroups = ''; // the group/label layout the current plots were built for
+
   function loadSeries() {
     const my = ++seriesReq;
+    if (pollTimer) scope.cancel(pollTimer);
+    pollTimer = 0;
+    seriesData = null;
+    detail = null;
+    detailBusy = false;
     for (const p of plots) p.destroy();
     plots = [];
+    plotGroups = '';
     fill(plotsEl, h('div', { class: 'muted pad' }, 'Loading time series…'));
     seriesNote.textContent = '';
     const url = `${base}/series?view=${enc(view)}&from_s=0&to_s=${duration.toFixed(3)}&max_points=2000`;
-    scope.api(url).then((s) => {
+    const started = Date.now();
+    let delay = 1000;
+    const again = () => {
+      if (Date.now() - started + delay > POLL_FOR_MS) {
+        seriesNote.textContent = 'sampled: long episode, the full data was not ready in time (reload to try again)';
+        return;
+      }
+      pollTimer = scope.later(() => { pollTimer = 0; ask(); }, delay);
+      delay = Math.min(POLL_MAX_MS, delay * 2);
+    };
+    const ask = () => {
+      scope.api(url).then((s) => {
+        if (my !== seriesReq || !scope.alive) return;
+        seriesData = s || {};
+        if (seriesData.complete === false) {
+          seriesNote.textContent = 'sampled: long episode, points are thinned (max 2000 per line) — loading the full data…';
+          drawSeries();
+          maybeDetail();
+          again();
+        } else {
+          detail = null;
+          seriesNote.textContent = '';
+          drawSeries();
+        }
+      }).catch((e) => {
+        if (isAbort(e) || my !== seriesReq || !scope.alive || e.status === 401) return;
+        if (seriesData) { again(); return; } // keep the sample on screen, try again later
+        fill(plotsEl, errorCard(`Time series (${view}) failed`, e));
+      });
+    };
+    ask();
+  }
+
+  /** While the series is sampled: keep a full-resolution window around the cursor (one request at a time). */
+  function maybeDetail() {
+    if (!seriesData || seriesData.complete !== false || detailBusy || !scope.alive) return;
+    const t = clock.t;
+    if (detail && Math.abs(t - detail.center) <= DETAIL_HALF_S / 2) return; // still in the middle half
+    const my = seriesReq;
+    const from = Math.max(0, t - DETAIL_HALF_S);
+    const to = Math.min(duration, t + DETAIL_HALF_S);
+    detailBusy = true;
+    const url = `${base}/series?view=${enc(view)}&from_s=${from.toFixed(3)}&to_s=${to.toFixed(3)}&max_points=2000`;
+    scope.api(url).then((d) => {
       if (my !== seriesReq || !scope.alive) return;
-      renderSeries(s || {});
+      detailBusy = false;
+      if (!seriesData || seriesData.complete !== false) return; // the whole series arrived meanwhile
+      const f = isNum(d && d.from_s) ? d.from_s : from;
+      const tt = isNum(d && d.to_s) ? d.to_s : to;
+      detail = { from: f, to: tt, center: t, groups: Array.isArray(d && d.groups) ? d.groups : [] };
+      drawSeries();
+      maybeDetail(); // the cursor may have moved on while this was in flight
     }).catch((e) => {
-      if (isAbort(e) || my !== seriesReq || !scope.alive || e.status === 401) return;
-      fill(plotsEl, errorCard(`Time series (${view}) failed`, e));
+      if (my !== seriesReq) return;
+      detailBusy = false;
+      if (isAbort(e) || !scope.alive) return;
+      detail = { from, to, center: t, groups: [] }; // do not retry before the cursor moves on
     });
   }
 
-  function renderSeries(s) {
-    fill(plotsEl);
-    const groups = Array.isArray(s.groups) ? s.groups : [];
-    seriesNote.textContent = s.complete === false ? 'sampled: long episode, points are thinned (max 2000 per line)' : '';
-    if (!groups.length) { plotsEl.append(h('div', { class: 'muted pad' }, 'No time series in this view.')); return; }
-    for (const g of groups) {
+  /** The sampled group with the detail window's points in place of the sampled ones there (by time). */
+  function mergeGroup(g, d, from, to) {
+    const ts = Array.isArray(g.t_s) ? g.t_s : [];
+    const dts = Array.isArray(d.t_s) ? d.t_s : [];
+    const labels = Array.isArray(g.labels) ? g.labels : [];
+    const dl = Array.isArray(d.labels) ? d.labels : [];
+    const cols = labels.map((l, i) => ({ src: (g.values && g.values[i]) || [], det: (d.values && d.values[dl.indexOf(l)]) || null, out: [] }));
+    const t = [];
+    const pushS = (i) => { t.push(ts[i]); for (const c of cols) c.out.push(c.src[i] ?? null); };
+    let i = 0;
+    while (i < ts.length && ts[i] < from) pushS(i++);
+    for (let j = 0; j < dts.length; j++) {
+      if (!(dts[j] >= from && dts[j] <= to)) continue;
+      t.push(dts[j]);
+      for (const c of cols) c.out.push(c.det ? c.det[j] ?? null : null);
+    }
+    while (i < ts.length && ts[i] <= to) i++;
+    while (i < ts.length) pushS(i++);
+    return { ...g, t_s: t, values: cols.map((c) => c.out) };
+  }
+
+  function currentGroups() {
+    const groups = Array.isArray(seriesData && seriesData.groups) ? seriesData.groups : [];
+    if (!detail || !detail.groups.length || seriesData.complete !== false) return groups;
+    return groups.map((g) => {
+      const d = detail.groups.find((x) => x.name === g.name);
+      return d ? mergeGroup(g, d, detail.from, detail.to) : g;
+    });
+  }
+
+  /** Draw the series; new data for the same groups updates the plots in place (legend, cursor kept). */
+  function drawSeries() {
+    const groups = currentGroups();
+    const layout = JSON.stringify(groups.map((g) => [g.name, g.labels]));
+    const toSeries = (g) => {
       const ts = Array.isArray(g.t_s) ? g.t_s : [];
       const labels = Array.isArray(g.labels) ? g.labels : [];
+      return labels.map((label, i) => ({ label, x: ts, y: (g.values && g.values[i]) || [] }));
+    };
+    if (layout === plotGroups && plots.length === groups.length && groups.length) {
+      groups.forEach((g, i) => { plots[i].setData(toSeries(g)); plots[i].setCursor(clock.t); });
+      return;
+    }
+    for (const p of plots) p.destroy();
+    plots = [];
+    plotGroups = layout;
+    fill(plotsEl);
+    if (!groups.length) { plotsEl.append(h('div', { class: 'muted pad' }, 'No time series in this view.')); return; }
+    for (const g of groups) {
       const p = makePlot({
         title: g.name,
         testid: 'plot',
-        series: labels.map((label, i) => ({ label, x: ts, y: (g.values && g.values[i]) || [] })),
+        series: toSeries(g),
         xRange: [0, duration || 1],
         xFmt: (v, st) => `${fmtTick(v, st)}s`,
         height: 130,
@@ -1355,6 +1486,30 @@ function buildEpisode(root, scope, ep, base, back, dataset, id) {
   }
 
   /* ---- events ---- */
+  /** Long episodes: the first answer samples the teleop events; ask again (backoff) until a
+   * background scan has them all. */
+  function loadEvents() {
+    if (ep.events_complete !== false) return;
+    const started = Date.now();
+    let delay = 1000;
+    const ask = () => {
+      scope.api(`${base}/events`).then((r) => {
+        if (!scope.alive || !r) return;
+        ep.events = Array.isArray(r.events) ? r.events : ep.events;
+        ep.events_complete = r.complete;
+        renderEvents();
+        if (r.complete === false && Date.now() - started + delay < POLL_FOR_MS) {
+          scope.later(ask, delay);
+          delay = Math.min(POLL_MAX_MS, delay * 2);
+        }
+      }).catch((e) => {
+        if (isAbort(e) || !scope.alive || e.status === 401) return;
+        if (Date.now() - started + delay < POLL_FOR_MS) scope.later(ask, delay);
+      });
+    };
+    scope.later(ask, delay);
+  }
+
   function renderEvents() {
     const evs = Array.isArray(ep.events) ? ep.events : [];
     const markers = evs.map((ev) => {
@@ -1395,6 +1550,7 @@ function buildEpisode(root, scope, ep, base, back, dataset, id) {
   for (const b of viewToggle.querySelectorAll('[data-view]')) b.classList.toggle('active', b.dataset.view === view);
   buildCameras();
   renderEvents();
+  loadEvents();
   loadSeries();
   renderTime();
 }
@@ -1434,6 +1590,18 @@ function buildCuration(scope, ep, base, onSummary) {
   const local = { tags: [...(ep.tags || [])], success: ep.success === true || ep.success === false ? ep.success : null, notes: ep.notes || '', excluded: !!ep.excluded };
   let queue = Promise.resolve();
   let pending = 0;
+  // tag edits not answered yet: sent as add_tags/remove_tags (never the whole list, so two tabs
+  // do not overwrite each other); shown on top of the server's latest tags until answered
+  const tagOps = [];
+  const withTagOps = (tags) => {
+    const out = [...tags];
+    for (const op of tagOps) {
+      const i = out.indexOf(op.tag);
+      if (op.add && i < 0) out.push(op.tag);
+      else if (!op.add && i >= 0) out.splice(i, 1);
+    }
+    return out;
+  };
 
   const chips = h('div', { class: 'chips', 'data-testid': 'tags' });
   const tagInput = h('input', { type: 'text', class: 'tag-input', 'data-testid': 'tag-input', placeholder: 'add tag, Enter', disabled: readOnly, spellcheck: 'false' });
@@ -1449,7 +1617,7 @@ function buildCuration(scope, ep, base, onSummary) {
   function renderChips() {
     fill(chips, ...local.tags.map((t) => h('span', { class: 'chip', 'data-testid': 'tag', 'data-tag': t },
       h('span', { class: 'chip-text' }, t),
-      readOnly ? null : h('button', { type: 'button', class: 'chip-x', 'data-testid': 'tag-remove', title: `remove ${t}`, onclick: () => setTags(local.tags.filter((x) => x !== t)) }, '×'))));
+      readOnly ? null : h('button', { type: 'button', class: 'chip-x', 'data-testid': 'tag-remove', title: `remove ${t}`, onclick: () => removeTag(t) }, '×'))));
     if (!local.tags.length) chips.append(h('span', { class: 'muted' }, 'no tags'));
   }
   function renderFields() {
@@ -1457,17 +1625,23 @@ function buildCuration(scope, ep, base, onSummary) {
     excluded.checked = local.excluded;
   }
 
-  function patch(body) {
+  function patch(body, op = null) {
     pending++;
     saved.hidden = true;
     saving.hidden = false;
     err.hidden = true;
     queue = queue.then(async () => {
       try {
-        const s = await scope.api(`${base}/curation`, { method: 'PATCH', body });
+        let s;
+        try {
+          s = await scope.api(`${base}/curation`, { method: 'PATCH', body });
+        } finally {
+          if (op && tagOps.includes(op)) tagOps.splice(tagOps.indexOf(op), 1);
+        }
         if (!scope.alive) return;
         if (s && typeof s === 'object') {
-          if (Array.isArray(s.tags) && pending === 1) local.tags = [...s.tags];
+          // the reply is the updated summary: its tags are the truth (plus edits still queued)
+          if (Array.isArray(s.tags)) { local.tags = withTagOps(s.tags); renderChips(); }
           if ('success' in s && pending === 1) local.success = s.success === true || s.success === false ? s.success : null;
           if ('excluded' in s && pending === 1) local.excluded = !!s.excluded;
           if (typeof s.notes === 'string' && 'notes' in body) { local.notes = s.notes; }
@@ -1490,7 +1664,7 @@ function buildCuration(scope, ep, base, onSummary) {
         // show what the server has, not what we hoped for
         scope.api(base).then((fresh) => {
           if (!fresh || !scope.alive) return;
-          local.tags = [...(fresh.tags || [])];
+          local.tags = withTagOps(fresh.tags || []);
           local.success = fresh.success === true || fresh.success === false ? fresh.success : null;
           local.excluded = !!fresh.excluded;
           renderChips();
@@ -1500,10 +1674,21 @@ function buildCuration(scope, ep, base, onSummary) {
     });
   }
 
-  function setTags(tags) {
-    local.tags = tags;
+  function addTag(tag) {
+    if (local.tags.includes(tag)) return;
+    const op = { add: true, tag };
+    tagOps.push(op);
+    local.tags = [...local.tags, tag];
     renderChips();
-    patch({ tags: [...tags] });
+    patch({ add_tags: [tag] }, op);
+  }
+
+  function removeTag(tag) {
+    const op = { add: false, tag };
+    tagOps.push(op);
+    local.tags = local.tags.filter((x) => x !== tag);
+    renderChips();
+    patch({ remove_tags: [tag] }, op);
   }
 
   tagInput.addEventListener('keydown', (e) => {
@@ -1511,9 +1696,7 @@ function buildCuration(scope, ep, base, onSummary) {
     e.preventDefault();
     const add = tagInput.value.split(',').map((t) => t.trim()).filter(Boolean);
     tagInput.value = '';
-    const next = [...local.tags];
-    for (const t of add) if (!next.includes(t)) next.push(t);
-    if (next.length !== local.tags.length) setTags(next);
+    for (const t of new Set(add)) addTag(t);
   });
   successSel.addEventListener('change', () => {
     const v = successSel.value;
@@ -1639,16 +1822,24 @@ function pageLive(root, scope) {
     const collEl = h('div');
     const camsEl = h('div', { class: 'live-cams' });
     const recMsg = h('span', { class: 'muted small', 'data-testid': 'record-result' });
+    // the server's reason when it refuses (409 conflict / read_only, e.g. "teleop is not calibrated")
+    const recErr = h('span', { class: 'record-error bad-text small', 'data-testid': 'record-error', role: 'alert', hidden: true });
     const rec = (action) => async (e) => {
       const b = e.currentTarget;
       b.disabled = true;
       recMsg.textContent = `${action}…`;
+      recErr.hidden = true;
+      recErr.textContent = '';
       try {
         const r = await scope.api(`/api/live/${enc(name)}/record`, { method: 'POST', body: { action } });
         recMsg.textContent = r && r.sent ? `${action} sent` : `${action}: not sent`;
       } catch (err) {
-        if (isAbort(err)) return;
-        recMsg.textContent = `${action} failed: ${err.message}`;
+        if (isAbort(err) || !scope.alive) return;
+        recMsg.textContent = `${action} refused`;
+        recErr.textContent = err.message || String(err);
+        recErr.title = [err.status ? `HTTP ${err.status}` : '', err.kind || ''].filter(Boolean).join(' · ');
+        recErr.setAttribute('data-kind', err.kind || '');
+        recErr.hidden = false;
       } finally {
         b.disabled = false;
       }
@@ -1656,7 +1847,7 @@ function pageLive(root, scope) {
     const el = h('section', { class: 'panel robot', 'data-testid': 'robot', 'data-robot': name },
       h('div', { class: 'panel-title row' }, h('h2', null, `robot ${name}`),
         h('button', { type: 'button', class: 'btn rec-btn', 'data-testid': 'record-start', onclick: rec('start') }, '● Start recording'),
-        h('button', { type: 'button', class: 'btn', 'data-testid': 'record-stop', onclick: rec('stop') }, '■ Stop recording'), recMsg),
+        h('button', { type: 'button', class: 'btn', 'data-testid': 'record-stop', onclick: rec('stop') }, '■ Stop recording'), recMsg, recErr),
       h('div', { class: 'robot-grid' },
         h('div', null, h('h3', null, 'Teleop'), teleopEl),
         h('div', null, h('h3', null, 'Collector'), collEl)),
@@ -1664,12 +1855,30 @@ function pageLive(root, scope) {
     return { el, teleopEl, collEl, camsEl, cams: new Map() };
   }
 
-  function liveCamera(robot, stream) {
+  /** The camera's fastest useful refresh (ms between requests): its rate, or 1/s when stale. */
+  function liveInterval(cam) {
+    if (isNum(cam.age_s) && cam.age_s > 1) return 1000;
+    const hz = isNum(cam.hz) && cam.hz > 0 ? cam.hz : 30;
+    return 1000 / hz;
+  }
+
+  /** A tile is gone (camera vanished, robot gone, page left): free its URLs, also one still decoding. */
+  function dropLive(cam) {
+    cam.alive = false;
+    cam.img.onload = cam.img.onerror = null;
+    if (cam.url) URL.revokeObjectURL(cam.url);
+    cam.url = null;
+    if (cam.pendingUrl) URL.revokeObjectURL(cam.pendingUrl);
+    cam.pendingUrl = null;
+    if (cam.pendingDone) { const done = cam.pendingDone; cam.pendingDone = null; done(); }
+  }
+
+  function liveCamera(robot, stream, info) {
     const img = h('img', { class: 'cam-img', 'data-testid': 'live-camera', 'data-stream': stream, alt: stream });
     const meta = h('span', { class: 'cam-t' });
     const note = h('div', { class: 'cam-note', hidden: true });
     const tile = h('figure', { class: 'cam' }, h('div', { class: 'cam-frame' }, img, note), h('figcaption', null, h('span', { class: 'cam-name' }, stream), meta));
-    const cam = { tile, img, meta, note, url: null, alive: true };
+    const cam = { tile, img, meta, note, url: null, pendingUrl: null, pendingDone: null, alive: true, hz: info && info.hz, age_s: info && info.age_s };
     const loop = async () => {
       if (!cam.alive || !scope.alive) return;
       const t0 = performance.now();
@@ -1677,15 +1886,27 @@ function pageLive(root, scope) {
       try {
         const res = await scope.api(`/api/live/${enc(robot)}/camera?stream=${enc(stream)}`, { raw: true });
         const blob = await res.blob();
-        if (!cam.alive) return;
+        if (!cam.alive || !scope.alive) return;
         await new Promise((resolve) => {
+          if (!cam.alive || !scope.alive) { resolve(); return; }
           const url = URL.createObjectURL(blob);
-          img.onload = () => { if (cam.url) URL.revokeObjectURL(cam.url); cam.url = url; resolve(); };
-          img.onerror = () => { URL.revokeObjectURL(url); resolve(); };
+          cam.pendingUrl = url;
+          cam.pendingDone = resolve;
+          const settle = () => {
+            img.onload = img.onerror = null;
+            if (cam.pendingUrl === url) cam.pendingUrl = null;
+            if (cam.pendingDone === resolve) cam.pendingDone = null;
+            if (!cam.alive) { URL.revokeObjectURL(url); resolve(); return false; } // created, then cleaned up
+            return true;
+          };
+          img.onload = () => { if (!settle()) return; if (cam.url) URL.revokeObjectURL(cam.url); cam.url = url; resolve(); };
+          img.onerror = () => { if (!settle()) return; URL.revokeObjectURL(url); resolve(); };
           img.src = url;
         });
+        if (!cam.alive) return;
         note.hidden = true;
-        wait = Math.max(0, 33 - (performance.now() - t0)); // never faster than the camera
+        // never faster than the camera publishes (1/s when it is stale)
+        wait = Math.max(0, liveInterval(cam) - (performance.now() - t0));
       } catch (e) {
         if (isAbort(e) || !cam.alive) return;
         note.hidden = false;
@@ -1712,16 +1933,18 @@ function pageLive(root, scope) {
       for (const c of Array.isArray(r.cameras) ? r.cameras : []) {
         streams.add(c.stream);
         let cam = card.cams.get(c.stream);
-        if (!cam) { cam = liveCamera(name, c.stream); card.cams.set(c.stream, cam); card.camsEl.append(cam.tile); }
+        if (!cam) { cam = liveCamera(name, c.stream, c); card.cams.set(c.stream, cam); card.camsEl.append(cam.tile); }
+        cam.hz = c.hz;
+        cam.age_s = c.age_s;
         fill(cam.meta, `${fmtNum(c.hz, 1)} Hz `, staleBadge(c.age_s));
       }
-      for (const [s, cam] of card.cams) if (!streams.has(s)) { cam.alive = false; if (cam.url) URL.revokeObjectURL(cam.url); cam.tile.remove(); card.cams.delete(s); }
+      for (const [s, cam] of card.cams) if (!streams.has(s)) { dropLive(cam); cam.tile.remove(); card.cams.delete(s); }
       if (!card.cams.size && !card.camsEl.querySelector('.muted')) card.camsEl.append(h('div', { class: 'muted' }, 'no camera seen'));
       else if (card.cams.size) for (const m of card.camsEl.querySelectorAll(':scope > .muted')) m.remove();
     }
     for (const [name, card] of robots) {
       if (seen.has(name)) continue;
-      for (const cam of card.cams.values()) { cam.alive = false; if (cam.url) URL.revokeObjectURL(cam.url); }
+      for (const cam of card.cams.values()) dropLive(cam);
       card.el.remove();
       robots.delete(name);
     }
@@ -1745,7 +1968,7 @@ function pageLive(root, scope) {
     scope.later(poll, 500);
   }
   scope.defer(() => {
-    for (const card of robots.values()) for (const cam of card.cams.values()) { cam.alive = false; if (cam.url) URL.revokeObjectURL(cam.url); }
+    for (const card of robots.values()) for (const cam of card.cams.values()) dropLive(cam);
   });
   poll();
 }

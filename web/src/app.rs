@@ -64,6 +64,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/episodes", get(list))
         .route("/api/episodes/{dataset}/{id}", get(detail))
         .route("/api/episodes/{dataset}/{id}/series", get(series))
+        .route("/api/episodes/{dataset}/{id}/events", get(events))
         .route("/api/episodes/{dataset}/{id}/frame", get(frame))
         .route("/api/episodes/{dataset}/{id}/curation", patch(curate))
         .route("/api/curation/bulk", post(bulk))
@@ -109,10 +110,9 @@ fn presented(headers: &HeaderMap) -> Option<String> {
     if let Some(v) = headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
+        && let Some(t) = v.strip_prefix("Bearer ")
     {
-        if let Some(t) = v.strip_prefix("Bearer ") {
-            return Some(t.trim().to_owned());
-        }
+        return Some(t.trim().to_owned());
     }
     headers
         .get_all(header::COOKIE)
@@ -260,6 +260,14 @@ async fn detail(
     Ok(Json(blocking(move || e.detail(&dataset, &id)).await?).into_response())
 }
 
+async fn events(
+    State(st): State<AppState>,
+    Path((dataset, id)): Path<(String, String)>,
+) -> Result<Response, ApiError> {
+    let e = Arc::clone(&st.episodes);
+    Ok(Json(blocking(move || e.events(&dataset, &id)).await?).into_response())
+}
+
 async fn series(
     State(st): State<AppState>,
     Path((dataset, id)): Path<(String, String)>,
@@ -304,9 +312,9 @@ async fn curate(
 
 async fn bulk(
     State(st): State<AppState>,
-    b: Result<Json<BulkRequest>, JsonRejection>,
+    b: Result<Json<serde_json::Value>, JsonRejection>,
 ) -> Result<Response, ApiError> {
-    let req = body(b)?;
+    let req = BulkRequest::from_json(body(b)?)?;
     let e = Arc::clone(&st.episodes);
     Ok(Json(blocking(move || e.bulk(&req)).await?).into_response())
 }
@@ -374,7 +382,7 @@ async fn record(
         .keys()
         .for_robot(&robot)
         .map_err(|e| ApiError::BadRequest(e.to_string()))?;
-    let event = st.live.record_event(start, taco_proto::now_ns());
+    let event = st.live.record_event(&robot, start, taco_proto::now_ns())?;
     bus.put(&keys.teleop_event(), &event)
         .await
         .map_err(|e| ApiError::Internal(format!("sending the record event: {e}")))?;

@@ -28,12 +28,14 @@ pub const STILL_RANGE_M: f64 = 0.02;
 pub const JERKY_P99_M_S3: f64 = 400.0;
 /// Chunks read to judge motion (evenly spread; all of them for short episodes).
 const QUALITY_CHUNKS: usize = 24;
-/// Chunks read for the events lane before it is sampled.
-const EVENT_CHUNKS: usize = 400;
+/// Chunks read for the events lane before it is sampled (and a background scan reads all).
+const EVENT_CHUNKS: usize = 32;
 /// Camera gaps longer than this many periods are drawn as drops.
 const DROP_PERIODS: f64 = 1.5;
 /// Most drop events listed for one episode.
 const MAX_DROP_EVENTS: usize = 500;
+/// Most chunks decompressed for one sampled series answer (~0.3 s on a laptop core).
+const SAMPLE_CHUNKS: usize = 64;
 /// Most series points asked for in one request.
 const MAX_POINTS: usize = 20_000;
 
@@ -168,17 +170,21 @@ pub struct Histogram {
 
 /// A histogram of episode lengths with round bin widths.
 pub fn length_histogram(durations_s: &[f64]) -> Histogram {
-    let max = durations_s.iter().copied().fold(0.0, f64::max);
-    let width = [
+    let ok = |d: f64| if d.is_finite() && d > 0.0 { d } else { 0.0 };
+    let max = durations_s.iter().copied().map(ok).fold(0.0, f64::max);
+    let mut width = [
         1.0, 2.0, 5.0, 10.0, 15.0, 30.0, 60.0, 120.0, 300.0, 600.0, 1800.0,
     ]
     .into_iter()
     .find(|w| max / w <= 12.0)
     .unwrap_or(3600.0);
+    while max / width > 12.0 {
+        width *= 2.0;
+    }
     let bins = ((max / width).floor() as usize + 1).max(1);
     let mut counts = vec![0; bins];
     for d in durations_s {
-        let b = ((d / width).floor() as usize).min(bins - 1);
+        let b = ((ok(*d) / width).floor() as usize).min(bins - 1);
         counts[b] += 1;
     }
     Histogram {
@@ -302,11 +308,27 @@ pub struct EpisodeRef {
     pub id: String,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+/// A bulk edit: `{"episodes": [...], ...the fields of a [`CurationPatch`]}`.
+#[derive(Debug, Clone)]
 pub struct BulkRequest {
     pub episodes: Vec<EpisodeRef>,
-    #[serde(flatten)]
     pub patch: CurationPatch,
+}
+
+impl BulkRequest {
+    /// Parses a bulk edit strictly: an unknown field (a typo) is an error, never ignored.
+    pub fn from_json(mut v: serde_json::Value) -> Result<Self, ApiError> {
+        let obj = v
+            .as_object_mut()
+            .ok_or_else(|| ApiError::BadRequest("a bulk edit is a JSON object".into()))?;
+        let episodes = obj
+            .remove("episodes")
+            .ok_or_else(|| ApiError::BadRequest("a bulk edit names its `episodes`".into()))?;
+        let episodes = serde_json::from_value(episodes)
+            .map_err(|e| ApiError::BadRequest(format!("episodes: {e}")))?;
+        let patch = serde_json::from_value(v).map_err(|e| ApiError::BadRequest(e.to_string()))?;
+        Ok(Self { episodes, patch })
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -424,6 +446,10 @@ pub struct Episodes {
     motion: Lru<Option<Motion>>,
     /// The depth colour range of each depth stream of a file, from its first frame.
     depth_ranges: Lru<Option<DepthRange>>,
+    /// Receive-minus-producer clock offset of each raw file.
+    offsets: Lru<i64>,
+    /// Whole-file series scans, per file version and view.
+    scans: Lru<Scan>,
     /// Serialises sidecar read-modify-writes (a bulk edit and a single edit of one episode).
     curation: Mutex<()>,
 }
@@ -452,15 +478,17 @@ fn utc_of(id: &EpisodeId) -> (String, String) {
     }
 }
 
+// Differences are taken in integers: an f64 near 1.8e18 ns resolves only ~256 ns.
 fn secs(t_ns: u64, origin_ns: u64) -> f64 {
-    (t_ns as f64 - origin_ns as f64) / 1e9
+    (i128::from(t_ns) - i128::from(origin_ns)) as f64 / 1e9
 }
 
 fn to_ns(t_s: f64, origin_ns: u64) -> u64 {
     if !t_s.is_finite() {
         return origin_ns;
     }
-    (origin_ns as f64 + t_s * 1e9).max(0.0) as u64
+    let d = (t_s * 1e9).round().clamp(i64::MIN as f64, i64::MAX as f64) as i64;
+    origin_ns.saturating_add_signed(d)
 }
 
 fn finite(v: f64) -> Option<f64> {
@@ -527,6 +555,96 @@ pub fn motion_of(runs: &[Vec<(u64, [f64; 3], f64)>]) -> Option<Motion> {
     })
 }
 
+/// Message times read per chunk: (the chunk's position among its channel's chunks, times).
+pub type TimeRuns = Vec<(usize, Vec<u64>)>;
+
+/// A whole-file series scan.
+#[derive(Debug, Clone)]
+enum Scan {
+    Running,
+    Failed,
+    Done(Arc<ScanResult>),
+}
+
+/// What a whole-file scan read: the view's plot groups and (raw view) every teleop event.
+#[derive(Debug)]
+struct ScanResult {
+    groups: Vec<SeriesGroup>,
+    teleop_events: Vec<TimelineEvent>,
+}
+
+/// Timeline events of the teleop event messages among `msgs`.
+fn teleop_events<'a>(msgs: impl Iterator<Item = &'a Msg>, origin: u64) -> Vec<TimelineEvent> {
+    let mut out = Vec::new();
+    for m in msgs {
+        let Ok(e) = TeleopEvent::decode(&m.data) else {
+            continue;
+        };
+        let kind = serde_json::to_value(e.kind)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_owned))
+            .unwrap_or_default();
+        let mut label = kind.replace('_', " ");
+        if !e.detail.is_empty() {
+            let d: Vec<String> = e.detail.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            label = format!("{label} ({})", d.join(", "));
+        }
+        out.push(TimelineEvent {
+            t_s: secs(m.log_time_ns, origin),
+            kind,
+            label,
+            detail: e.detail,
+        });
+    }
+    out
+}
+
+/// The events lane's answer.
+#[derive(Debug, Clone, Serialize)]
+pub struct Events {
+    pub events: Vec<TimelineEvent>,
+    /// False while teleop events come from a sample of the chunks (a background scan reads
+    /// them all; ask again).
+    pub complete: bool,
+}
+
+/// Sorts a group's samples by time (chunks may overlap in time).
+fn sort_group(g: &mut SeriesGroup) {
+    let mut order: Vec<usize> = (0..g.t_s.len()).collect();
+    order.sort_by(|&a, &b| g.t_s[a].total_cmp(&g.t_s[b]));
+    g.t_s = order.iter().map(|&i| g.t_s[i]).collect();
+    for col in &mut g.values {
+        *col = order.iter().map(|&i| col[i]).collect();
+    }
+}
+
+/// The samples of `groups` within `[from_s, to_s]`, at most `max_points` per group (every
+/// k-th, the last kept).
+fn thin(groups: &[SeriesGroup], from_s: f64, to_s: f64, max_points: usize) -> Vec<SeriesGroup> {
+    groups
+        .iter()
+        .map(|g| {
+            let lo = g.t_s.partition_point(|t| *t < from_s);
+            let hi = g.t_s.partition_point(|t| *t <= to_s);
+            let n = hi.saturating_sub(lo);
+            let stride = n.div_ceil(max_points.max(1)).max(1);
+            let pick: Vec<usize> = (lo..hi)
+                .filter(|i| (i - lo) % stride == 0 || *i + 1 == hi)
+                .collect();
+            SeriesGroup {
+                name: g.name.clone(),
+                labels: g.labels.clone(),
+                t_s: pick.iter().map(|&i| g.t_s[i]).collect(),
+                values: g
+                    .values
+                    .iter()
+                    .map(|col| pick.iter().map(|&i| col[i]).collect())
+                    .collect(),
+            }
+        })
+        .collect()
+}
+
 /// Evenly spread picks of `k` out of `items` (all when `k ≥ len`).
 fn spread<T: Copy>(items: &[T], k: usize) -> Vec<T> {
     if k >= items.len() {
@@ -544,6 +662,8 @@ impl Episodes {
             indexes: Lru::new(64),
             motion: Lru::new(4096),
             depth_ranges: Lru::new(1024),
+            offsets: Lru::new(1024),
+            scans: Lru::new(4),
             curation: Mutex::new(()),
         }
     }
@@ -567,7 +687,7 @@ impl Episodes {
 
     /// Messages of `channels` within `[from_ns, to_ns]` in time order, from every chunk that
     /// holds them, or from an even sample of those chunks when there are more than
-    /// `max_messages` in the window (the flag says which).
+    /// `max_messages` in the window or more than `max_chunks` chunks (the flag says which).
     fn messages(
         &self,
         file: &File,
@@ -575,6 +695,7 @@ impl Episodes {
         from_ns: u64,
         to_ns: u64,
         max_messages: usize,
+        max_chunks: usize,
     ) -> Result<(Vec<Vec<Msg>>, bool), ApiError> {
         let all = file.index.chunks_with(channels, 0, u64::MAX);
         let total: u64 = channels
@@ -584,7 +705,8 @@ impl Episodes {
             .sum();
         let per_chunk = (total as f64 / all.len().max(1) as f64).max(1.0);
         let window = file.index.chunks_with(channels, from_ns, to_ns);
-        let budget = ((max_messages as f64 / per_chunk).ceil() as usize).max(2);
+        let budget =
+            ((max_messages as f64 / per_chunk).ceil() as usize).clamp(2, max_chunks.max(2));
         let picked = spread(&window, budget);
         let complete = picked.len() == window.len();
         let mut runs = Vec::with_capacity(picked.len());
@@ -628,6 +750,7 @@ impl Episodes {
                     0,
                     u64::MAX,
                     QUALITY_CHUNKS * per_chunk.max(1),
+                    QUALITY_CHUNKS,
                 )
                 .ok()?;
             let runs: Vec<Vec<(u64, [f64; 3], f64)>> = runs
@@ -802,10 +925,10 @@ impl Episodes {
 
     /// The time origin of an episode: its sidecar's start, else the raw file's first message.
     fn origin_ns(&self, listed: &Listed) -> Result<u64, ApiError> {
-        if let Some(s) = self.store.sidecar(&listed.dataset, &listed.id)? {
-            if s.start_ns > 0 {
-                return Ok(s.start_ns);
-            }
+        if let Some(s) = self.store.sidecar(&listed.dataset, &listed.id)?
+            && s.start_ns > 0
+        {
+            return Ok(s.start_ns);
         }
         Ok(self
             .open(&listed.dataset, &listed.id, View::Raw)?
@@ -815,19 +938,19 @@ impl Episodes {
 
     fn view_of(listed: &Listed, view: Option<&str>) -> Result<View, ApiError> {
         let view = View::parse(view.unwrap_or("raw"))?;
-        if let View::Derived(r) = view {
-            if !listed.derived_rates_hz.contains(&r) {
-                return Err(ApiError::NotFound(format!(
-                    "episode {} has no {r} Hz derived file (run `taco derive --rate-hz {r}`)",
-                    listed.id
-                )));
-            }
+        if let View::Derived(r) = view
+            && !listed.derived_rates_hz.contains(&r)
+        {
+            return Err(ApiError::NotFound(format!(
+                "episode {} has no {r} Hz derived file (run `taco derive --rate-hz {r}`)",
+                listed.id
+            )));
         }
         Ok(view)
     }
 
     /// One episode in full: `Broken` when its file cannot be read.
-    pub fn detail(&self, dataset: &str, id: &str) -> Result<EpisodeDetail, ApiError> {
+    pub fn detail(self: &Arc<Self>, dataset: &str, id: &str) -> Result<EpisodeDetail, ApiError> {
         let listed = self.listed(dataset, id)?;
         let summary = self.summary(&listed);
         if listed.partial {
@@ -877,7 +1000,7 @@ impl Episodes {
                 rates_hz.insert(view.name(), f64::from(r));
             }
         }
-        let (events, events_complete) = self.events(&raw, origin, raw_rate)?;
+        let (events, events_complete) = self.events_of(&raw, origin, raw_rate)?;
         Ok(EpisodeDetail {
             end_ns: sidecar
                 .as_ref()
@@ -916,8 +1039,8 @@ impl Episodes {
 
     /// The events lane: teleop events (engage, release, clamps, record start/stop…) and camera
     /// drops (gaps in the first camera's frame times, from the message indexes).
-    fn events(
-        &self,
+    fn events_of(
+        self: &Arc<Self>,
         raw: &File,
         origin: u64,
         rate_hz: f64,
@@ -925,27 +1048,26 @@ impl Episodes {
         let mut out = Vec::new();
         let mut complete = true;
         if let Some(ch) = Self::channel_ending(&raw.index, "/teleop/event") {
-            let (runs, all) = self.messages(raw, &[ch], 0, u64::MAX, EVENT_CHUNKS)?;
-            complete &= all;
-            for m in runs.iter().flatten() {
-                let Ok(e) = TeleopEvent::decode(&m.data) else {
-                    continue;
-                };
-                let kind = serde_json::to_value(e.kind)
-                    .ok()
-                    .and_then(|v| v.as_str().map(str::to_owned))
-                    .unwrap_or_default();
-                let mut label = kind.replace('_', " ");
-                if !e.detail.is_empty() {
-                    let d: Vec<String> = e.detail.iter().map(|(k, v)| format!("{k}={v}")).collect();
-                    label = format!("{label} ({})", d.join(", "));
+            let scan_key = format!("{}#{}", raw.opened.key, View::Raw.name());
+            if let Some(Scan::Done(r)) = self.scans.get(&scan_key) {
+                out.extend(r.teleop_events.iter().cloned());
+            } else {
+                let (runs, all) =
+                    self.messages(raw, &[ch], 0, u64::MAX, EVENT_CHUNKS, EVENT_CHUNKS)?;
+                complete &= all;
+                out.extend(teleop_events(runs.iter().flatten(), origin));
+                if !all {
+                    let mut channels = Self::series_channels(View::Raw, &raw.index)?;
+                    channels.push(ch);
+                    let raw2 = File {
+                        opened: Opened {
+                            file: Arc::clone(&raw.opened.file),
+                            key: raw.opened.key.clone(),
+                        },
+                        index: Arc::clone(&raw.index),
+                    };
+                    self.start_scan(scan_key, raw2, channels, View::Raw, origin, 0);
                 }
-                out.push(TimelineEvent {
-                    t_s: secs(m.log_time_ns, origin),
-                    kind,
-                    label,
-                    detail: e.detail,
-                });
             }
         }
         let camera = raw
@@ -954,11 +1076,32 @@ impl Episodes {
             .values()
             .find(|c| c.topic.ends_with("/rgb") && View::Raw.stream_of(&c.topic).is_some());
         if let Some(cam) = camera {
-            let (times, all) = raw.index.message_times(raw.read(), cam.id, 20_000)?;
+            // Every chunk's index locally (small reads); a bounded sample over the bus.
+            let budget = if self.store.is_remote() { 256 } else { 50_000 };
+            let (runs, all) = raw.index.message_times(raw.read(), cam.id, budget)?;
             complete &= all;
             let period_ns = 1e9 / rate_hz.max(1.0);
             let mut drops = 0;
-            for w in times.windows(2) {
+            // Gaps inside a chunk, and across two chunks only when both were read and are
+            // neighbours: a skipped stretch is not a drop.
+            let mut pairs: Vec<(u64, u64)> = Vec::new();
+            if all {
+                let mut times: Vec<u64> =
+                    runs.iter().flat_map(|(_, t)| t.iter().copied()).collect();
+                times.sort_unstable();
+                pairs.extend(times.windows(2).map(|w| (w[0], w[1])));
+            }
+            for (k, (pos, times)) in runs.iter().enumerate().filter(|_| !all) {
+                pairs.extend(times.windows(2).map(|w| (w[0], w[1])));
+                if let Some((next_pos, next)) = runs.get(k + 1)
+                    && *next_pos == pos + 1
+                    && let (Some(&a), Some(&b)) = (times.last(), next.first())
+                {
+                    pairs.push((a, b));
+                }
+            }
+            for w in pairs {
+                let w = [w.0, w.1];
                 let gap = w[1].saturating_sub(w[0]) as f64;
                 if gap > DROP_PERIODS * period_ns && drops < MAX_DROP_EVENTS {
                     let missing = (gap / period_ns).round() as u64 - 1;
@@ -980,34 +1123,15 @@ impl Episodes {
         Ok((out, complete))
     }
 
-    /// Time series of one view over a window, at most `max_points` per group (sampled by whole
-    /// chunks beyond that, so every point shown is a real sample).
-    pub fn series(&self, dataset: &str, id: &str, q: &SeriesQuery) -> Result<Series, ApiError> {
-        let listed = self.listed(dataset, id)?;
-        let view = Self::view_of(&listed, q.view.as_deref())?;
-        let origin = self.origin_ns(&listed)?;
-        let file = self.open(dataset, &listed.id, view)?;
-        let from_s = q
-            .from_s
-            .filter(|v| v.is_finite())
-            .unwrap_or(f64::NEG_INFINITY);
-        let to_s = q.to_s.filter(|v| v.is_finite()).unwrap_or(f64::INFINITY);
-        if from_s > to_s {
-            return Err(ApiError::BadRequest("from_s is after to_s".into()));
-        }
-        let from_ns = if from_s.is_finite() {
-            to_ns(from_s, origin)
-        } else {
-            0
-        };
-        let to = if to_s.is_finite() {
-            to_ns(to_s, origin)
-        } else {
-            u64::MAX
-        };
-        let max_points = q.max_points.unwrap_or(2000).clamp(10, MAX_POINTS);
-        let mut groups = Vec::new();
-        let complete;
+    /// The plot groups of `runs` (messages of a view's series channels), times in seconds
+    /// from `origin` on the raw file's clock (`offset_ns` is added to derived stamps).
+    fn decode_groups(
+        view: View,
+        index: &McapIndex,
+        runs: &[Vec<Msg>],
+        origin: u64,
+        offset_ns: i64,
+    ) -> Vec<SeriesGroup> {
         let group = |name: &str, labels: &[&str]| SeriesGroup {
             name: name.to_owned(),
             labels: labels.iter().map(|l| (*l).to_owned()).collect(),
@@ -1022,11 +1146,7 @@ impl Episodes {
         };
         match view {
             View::Raw => {
-                let state = Self::channel_ending(&file.index, "/robot/state");
-                let cmd = Self::channel_ending(&file.index, "/robot/cmd");
-                let ids: Vec<u16> = [state, cmd].into_iter().flatten().collect();
-                let (runs, all) = self.messages(&file, &ids, from_ns, to, max_points * 2)?;
-                complete = all;
+                let state = Self::channel_ending(index, "/robot/state");
                 let mut obs = group("robot_obs", &ROBOT_OBS_LABELS);
                 let mut actions = group("actions", &ACTION_LABELS);
                 let mut gripper = group("gripper", &["width_m", "action"]);
@@ -1035,41 +1155,20 @@ impl Episodes {
                     if Some(m.channel_id) == state {
                         if let Ok(s) = RobotState::decode(&m.data) {
                             push(&mut obs, t, &robot_obs(&s));
-                            push(
-                                &mut gripper,
-                                t,
-                                &[s.gripper_width_m, f64::from(s.gripper_action)],
-                            );
+                            let g = [s.gripper_width_m, f64::from(s.gripper_action)];
+                            push(&mut gripper, t, &g);
                         }
                     } else if let Ok(c) = EeCommand::decode(&m.data) {
                         let e =
                             taco_proto::conventions::euler_xyz_from_quat(c.base_from_tcp.quat_xyzw);
                         let p = c.base_from_tcp.pos_m;
-                        push(
-                            &mut actions,
-                            t,
-                            &[
-                                p[0],
-                                p[1],
-                                p[2],
-                                e[0],
-                                e[1],
-                                e[2],
-                                f64::from(c.gripper_action),
-                            ],
-                        );
+                        let g = f64::from(c.gripper_action);
+                        push(&mut actions, t, &[p[0], p[1], p[2], e[0], e[1], e[2], g]);
                     }
                 }
-                groups.extend([obs, actions, gripper]);
+                vec![obs, actions, gripper]
             }
             View::Derived(_) => {
-                let step = file
-                    .index
-                    .channel(taco_dataset::derived::STEP_TOPIC)
-                    .map(|c| c.id)
-                    .ok_or_else(|| ApiError::Broken("the derived file has no steps".into()))?;
-                let (runs, all) = self.messages(&file, &[step], from_ns, to, max_points)?;
-                complete = all;
                 let mut obs = group("robot_obs", &ROBOT_OBS_LABELS);
                 let mut actions = group("actions", &ACTION_LABELS);
                 let mut world = group("rel_actions_world", &ACTION_LABELS);
@@ -1079,7 +1178,7 @@ impl Episodes {
                     let Ok(s) = DerivedStep::decode(&m.data) else {
                         continue;
                     };
-                    let t = secs(m.log_time_ns, origin);
+                    let t = secs(m.log_time_ns.saturating_add_signed(offset_ns), origin);
                     push(&mut obs, t, &s.robot_obs);
                     push(&mut actions, t, &s.actions);
                     push(&mut world, t, &s.rel_actions_world);
@@ -1088,21 +1187,240 @@ impl Episodes {
                     let action = s.actions.get(6).copied().unwrap_or(f64::NAN);
                     push(&mut gripper, t, &[width, action]);
                 }
-                groups.extend([obs, actions, world, tcp, gripper]);
+                vec![obs, actions, world, tcp, gripper]
             }
         }
-        let span_end = secs(file.index.end_ns, origin);
-        Ok(Series {
-            view: view.name(),
-            from_s: if from_s.is_finite() {
-                from_s
-            } else {
-                secs(file.index.start_ns, origin).min(0.0)
-            },
-            to_s: if to_s.is_finite() { to_s } else { span_end },
-            complete,
-            groups,
+    }
+
+    /// The channels a view's plots come from.
+    fn series_channels(view: View, index: &McapIndex) -> Result<Vec<u16>, ApiError> {
+        Ok(match view {
+            View::Raw => ["/robot/state", "/robot/cmd"]
+                .into_iter()
+                .filter_map(|s| Self::channel_ending(index, s))
+                .collect(),
+            View::Derived(_) => vec![
+                index
+                    .channel(taco_dataset::derived::STEP_TOPIC)
+                    .map(|c| c.id)
+                    .ok_or_else(|| ApiError::Broken("the derived file has no steps".into()))?,
+            ],
         })
+    }
+
+    /// How much later the raw file's receive clock (`log_time`) reads than the producers'
+    /// stamps (`publish_time`), median over the first chunk's robot states: derived files are
+    /// on the producers' clock, and this puts them on the raw file's, so that switching views
+    /// keeps the time even when the robot's clock is another machine's.
+    fn clock_offset_ns(&self, raw: &File) -> Result<i64, ApiError> {
+        if let Some(o) = self.offsets.get(&raw.opened.key) {
+            return Ok(o);
+        }
+        let mut offset = 0;
+        if let Some(state) = Self::channel_ending(&raw.index, "/robot/state")
+            && let Some(i) = raw.index.chunks_after(state, 0).next()
+        {
+            let msgs = self
+                .chunks
+                .get(&raw.opened.key, &raw.index, raw.read(), i)?;
+            let mut d: Vec<i64> = msgs
+                .iter()
+                .filter(|m| m.channel_id == state)
+                .map(|m| {
+                    let d = i128::from(m.log_time_ns) - i128::from(m.publish_time_ns);
+                    d.clamp(i128::from(i64::MIN), i128::from(i64::MAX)) as i64
+                })
+                .collect();
+            d.sort_unstable();
+            offset = d.get(d.len() / 2).copied().unwrap_or(0);
+        }
+        self.offsets.put(raw.opened.key.clone(), offset);
+        Ok(offset)
+    }
+
+    /// The offset to add to a view's times (0 for raw).
+    fn view_offset_ns(&self, listed: &Listed, view: View) -> Result<i64, ApiError> {
+        match view {
+            View::Raw => Ok(0),
+            View::Derived(_) => {
+                let raw = self.open(&listed.dataset, &listed.id, View::Raw)?;
+                self.clock_offset_ns(&raw)
+            }
+        }
+    }
+
+    /// The events lane alone (asked again while `complete` is false).
+    pub fn events(self: &Arc<Self>, dataset: &str, id: &str) -> Result<Events, ApiError> {
+        let listed = self.listed(dataset, id)?;
+        if listed.partial {
+            return Err(ApiError::Broken(format!(
+                "episode {id} is only a .partial file"
+            )));
+        }
+        let raw = self.open(dataset, &listed.id, View::Raw)?;
+        let origin = self.origin_ns(&listed)?;
+        let rate = self
+            .store
+            .sidecar(dataset, &listed.id)?
+            .and_then(|s| s.cadence)
+            .and_then(|c| {
+                c.channels
+                    .iter()
+                    .filter(|(t, _)| View::Raw.stream_of(t).is_some())
+                    .find_map(|(_, ch)| ch.target_hz)
+            })
+            .unwrap_or(30.0);
+        let (events, complete) = self.events_of(&raw, origin, rate)?;
+        Ok(Events { events, complete })
+    }
+
+    /// Time series of one view over a window, at most `max_points` per group. Read from every
+    /// chunk of the window when that fits the budget; else from chunks spread evenly over it
+    /// (`complete: false`, each point still a real sample) while a background scan reads the
+    /// whole file once — later requests are answered from it, complete, thinned to
+    /// `max_points`.
+    pub fn series(
+        self: &Arc<Self>,
+        dataset: &str,
+        id: &str,
+        q: &SeriesQuery,
+    ) -> Result<Series, ApiError> {
+        let listed = self.listed(dataset, id)?;
+        let view = Self::view_of(&listed, q.view.as_deref())?;
+        let origin = self.origin_ns(&listed)?;
+        let offset = self.view_offset_ns(&listed, view)?;
+        let file = self.open(dataset, &listed.id, view)?;
+        let from_s = q
+            .from_s
+            .filter(|v| v.is_finite())
+            .unwrap_or(f64::NEG_INFINITY);
+        let to_s = q.to_s.filter(|v| v.is_finite()).unwrap_or(f64::INFINITY);
+        if from_s > to_s {
+            return Err(ApiError::BadRequest("from_s is after to_s".into()));
+        }
+        let max_points = q.max_points.unwrap_or(2000).clamp(10, MAX_POINTS);
+        let (first_s, last_s) = (
+            secs(file.index.start_ns, origin).min(0.0),
+            secs(file.index.end_ns, origin),
+        );
+        let span = |groups| Series {
+            view: view.name(),
+            from_s: if from_s.is_finite() { from_s } else { first_s },
+            to_s: if to_s.is_finite() { to_s } else { last_s },
+            complete: true,
+            groups,
+        };
+        let scan_key = format!("{}#{}", file.opened.key, view.name());
+        if let Some(Scan::Done(all)) = self.scans.get(&scan_key) {
+            return Ok(span(thin(&all.groups, from_s, to_s, max_points)));
+        }
+        let channels = Self::series_channels(view, &file.index)?;
+        // The window in the view file's own clock.
+        let shift = |t_s: f64, dflt: u64| {
+            if t_s.is_finite() {
+                to_ns(t_s, origin).saturating_add_signed(-offset)
+            } else {
+                dflt
+            }
+        };
+        let (from_ns, to) = (shift(from_s, 0), shift(to_s, u64::MAX));
+        let budget = if view == View::Raw {
+            max_points * 2
+        } else {
+            max_points
+        };
+        let (runs, complete) =
+            self.messages(&file, &channels, from_ns, to, budget, SAMPLE_CHUNKS)?;
+        let groups = Self::decode_groups(view, &file.index, &runs, origin, offset);
+        if !complete {
+            let mut scan_channels = channels;
+            if view == View::Raw {
+                scan_channels.extend(Self::channel_ending(&file.index, "/teleop/event"));
+            }
+            self.start_scan(scan_key, file, scan_channels, view, origin, offset);
+        }
+        Ok(Series {
+            complete,
+            ..span(groups)
+        })
+    }
+
+    /// Reads a view's whole series once in the background (one scan per file at a time).
+    fn start_scan(
+        self: &Arc<Self>,
+        key: String,
+        file: File,
+        channels: Vec<u16>,
+        view: View,
+        origin: u64,
+        offset: i64,
+    ) {
+        if self.scans.get(&key).is_some() {
+            return;
+        }
+        self.scans.put(key.clone(), Scan::Running);
+        // A weak handle: a dashboard that stops ends its scans.
+        let me = Arc::downgrade(self);
+        let failed_key = key.clone();
+        let spawned = std::thread::Builder::new()
+            .name("web-series-scan".into())
+            .spawn(move || {
+                let started = std::time::Instant::now();
+                let all: Vec<usize> = file.index.chunks_with(&channels, 0, u64::MAX);
+                let mut runs = Vec::with_capacity(all.len());
+                for i in all {
+                    if me.strong_count() == 0 {
+                        return;
+                    }
+                    // Straight from the file: a whole-file scan must not evict playback's chunks.
+                    match file.index.decode_chunk(file.read(), i) {
+                        Ok(msgs) => runs.push(
+                            msgs.into_iter()
+                                .filter(|m| channels.contains(&m.channel_id))
+                                .collect::<Vec<_>>(),
+                        ),
+                        Err(e) => {
+                            tracing::warn!(file = %key, error = %e, "series scan failed");
+                            if let Some(me) = me.upgrade() {
+                                me.scans.put(key, Scan::Failed);
+                            }
+                            return;
+                        }
+                    }
+                }
+                let event_ch = Self::channel_ending(&file.index, "/teleop/event")
+                    .filter(|_| view == View::Raw);
+                let mut teleop = teleop_events(
+                    runs.iter()
+                        .flatten()
+                        .filter(|m| Some(m.channel_id) == event_ch),
+                    origin,
+                );
+                teleop.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+                for run in &mut runs {
+                    run.retain(|m| Some(m.channel_id) != event_ch);
+                }
+                let mut groups = Self::decode_groups(view, &file.index, &runs, origin, offset);
+                for g in &mut groups {
+                    sort_group(g);
+                }
+                tracing::info!(
+                    file = %key,
+                    chunks = runs.len(),
+                    seconds = started.elapsed().as_secs_f64(),
+                    "series scan done"
+                );
+                if let Some(me) = me.upgrade() {
+                    let result = ScanResult {
+                        groups,
+                        teleop_events: teleop,
+                    };
+                    me.scans.put(key, Scan::Done(Arc::new(result)));
+                }
+            });
+        if spawned.is_err() {
+            self.scans.put(failed_key, Scan::Failed);
+        }
     }
 
     /// The frame of a camera stream at or just before `t_s` (the first frame before it starts).
@@ -1113,6 +1431,7 @@ impl Episodes {
             return Err(ApiError::BadRequest("t_s must be a number".into()));
         }
         let origin = self.origin_ns(&listed)?;
+        let offset = self.view_offset_ns(&listed, view)?;
         let file = self.open(dataset, &listed.id, view)?;
         let channel = file
             .index
@@ -1122,7 +1441,7 @@ impl Episodes {
             .ok_or_else(|| {
                 ApiError::NotFound(format!("camera stream {:?} in {}", q.stream, view.name()))
             })?;
-        let t = to_ns(q.t_s, origin);
+        let t = to_ns(q.t_s, origin).saturating_add_signed(-offset);
         let mut found: Option<Msg> = None;
         for i in file.index.chunks_before(channel.id, t) {
             let msgs = self
@@ -1137,17 +1456,17 @@ impl Episodes {
                 break;
             }
         }
-        if found.is_none() {
-            if let Some(i) = file.index.chunks_after(channel.id, t).next() {
-                let msgs = self
-                    .chunks
-                    .get(&file.opened.key, &file.index, file.read(), i)?;
-                found = msgs
-                    .iter()
-                    .filter(|m| m.channel_id == channel.id)
-                    .min_by_key(|m| m.log_time_ns)
-                    .cloned();
-            }
+        if found.is_none()
+            && let Some(i) = file.index.chunks_after(channel.id, t).next()
+        {
+            let msgs = self
+                .chunks
+                .get(&file.opened.key, &file.index, file.read(), i)?;
+            found = msgs
+                .iter()
+                .filter(|m| m.channel_id == channel.id)
+                .min_by_key(|m| m.log_time_ns)
+                .cloned();
         }
         let m = found.ok_or_else(|| ApiError::NotFound(format!("a frame of {}", q.stream)))?;
         let encoding = channel
@@ -1164,7 +1483,7 @@ impl Episodes {
         };
         Ok(Frame {
             jpeg: frames::to_jpeg(&encoding, &m.data, range)?,
-            t_s: secs(m.log_time_ns, origin),
+            t_s: secs(m.log_time_ns.saturating_add_signed(offset), origin),
         })
     }
 
@@ -1201,6 +1520,14 @@ impl Episodes {
         patch: &CurationPatch,
     ) -> Result<EpisodeSummary, ApiError> {
         let listed = self.listed(dataset, id)?;
+        if listed.partial {
+            // The recorder or the salvage writes this episode's sidecar when it finishes it;
+            // an edit now would be overwritten.
+            return Err(ApiError::Conflict(format!(
+                "episode {id} is still being recorded (or awaits salvage): curate it once it \
+                 is finished"
+            )));
+        }
         {
             let _one_writer = self.curation.lock().unwrap_or_else(PoisonError::into_inner);
             let mut sidecar = self
@@ -1246,26 +1573,30 @@ impl Episodes {
 
 impl McapIndex {
     /// The log times of every message of `channel`, from the message indexes after each chunk
-    /// (no chunk is decompressed); at most `max_chunks` chunks are read, evenly spread (the
-    /// flag says whether all were).
+    /// (no chunk is decompressed), one run per chunk read with its position among the
+    /// channel's chunks; at most `max_chunks` chunks are read, evenly spread (the flag says
+    /// whether all were).
     pub fn message_times(
         &self,
         file: &dyn ReadAt,
         channel: u16,
         max_chunks: usize,
-    ) -> Result<(Vec<u64>, bool), ApiError> {
+    ) -> Result<(TimeRuns, bool), ApiError> {
         let all: Vec<usize> = self.chunks_with(&[channel], 0, u64::MAX);
-        let picked = spread(&all, max_chunks);
-        let mut times = Vec::new();
-        for i in &picked {
-            let Some((offset, len)) = self.message_index_span(*i, channel) else {
+        let positions: Vec<usize> = (0..all.len()).collect();
+        let picked = spread(&positions, max_chunks);
+        let mut runs = Vec::with_capacity(picked.len());
+        for &pos in &picked {
+            let Some((offset, len)) = self.message_index_span(all[pos], channel) else {
                 continue;
             };
             let buf = file.read_at(offset, len)?;
             for record in mcap::read::LinearReader::sans_magic(&buf) {
                 match record {
                     Ok(mcap::records::Record::MessageIndex(ix)) if ix.channel_id == channel => {
-                        times.extend(ix.records.iter().map(|r| r.log_time));
+                        let mut times: Vec<u64> = ix.records.iter().map(|r| r.log_time).collect();
+                        times.sort_unstable();
+                        runs.push((pos, times));
                         break;
                     }
                     Ok(_) => continue,
@@ -1273,8 +1604,7 @@ impl McapIndex {
                 }
             }
         }
-        times.sort_unstable();
-        Ok((times, picked.len() == all.len()))
+        Ok((runs, picked.len() == all.len()))
     }
 }
 
@@ -1290,6 +1620,8 @@ mod tests {
         assert_eq!(h.counts.iter().sum::<u64>(), 5);
         assert_eq!(h.counts.len() + 1, h.edges_s.len());
         assert!(*h.edges_s.last().unwrap() > 59.0);
+        let odd = length_histogram(&[1e300, f64::NAN, -3.0, 5.0]);
+        assert!(odd.counts.len() <= 13 && odd.counts.iter().sum::<u64>() == 4);
         let empty = length_histogram(&[]);
         assert_eq!(empty.counts, vec![0]);
     }

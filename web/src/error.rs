@@ -20,6 +20,10 @@ pub enum ApiError {
     Unauthorized,
     #[error("{0}")]
     Forbidden(String),
+    /// The request conflicts with the state of things (an episode still being recorded, a
+    /// robot that is not calibrated).
+    #[error("{0}")]
+    Conflict(String),
     /// Edits are not possible here (a remote dataset).
     #[error("{0}")]
     ReadOnly(String),
@@ -44,6 +48,7 @@ impl ApiError {
             Self::Broken(_) => "broken",
             Self::Unauthorized => "unauthorized",
             Self::Forbidden(_) => "forbidden",
+            Self::Conflict(_) => "conflict",
             Self::ReadOnly(_) => "read_only",
             Self::Internal(_) => "internal",
         }
@@ -56,7 +61,7 @@ impl ApiError {
             Self::Broken(_) => StatusCode::UNPROCESSABLE_ENTITY,
             Self::Unauthorized => StatusCode::UNAUTHORIZED,
             Self::Forbidden(_) => StatusCode::FORBIDDEN,
-            Self::ReadOnly(_) => StatusCode::CONFLICT,
+            Self::Conflict(_) | Self::ReadOnly(_) => StatusCode::CONFLICT,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }

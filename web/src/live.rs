@@ -215,11 +215,33 @@ impl Live {
         }
     }
 
-    /// The event a record button sends: `record_start` or `record_stop` from `web`.
-    pub fn record_event(&self, start: bool, now_ns: u64) -> TeleopEvent {
+    /// The event a record button sends: `record_start` or `record_stop` from `web`. A start
+    /// needs the robot's teleop calibrated, as the VR menu does, and carries the calibration
+    /// id the episode is recorded in; a stop is always sent.
+    pub fn record_event(
+        &self,
+        robot: &str,
+        start: bool,
+        now_ns: u64,
+    ) -> Result<TeleopEvent, crate::ApiError> {
         let mut inner = self.lock();
+        let mut detail = BTreeMap::new();
+        if start {
+            let status = inner.teleop.get(robot).map(|(s, _)| s).ok_or_else(|| {
+                crate::ApiError::Conflict(format!(
+                    "no teleop status from {robot}: is `taco teleop` running on the bus?"
+                ))
+            })?;
+            let cal = status.calibration_id.clone().ok_or_else(|| {
+                crate::ApiError::Conflict(format!(
+                    "{robot}'s teleop is not calibrated: calibrate with the controller first \
+                     (the menu button refuses too)"
+                ))
+            })?;
+            detail.insert("calibration_id".to_owned(), cal);
+        }
         inner.event_seq += 1;
-        TeleopEvent {
+        Ok(TeleopEvent {
             stamp_ns: now_ns,
             seq: inner.event_seq,
             kind: if start {
@@ -228,8 +250,8 @@ impl Live {
                 TeleopEventKind::RecordStop
             },
             origin: "web".into(),
-            detail: BTreeMap::new(),
-        }
+            detail,
+        })
     }
 }
 
@@ -285,8 +307,13 @@ mod tests {
         assert!((r.teleop_age_s.unwrap() - 1.4).abs() < 1e-9);
         let hz = r.cameras[0].hz.unwrap();
         assert!((hz - 30.0).abs() < 0.1, "{hz}");
-        let e1 = live.record_event(true, 5);
-        let e2 = live.record_event(false, 6);
+        assert!(live.record_event("r2", true, 5).is_err(), "no teleop seen");
+        let e1 = live.record_event("r1", true, 5).unwrap();
+        let e2 = live.record_event("r2", false, 6).unwrap();
+        assert_eq!(
+            e1.detail["calibration_id"],
+            *s.calibration_id.as_ref().unwrap()
+        );
         assert_eq!(
             (e1.kind, e2.kind),
             (TeleopEventKind::RecordStart, TeleopEventKind::RecordStop)

@@ -15,38 +15,50 @@ use crate::error::ApiError;
 /// Random access to the bytes of one file.
 pub trait ReadAt: Send + Sync {
     /// The file's length, bytes.
-    fn len(&self) -> Result<u64, ApiError>;
+    fn byte_len(&self) -> Result<u64, ApiError>;
     /// `len` bytes from `offset` (fewer only at the end of the file).
     fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, ApiError>;
 }
 
-/// A local file.
+/// A local file. Its size and modification time are taken from the open handle, so a cache
+/// key made from them names exactly the content read.
 #[derive(Debug)]
 pub struct LocalFile {
     file: std::fs::File,
     path: std::path::PathBuf,
+    pub bytes: u64,
+    pub mtime_ns: u128,
 }
 
 impl LocalFile {
     pub fn open(path: &std::path::Path) -> Result<Self, ApiError> {
         let file = std::fs::File::open(path).map_err(|e| ApiError::io("opening", path, &e))?;
+        let meta = file
+            .metadata()
+            .map_err(|e| ApiError::io("reading", path, &e))?;
+        let mtime_ns = meta
+            .modified()
+            .ok()
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map_or(0, |d| d.as_nanos());
         Ok(Self {
             file,
             path: path.to_owned(),
+            bytes: meta.len(),
+            mtime_ns,
         })
     }
 }
 
 impl ReadAt for LocalFile {
-    fn len(&self) -> Result<u64, ApiError> {
-        self.file
-            .metadata()
-            .map(|m| m.len())
-            .map_err(|e| ApiError::io("reading", &self.path, &e))
+    fn byte_len(&self) -> Result<u64, ApiError> {
+        Ok(self.bytes)
     }
 
     fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, ApiError> {
         use std::os::unix::fs::FileExt as _;
+        // Lengths come from the file itself: never allocate past its end.
+        let len = len.min(self.bytes.saturating_sub(offset));
         let mut buf = vec![0; usize::try_from(len).unwrap_or(usize::MAX).min(1 << 30)];
         let mut done = 0;
         while done < buf.len() {
@@ -103,7 +115,7 @@ impl McapIndex {
     /// Reads the footer, the summary section and the metadata records. A file without a summary
     /// (a `.partial` being written, or cut short by a crash) is `Broken`.
     pub fn read(file: &dyn ReadAt) -> Result<Self, ApiError> {
-        let bytes = file.len()?;
+        let bytes = file.byte_len()?;
         let mut reader =
             SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(bytes));
         let mut pos = 0u64;
@@ -234,8 +246,11 @@ impl McapIndex {
     pub fn message_index_span(&self, i: usize, channel: u16) -> Option<(u64, u64)> {
         let c = self.chunks.get(i)?;
         let start = *c.message_index_offsets.get(&channel)?;
-        let end = c.chunk_start_offset + c.chunk_length + c.message_index_length;
-        (end > start).then(|| (start, end - start))
+        let end = c
+            .chunk_start_offset
+            .checked_add(c.chunk_length)?
+            .checked_add(c.message_index_length)?;
+        (end > start).then(|| (start, (end - start).min(64 << 20)))
     }
 
     /// Decompresses chunk `i` into its messages.
@@ -245,7 +260,11 @@ impl McapIndex {
             .get(i)
             .ok_or_else(|| broken(format!("chunk {i} is not in the index")))?;
         // The record is opcode (1) + length (8) + body.
-        let body = file.read_at(c.chunk_start_offset + 9, c.chunk_length.saturating_sub(9))?;
+        let start = c
+            .chunk_start_offset
+            .checked_add(9)
+            .ok_or_else(|| broken("a chunk offset overflows"))?;
+        let body = file.read_at(start, c.chunk_length.saturating_sub(9))?;
         if (body.len() as u64) < c.chunk_length.saturating_sub(9) {
             return Err(broken(format!(
                 "chunk at {} runs past the end of the file",
@@ -285,8 +304,16 @@ pub struct ChunkCache {
 
 #[derive(Debug, Default)]
 struct ChunkCacheInner {
-    /// (file key, chunk) → messages, oldest first.
-    entries: VecDeque<((String, usize), Arc<Vec<Msg>>, usize)>,
+    /// Oldest first.
+    entries: VecDeque<CachedChunk>,
+    bytes: usize,
+}
+
+/// One decoded chunk: (file key, chunk), its messages, their size.
+#[derive(Debug)]
+struct CachedChunk {
+    key: (String, usize),
+    msgs: Arc<Vec<Msg>>,
     bytes: usize,
 }
 
@@ -305,23 +332,26 @@ impl ChunkCache {
         let k = (key.to_owned(), i);
         {
             let mut inner = self.inner.lock().unwrap_or_else(PoisonError::into_inner);
-            if let Some(pos) = inner.entries.iter().position(|(ek, _, _)| *ek == k) {
-                let entry = inner.entries.remove(pos);
-                if let Some(entry) = entry {
-                    let msgs = Arc::clone(&entry.1);
-                    inner.entries.push_back(entry);
-                    return Ok(msgs);
-                }
+            if let Some(pos) = inner.entries.iter().position(|e| e.key == k)
+                && let Some(entry) = inner.entries.remove(pos)
+            {
+                let msgs = Arc::clone(&entry.msgs);
+                inner.entries.push_back(entry);
+                return Ok(msgs);
             }
         }
         let msgs = Arc::new(index.decode_chunk(file, i)?);
         let size: usize = msgs.iter().map(|m| m.data.len() + 48).sum();
         let mut inner = self.inner.lock().unwrap_or_else(PoisonError::into_inner);
         inner.bytes += size;
-        inner.entries.push_back((k, Arc::clone(&msgs), size));
+        inner.entries.push_back(CachedChunk {
+            key: k,
+            msgs: Arc::clone(&msgs),
+            bytes: size,
+        });
         while inner.bytes > CHUNK_CACHE_BYTES && inner.entries.len() > 1 {
-            if let Some((_, _, s)) = inner.entries.pop_front() {
-                inner.bytes -= s;
+            if let Some(e) = inner.entries.pop_front() {
+                inner.bytes -= e.bytes;
             }
         }
         Ok(msgs)

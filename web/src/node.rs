@@ -127,12 +127,12 @@ pub fn check(args: &WebArgs) -> Result<(), WebError> {
             args.listen
         )));
     }
-    if let Some(t) = &args.token {
-        if t.len() < 8 || t.chars().any(|c| c.is_whitespace() || c == ';' || c == ',') {
-            return Err(WebError::Usage(
-                "--token must be at least 8 characters, without spaces, ';' or ','".into(),
-            ));
-        }
+    if let Some(t) = &args.token
+        && (t.len() < 8 || t.chars().any(|c| c.is_whitespace() || c == ';' || c == ','))
+    {
+        return Err(WebError::Usage(
+            "--token must be at least 8 characters, without spaces, ';' or ','".into(),
+        ));
     }
     if args.remote && args.datasets.is_empty() {
         return Err(WebError::Usage(
@@ -183,11 +183,11 @@ pub async fn build(
 ) -> Result<(AppState, Vec<JoinHandle<()>>), WebError> {
     check(args)?;
     let store = match (&bus, args.remote) {
-        (Some(bus), true) => Store::Remote {
-            bus: bus.clone(),
-            datasets: args.datasets.clone(),
-            rt: tokio::runtime::Handle::current(),
-        },
+        (Some(bus), true) => Store::remote(
+            bus.clone(),
+            args.datasets.clone(),
+            tokio::runtime::Handle::current(),
+        ),
         (None, true) => return Err(WebError::Usage("--remote needs the bus".into())),
         (_, false) => Store::Local {
             root: args.root.clone(),

@@ -7,9 +7,11 @@
 //! Blocking calls: handlers run them on tokio's blocking pool; the remote store waits for its
 //! Zenoh replies there with the runtime's handle.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::{Duration, UNIX_EPOCH};
+use std::sync::{Mutex, PoisonError};
+use std::time::{Duration, Instant};
 
 use taco_bus::Bus;
 use taco_dataset::{DatasetLayout, EpisodeId, Sidecar};
@@ -55,7 +57,39 @@ pub enum Store {
         bus: Bus,
         datasets: Vec<String>,
         rt: tokio::runtime::Handle,
+        cache: Arc<RemoteCache>,
     },
+}
+
+/// What a remote store remembers for a short while, so that one page does not cost dozens of
+/// round trips: each dataset's catalog (2 s) and each file's length (10 s; raw files never
+/// change, derived ones are rewritten only by `taco derive`).
+#[derive(Debug, Default)]
+pub struct RemoteCache {
+    catalogs: Mutex<HashMap<String, (Instant, Vec<Listed>)>>,
+    lengths: Mutex<HashMap<String, (Instant, u64)>>,
+}
+
+const CATALOG_TTL: Duration = Duration::from_secs(2);
+const LENGTH_TTL: Duration = Duration::from_secs(10);
+
+fn fresh<V: Clone>(
+    map: &Mutex<HashMap<String, (Instant, V)>>,
+    key: &str,
+    ttl: Duration,
+) -> Option<V> {
+    let map = map.lock().unwrap_or_else(PoisonError::into_inner);
+    map.get(key)
+        .filter(|(at, _)| at.elapsed() < ttl)
+        .map(|(_, v)| v.clone())
+}
+
+fn remember<V>(map: &Mutex<HashMap<String, (Instant, V)>>, key: &str, v: V) {
+    let mut map = map.lock().unwrap_or_else(PoisonError::into_inner);
+    if map.len() > 4096 {
+        map.clear();
+    }
+    map.insert(key.to_owned(), (Instant::now(), v));
 }
 
 /// The refusal of an edit to a remote dataset.
@@ -79,14 +113,17 @@ pub fn check_dataset(dataset: &str) -> Result<(), ApiError> {
         .map_err(|e| ApiError::BadRequest(e.to_string()))
 }
 
-fn mtime_ns(meta: &std::fs::Metadata) -> u128 {
-    meta.modified()
-        .ok()
-        .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
-        .map_or(0, |d| d.as_nanos())
-}
-
 impl Store {
+    /// A store reading `datasets` through their dataset services on `bus`.
+    pub fn remote(bus: Bus, datasets: Vec<String>, rt: tokio::runtime::Handle) -> Self {
+        Self::Remote {
+            bus,
+            datasets,
+            rt,
+            cache: Arc::default(),
+        }
+    }
+
     pub fn is_remote(&self) -> bool {
         matches!(self, Self::Remote { .. })
     }
@@ -119,9 +156,12 @@ impl Store {
         check_dataset(dataset)?;
         let mut out = match self {
             Self::Local { root } => local_episodes(&Self::layout(root, dataset)?),
-            Self::Remote { .. } => {
+            Self::Remote { cache, .. } => {
+                if let Some(l) = fresh(&cache.catalogs, dataset, CATALOG_TTL) {
+                    return Ok(l);
+                }
                 let catalog: DatasetCatalog = self.remote_get(dataset, "catalog")?;
-                catalog
+                let listed: Vec<Listed> = catalog
                     .episodes
                     .into_iter()
                     .filter_map(|e| {
@@ -133,7 +173,9 @@ impl Store {
                             derived_rates_hz: e.derived_rates_hz,
                         })
                     })
-                    .collect()
+                    .collect();
+                remember(&cache.catalogs, dataset, listed.clone());
+                listed
             }
         };
         out.sort_by(|a, b| a.id.cmp(&b.id));
@@ -208,26 +250,41 @@ impl Store {
             Self::Local { root } => {
                 let layout = Self::layout(root, dataset)?;
                 let path = local_path(&layout, rel)?;
-                let meta =
-                    std::fs::metadata(&path).map_err(|e| ApiError::io("opening", &path, &e))?;
-                let key = format!("{}:{}:{}", path.display(), meta.len(), mtime_ns(&meta));
+                let file = LocalFile::open(&path)?;
+                let key = format!("{}:{}:{}", path.display(), file.bytes, file.mtime_ns);
                 Ok(Opened {
-                    file: Arc::new(LocalFile::open(&path)?),
+                    file: Arc::new(file),
                     key,
                 })
             }
-            Self::Remote { bus, rt, .. } => {
+            Self::Remote { bus, rt, cache, .. } => {
                 let key = bus
                     .keys()
                     .dataset(dataset, &format!("file/{rel}"))
                     .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+                // A raw file's length is in the catalog; others are remembered once probed.
+                let known = match rel
+                    .strip_prefix("raw/")
+                    .and_then(|f| f.strip_suffix(".mcap"))
+                {
+                    Some(id) => self
+                        .episodes(dataset)?
+                        .into_iter()
+                        .find(|e| e.id.to_string() == id)
+                        .map(|e| e.raw_bytes),
+                    None => fresh(&cache.lengths, &key, LENGTH_TTL),
+                };
                 let file = RemoteFile {
                     bus: bus.clone(),
                     rt: rt.clone(),
                     key,
                     len: std::sync::OnceLock::new(),
                 };
-                let len = file.len()?;
+                if let Some(n) = known {
+                    let _ = file.len.set(n);
+                }
+                let len = file.byte_len()?;
+                remember(&cache.lengths, &file.key, len);
                 if len == 0 {
                     return Err(ApiError::NotFound(format!("{rel} of {dataset}")));
                 }
@@ -356,7 +413,7 @@ impl RemoteFile {
 }
 
 impl ReadAt for RemoteFile {
-    fn len(&self) -> Result<u64, ApiError> {
+    fn byte_len(&self) -> Result<u64, ApiError> {
         if let Some(&n) = self.len.get() {
             return Ok(n);
         }

@@ -175,6 +175,12 @@ async fn the_events_lane_has_teleop_events_and_camera_drops() {
             .unwrap()
             .contains("limit=workspace")
     );
+    let lane = a
+        .get(&format!("/api/episodes/play/{id}/events"))
+        .await
+        .json();
+    assert_eq!(lane["events"], d["events"]);
+    assert_eq!(lane["complete"], json!(true));
     // The row of an episode without a sidecar still has its figures from the file.
     let row = a
         .episodes()
@@ -269,6 +275,31 @@ async fn series_come_whole_or_sampled_by_chunks_for_both_views() {
         .json();
     assert_eq!(s["complete"], json!(false));
     assert!(s["groups"][0]["t_s"].as_array().unwrap().len() < n / 3);
+    // Meanwhile the whole file is read once in the background: the same request is then
+    // answered from every sample, thinned to the budget, over the whole episode.
+    let mut full = s;
+    for _ in 0..100 {
+        if full["complete"] == json!(true) {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        full = a
+            .get(&format!(
+                "/api/episodes/play/{id}/series?view=raw&max_points=10"
+            ))
+            .await
+            .json();
+    }
+    assert_eq!(full["complete"], json!(true));
+    let ft: Vec<f64> = full["groups"][0]["t_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!((10..=11).contains(&ft.len()), "{} points", ft.len());
+    assert_eq!(ft.first(), t.first(), "from the first state");
+    assert_eq!(ft.last(), t.last(), "to the last");
     let bad = a
         .get(&format!("/api/episodes/play/{id}/series?view=7hz"))
         .await;
@@ -460,6 +491,18 @@ async fn bad_ids_missing_and_broken_files_get_clear_errors() {
         assert_eq!(v["kind"], json!(kind), "{uri}: {v}");
         assert!(!v["error"].as_str().unwrap().is_empty());
     }
+    // An episode still being recorded cannot be curated: the recorder writes its sidecar.
+    let r = a
+        .send(
+            "PATCH",
+            &format!("/api/episodes/play/{partial}/curation"),
+            &json!({"tags": ["x"]}),
+            Some(&a.token),
+        )
+        .await;
+    assert_eq!(r.status, StatusCode::CONFLICT);
+    assert_eq!(r.json()["kind"], json!("conflict"));
+    assert!(!root.join(format!("play/meta/{partial}.json")).exists());
     // A raw file removed under the dashboard's feet.
     std::fs::remove_file(root.join(format!("play/raw/{}.mcap", ids[0]))).unwrap();
     let r = a
@@ -559,6 +602,16 @@ async fn curation_is_written_to_the_sidecar_and_derive_skips_excluded_episodes()
         Sidecar::read(&layout.sidecar(&id0)).unwrap().unwrap().tags,
         ["pick", "blue", "review"]
     );
+    let typo = json!({"episodes": [{"dataset": "play", "id": ids[0]}], "exclude": false});
+    let r = a
+        .send("POST", "/api/curation/bulk", &typo, Some(&a.token))
+        .await;
+    assert_eq!(
+        r.status,
+        StatusCode::BAD_REQUEST,
+        "a misspelt field is not ignored"
+    );
+    assert!(r.json()["error"].as_str().unwrap().contains("exclude"));
     let invalid = json!({"episodes": [{"dataset": "play", "id": ids[0]}], "add_tags": [""]});
     let r = a
         .send("POST", "/api/curation/bulk", &invalid, Some(&a.token))

@@ -81,6 +81,8 @@ async fn the_dashboard_works_in_chromium() {
         }
     });
     let shots = here.join("../target/browser-shots");
+    // Only this run's screenshots count.
+    let _ = std::fs::remove_dir_all(&shots);
     std::fs::create_dir_all(&shots).unwrap();
     let url = format!("http://{}", dashboard.addr);
     let out = tokio::task::spawn_blocking(move || {

@@ -46,6 +46,17 @@ async fn the_live_view_shows_the_newest_status_and_frames_and_sends_record_event
     let r = web.get("/api/live/r1/camera?stream=static/rgb").await;
     assert_eq!(r.status, StatusCode::NOT_FOUND);
 
+    // No teleop on the bus yet: a start is refused, as the menu refuses without calibration.
+    let r = web
+        .send(
+            "POST",
+            "/api/live/r1/record",
+            &json!({"action": "start"}),
+            Some(&web.token),
+        )
+        .await;
+    assert_eq!(r.status, StatusCode::CONFLICT);
+    assert!(r.json()["error"].as_str().unwrap().contains("teleop"));
     let keys = b.keys().clone();
     let teleop = taco_proto::examples::teleop_status();
     let collector = taco_proto::examples::collector_status();
@@ -155,6 +166,13 @@ async fn the_live_view_shows_the_newest_status_and_frames_and_sends_record_event
             .unwrap()
             .unwrap();
         assert_eq!((e.msg.kind, e.msg.origin.as_str()), (kind, "web"));
+        if kind == TeleopEventKind::RecordStart {
+            // The episode records the calibration in force, as with the menu button.
+            assert_eq!(
+                e.msg.detail.get("calibration_id"),
+                teleop.calibration_id.as_ref()
+            );
+        }
     }
 }
 

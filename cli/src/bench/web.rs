@@ -4,11 +4,17 @@
 //!   2 s the issue allows;
 //! - time to the whole episode's plot data (2000 points), against reading every robot state
 //!   of the file (what a viewer without the index must do);
-//! - frames per second served during playback (three cameras, one connection, one request in
+//! - frames per second served during playback (four streams, one connection, one request in
 //!   flight), against encoding the same frames to JPEG in process (no HTTP, no lookup).
 //!
+//! Past its chunk budget the first plot answer is a sample; `config.plot_complete_ms` is when
+//! the background scan made the whole-resolution answer available.
+//!
 //! The episode is written by the dataset's own `EpisodeWriter` (zstd chunks, message
-//! indexes), 30 Hz state, command and three cameras; not timed.
+//! indexes) the way the simulator's recordings are: 30 Hz state and command, the static camera
+//! 200×150 and the gripper camera 200×200, each RGB and depth (≈350 KB a tick, a 4 MiB chunk
+//! every ~0.4 s), and teleop events every 5 s; not timed. The frames move with time but are
+//! synthetic, so zstd shrinks them more than rendered ones.
 
 use std::time::Instant;
 
@@ -16,17 +22,20 @@ use anyhow::ensure;
 use serde_json::{Value, json};
 use taco_bus::Bus;
 use taco_dataset::{DatasetLayout, EpisodeId, EpisodeWriter};
-use taco_proto::{EeCommand, RawImage, RobotState, WireMessage, examples};
+use taco_proto::{
+    EeCommand, RawImage, RobotState, TeleopEvent, TeleopEventKind, WireMessage, examples,
+};
 
 use super::Case;
 use crate::http::Client;
 
 const RATE_HZ: u64 = 30;
-/// Camera streams: name, encoding, width, height.
-const CAMERAS: [(&str, &str, u32, u32); 3] = [
-    ("static", "rgb8", 128, 96),
-    ("static", "16UC1", 128, 96),
-    ("gripper", "rgb8", 96, 96),
+/// Camera streams: name, encoding, width, height (the simulator's).
+const CAMERAS: [(&str, &str, u32, u32); 4] = [
+    ("static", "rgb8", 200, 150),
+    ("static", "16UC1", 200, 150),
+    ("gripper", "rgb8", 200, 200),
+    ("gripper", "16UC1", 200, 200),
 ];
 
 fn frame(encoding: &str, w: u32, h: u32, tick: u64) -> RawImage {
@@ -106,6 +115,27 @@ fn write_episode(layout: &DatasetLayout, duration_s: f64) -> anyhow::Result<(Epi
             let f = &frames[(t % 16) as usize][c];
             w.write(&topic(cam, enc), RawImage::ENCODING, at, at, t, f)?;
         }
+        if t % (5 * RATE_HZ) == 0 {
+            let e = TeleopEvent {
+                stamp_ns: at,
+                seq: t,
+                kind: if t % (10 * RATE_HZ) == 0 {
+                    TeleopEventKind::Engaged
+                } else {
+                    TeleopEventKind::Released
+                },
+                origin: "teleop".into(),
+                detail: Default::default(),
+            };
+            w.write(
+                "taco/r1/teleop/event",
+                TeleopEvent::ENCODING,
+                at,
+                at,
+                t,
+                &e.encode()?,
+            )?;
+        }
         if t % 3000 == 0 {
             pb.set_position(t);
         }
@@ -157,22 +187,48 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
     let cold = dashboard(dir.path()).await?;
     let addr = cold.addr;
     let b = base.clone();
-    let (first_frame_ms, plot_ms, points, detail) = tokio::task::spawn_blocking(move || {
-        let mut c = Client::connect(addr)?;
-        let t = Instant::now();
-        let detail = ok(c.get(&b)?, "episode")?.json()?;
-        ok(
-            c.get(&format!("{b}/frame?stream=static/rgb&t_s=0"))?,
-            "first frame",
-        )?;
-        let first_frame_ms = t.elapsed().as_secs_f64() * 1e3;
-        let t = Instant::now();
-        let series = ok(c.get(&format!("{b}/series?max_points=2000"))?, "plot data")?.json()?;
-        let plot_ms = t.elapsed().as_secs_f64() * 1e3;
-        let points = series["groups"][0]["t_s"].as_array().map_or(0, Vec::len);
-        anyhow::Ok((first_frame_ms, plot_ms, points, detail))
-    })
-    .await??;
+    let (first_frame_ms, plot_ms, points, detail, sampled, complete_ms) =
+        tokio::task::spawn_blocking(move || {
+            let mut c = Client::connect(addr)?;
+            let t = Instant::now();
+            let detail = ok(c.get(&b)?, "episode")?.json()?;
+            ok(
+                c.get(&format!("{b}/frame?stream=static/rgb&t_s=0"))?,
+                "first frame",
+            )?;
+            let first_frame_ms = t.elapsed().as_secs_f64() * 1e3;
+            let t = Instant::now();
+            let series = ok(c.get(&format!("{b}/series?max_points=2000"))?, "plot data")?.json()?;
+            let plot_ms = t.elapsed().as_secs_f64() * 1e3;
+            let points = series["groups"][0]["t_s"].as_array().map_or(0, Vec::len);
+            let sampled = series["complete"] == json!(false);
+            // The background scan: poll as the page does until the answer is complete.
+            let mut complete_ms = plot_ms;
+            if sampled {
+                loop {
+                    std::thread::sleep(std::time::Duration::from_millis(100));
+                    let s =
+                        ok(c.get(&format!("{b}/series?max_points=2000"))?, "plot data")?.json()?;
+                    if s["complete"] == json!(true) {
+                        complete_ms = t.elapsed().as_secs_f64() * 1e3;
+                        break;
+                    }
+                    ensure!(
+                        t.elapsed().as_secs() < 600,
+                        "the series scan did not finish"
+                    );
+                }
+            }
+            anyhow::Ok((
+                first_frame_ms,
+                plot_ms,
+                points,
+                detail,
+                sampled,
+                complete_ms,
+            ))
+        })
+        .await??;
     cold.stop().await?;
     let raw = layout.raw(&id);
     let t = Instant::now();
@@ -187,7 +243,7 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
     let b = base.clone();
     let (served_fps, jpeg_fps, frames_bytes) = tokio::task::spawn_blocking(move || {
         let mut c = Client::connect(addr)?;
-        let streams = ["static/rgb", "static/depth", "gripper/rgb"];
+        let streams = ["static/rgb", "static/depth", "gripper/rgb", "gripper/depth"];
         let mut total = 0usize;
         let t = Instant::now();
         for k in 0..steps {
@@ -200,7 +256,7 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
                 total += r.body.len();
             }
         }
-        let served_fps = (steps * 3) as f64 / t.elapsed().as_secs_f64();
+        let served_fps = (steps * CAMERAS.len() as u64) as f64 / t.elapsed().as_secs_f64();
         let frames: Vec<Vec<u8>> = CAMERAS
             .iter()
             .map(|(_, enc, w, h)| frame(enc, *w, *h, 7).encode())
@@ -215,7 +271,7 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
                 );
             }
         }
-        let jpeg_fps = (steps * 3) as f64 / t.elapsed().as_secs_f64();
+        let jpeg_fps = (steps * CAMERAS.len() as u64) as f64 / t.elapsed().as_secs_f64();
         anyhow::Ok((served_fps, jpeg_fps, total))
     })
     .await??;
@@ -228,8 +284,11 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
         "cameras": CAMERAS.iter().map(|(c, e, w, h)| format!("{c} {e} {w}x{h}")).collect::<Vec<_>>(),
         "states_in_file": states,
         "plot_points": points,
+        "plot_sampled": sampled,
+        "plot_complete_ms": complete_ms,
+        "events": detail["events"].as_array().map_or(0, Vec::len),
         "playback_steps": steps,
-        "mean_jpeg_bytes": frames_bytes as f64 / (steps * 3) as f64,
+        "mean_jpeg_bytes": frames_bytes as f64 / (steps * CAMERAS.len() as u64) as f64,
         "note": "the file was just written: the OS page cache holds it (a cold disk adds its read time)",
     });
     let cases = vec![
@@ -242,7 +301,7 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
             lower_is_better: true,
         },
         Case {
-            name: "plot data, whole episode",
+            name: "plot data, whole episode (first answer)",
             unit: "ms",
             taco: plot_ms,
             baseline_name: "every robot state read, no index",
