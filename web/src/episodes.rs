@@ -7,6 +7,7 @@
 //! views keeps the playback time.
 
 use std::collections::{BTreeMap, VecDeque};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 
 use serde::{Deserialize, Serialize};
@@ -450,6 +451,8 @@ pub struct Episodes {
     offsets: Lru<i64>,
     /// Whole-file series scans, per file version and view.
     scans: Lru<Scan>,
+    /// Scans running now.
+    scanning: Arc<AtomicUsize>,
     /// Serialises sidecar read-modify-writes (a bulk edit and a single edit of one episode).
     curation: Mutex<()>,
 }
@@ -558,6 +561,20 @@ pub fn motion_of(runs: &[Vec<(u64, [f64; 3], f64)>]) -> Option<Motion> {
 /// Message times read per chunk: (the chunk's position among its channel's chunks, times).
 pub type TimeRuns = Vec<(usize, Vec<u64>)>;
 
+/// Most whole-file scans running at once.
+const MAX_SCANS: usize = 2;
+
+/// A running scan's place among [`MAX_SCANS`], given back when the scan thread ends (also when it
+/// could not start).
+#[derive(Debug)]
+struct ScanSlot(Arc<AtomicUsize>);
+
+impl Drop for ScanSlot {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
 /// A whole-file series scan.
 #[derive(Debug, Clone)]
 enum Scan {
@@ -664,6 +681,7 @@ impl Episodes {
             depth_ranges: Lru::new(1024),
             offsets: Lru::new(1024),
             scans: Lru::new(4),
+            scanning: Arc::default(),
             curation: Mutex::new(()),
         }
     }
@@ -1358,13 +1376,25 @@ impl Episodes {
         if self.scans.get(&key).is_some() {
             return;
         }
+        // At most two scans at once (each keeps a core busy); a later request starts this one.
+        if self
+            .scanning
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| {
+                (n < MAX_SCANS).then_some(n + 1)
+            })
+            .is_err()
+        {
+            return;
+        }
         self.scans.put(key.clone(), Scan::Running);
+        let slot = ScanSlot(Arc::clone(&self.scanning));
         // A weak handle: a dashboard that stops ends its scans.
         let me = Arc::downgrade(self);
         let failed_key = key.clone();
         let spawned = std::thread::Builder::new()
             .name("web-series-scan".into())
             .spawn(move || {
+                let _slot = slot;
                 let started = std::time::Instant::now();
                 let all: Vec<usize> = file.index.chunks_with(&channels, 0, u64::MAX);
                 let mut runs = Vec::with_capacity(all.len());

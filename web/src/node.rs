@@ -33,7 +33,13 @@ pub struct WebArgs {
     #[arg(long = "evals", default_value = "eval")]
     pub evals: Vec<PathBuf>,
     /// Address to serve on. Anything but loopback needs --token.
-    #[arg(long, default_value = "127.0.0.1:8080")]
+    // Its own id: the bus flags already have a `listen` (--zenoh-listen).
+    #[arg(
+        id = "http_listen",
+        long = "listen",
+        value_name = "ADDR",
+        default_value = "127.0.0.1:8080"
+    )]
     pub listen: SocketAddr,
     /// Token every API call must carry (`Authorization: Bearer`, or the login cookie).
     #[arg(long, env = "TACO_WEB_TOKEN", hide_env_values = true)]
