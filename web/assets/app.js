@@ -1523,6 +1523,8 @@ function buildEpisode(root, scope, ep, base, back, dataset, id) {
       });
     });
     fill(lane, laneCursor, ...markers);
+    const title = evList.parentElement && evList.parentElement.querySelector('.panel-title');
+    if (title) title.textContent = `Events (${evs.length}${ep.events_complete === false ? ', sampled' : ''})`;
     fill(evList, evs.length ? h('table', { class: 'grid compact' }, h('tbody', null, evs.map((ev) => {
       const t = Number(ev.t_s) || 0;
       return h('tr', { class: 'clickable', onclick: () => { pause(); setTime(t, true); } },

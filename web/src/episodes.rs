@@ -35,6 +35,8 @@ const EVENT_CHUNKS: usize = 32;
 const DROP_PERIODS: f64 = 1.5;
 /// Most drop events listed for one episode.
 const MAX_DROP_EVENTS: usize = 500;
+/// Frames a depth stream's colour range is taken from.
+const DEPTH_RANGE_FRAMES: usize = 3;
 /// Most chunks decompressed for one sampled series answer (~0.3 s on a laptop core).
 const SAMPLE_CHUNKS: usize = 64;
 /// Most series points asked for in one request.
@@ -1517,8 +1519,8 @@ impl Episodes {
         })
     }
 
-    /// The colour range of a depth stream, fixed for the whole file (from its first frame) so
-    /// that a colour means one distance throughout playback.
+    /// The colour range of a depth stream, fixed for the whole file (spanning a few frames
+    /// spread over it) so that a colour means one distance throughout playback.
     fn depth_range(
         &self,
         file: &File,
@@ -1529,13 +1531,25 @@ impl Episodes {
         if let Some(r) = self.depth_ranges.get(&key) {
             return Ok(r);
         }
-        let mut range = None;
-        if let Some(i) = file.index.chunks_after(channel, 0).next() {
+        // A frame from the start, the middle and the end: a moving camera (the gripper's) sees
+        // near and far during an episode.
+        let mut range: Option<DepthRange> = None;
+        let chunks = file.index.chunks_with(&[channel], 0, u64::MAX);
+        for i in spread(&chunks, DEPTH_RANGE_FRAMES) {
             let msgs = self
                 .chunks
                 .get(&file.opened.key, &file.index, file.read(), i)?;
-            if let Some(m) = msgs.iter().find(|m| m.channel_id == channel) {
-                range = frames::depth_range_of(encoding, &m.data);
+            let Some(m) = msgs.iter().find(|m| m.channel_id == channel) else {
+                continue;
+            };
+            if let Some(r) = frames::depth_range_of(encoding, &m.data) {
+                range = Some(match range {
+                    None => r,
+                    Some(o) => DepthRange {
+                        near_m: o.near_m.min(r.near_m),
+                        far_m: o.far_m.max(r.far_m),
+                    },
+                });
             }
         }
         self.depth_ranges.put(key, range);
