@@ -4,7 +4,10 @@
 //! - `manifest` → `taco.DatasetManifest` (every file with its size and SHA-256);
 //! - `sidecar/<episode id>` → the sidecar's JSON (`application/json`);
 //! - `file/<dataset path>` with a `taco.FileRange` payload, or `?offset=N;len=M` parameters
-//!   (for clients without our types) → the bytes (`application/octet-stream`).
+//!   (for clients without our types) → the bytes (`application/octet-stream`);
+//!
+//! and one on `taco/curation/<dataset>` taking a `taco.CurationEdit` (the dashboard's edits
+//! over `--remote`) → the episode's new sidecar JSON.
 //!
 //! Anything else, or a bad range, gets a typed `ErrorReply`; file work runs off the async
 //! threads. [`ZenohRemote`] is the client side, for `taco dataset pull` and the trainer.
@@ -13,7 +16,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use taco_bus::{Bus, BusError};
-use taco_proto::{DatasetCatalog, DatasetManifest, FileRange};
+use taco_proto::{CurationEdit, DatasetCatalog, DatasetManifest, FileRange};
 
 use crate::dataset_service::{DatasetFiles, ServiceError};
 use crate::pull::{PullError, Remote};
@@ -60,6 +63,9 @@ pub async fn serve(
     let key = bus.keys().dataset_all(&dataset)?;
     let prefix = key.trim_end_matches("**").to_owned();
     let queryable = bus.queryable::<FileRange>(&key).await?;
+    let curation = bus
+        .queryable::<CurationEdit>(&bus.keys().curation(&dataset)?)
+        .await?;
     let _alive = bus.alive("dataset", &dataset).await?;
     tracing::info!(%dataset, %key, "dataset service running");
     let mut report = ServeReport::default();
@@ -68,6 +74,10 @@ pub async fn serve(
         let request = tokio::select! {
             () = &mut shutdown => break,
             r = queryable.recv() => r?,
+            r = curation.recv() => {
+                curate(r?, &files, &mut report).await;
+                continue;
+            }
         };
         let item = request.key().strip_prefix(&prefix).map(str::to_owned);
         let range = request.payload.or_else(|| {
@@ -121,6 +131,36 @@ pub async fn serve(
         }
     }
     Ok(report)
+}
+
+/// Answers one curation edit (`taco/curation/<dataset>`) with the sidecar's new JSON.
+async fn curate(
+    request: taco_bus::Request<CurationEdit>,
+    files: &Arc<DatasetFiles>,
+    report: &mut ServeReport,
+) {
+    let files = Arc::clone(files);
+    let edit = request.payload.clone();
+    let answer = tokio::task::spawn_blocking(move || {
+        let edit = edit.ok_or_else(|| {
+            ServiceError::BadRequest("a curation edit needs a taco.CurationEdit payload".into())
+        })?;
+        files.curate(&edit)
+    })
+    .await
+    .unwrap_or_else(|e| Err(ServiceError::Io(format!("the request's task failed: {e}"))));
+    let sent = match answer {
+        Ok(json) => request.reply_bytes("application/json", json).await,
+        Err(e) => {
+            report.refused += 1;
+            tracing::debug!(error = %e, "curation edit refused");
+            request.reply_err(e.code(), &e.to_string()).await
+        }
+    };
+    match sent {
+        Ok(()) => report.answered += 1,
+        Err(e) => tracing::debug!(error = %e, "curation reply not delivered"),
+    }
 }
 
 enum Answer {

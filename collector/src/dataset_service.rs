@@ -29,6 +29,9 @@ pub enum ServiceError {
     NotFound(String),
     #[error("{0}")]
     Io(String),
+    /// Not possible yet (an episode still being recorded).
+    #[error("{0}")]
+    NotReady(String),
 }
 
 impl ServiceError {
@@ -38,6 +41,7 @@ impl ServiceError {
             Self::BadRequest(_) => ErrorCode::BadRequest,
             Self::NotFound(_) => ErrorCode::NotFound,
             Self::Io(_) => ErrorCode::Internal,
+            Self::NotReady(_) => ErrorCode::NotReady,
         }
     }
 }
@@ -138,6 +142,8 @@ fn stamp(path: &Path) -> std::io::Result<FileVersion> {
 pub struct DatasetFiles {
     layout: DatasetLayout,
     sha_cache: Mutex<HashMap<PathBuf, (FileVersion, String)>>,
+    /// Serialises curation read-modify-writes of sidecars.
+    curation: Mutex<()>,
 }
 
 impl DatasetFiles {
@@ -145,6 +151,7 @@ impl DatasetFiles {
         Self {
             layout,
             sha_cache: Mutex::new(HashMap::new()),
+            curation: Mutex::new(()),
         }
     }
 
@@ -255,6 +262,44 @@ impl DatasetFiles {
         let mut buf = Vec::with_capacity(usize::try_from(range.len).unwrap_or(0));
         file.take(range.len).read_to_end(&mut buf).map_err(io)?;
         Ok(buf)
+    }
+
+    /// Applies a curation edit to a finished episode's sidecar (written atomically) and returns
+    /// the sidecar's new JSON. An episode still being recorded is refused: the recorder writes
+    /// its sidecar when it finishes it.
+    pub fn curate(&self, edit: &taco_proto::CurationEdit) -> Result<Vec<u8>, ServiceError> {
+        let id: EpisodeId = edit
+            .episode_id
+            .parse()
+            .map_err(|e: taco_dataset::EpisodeIdError| ServiceError::BadRequest(e.to_string()))?;
+        if !self.layout.raw(&id).exists() {
+            return Err(if self.layout.raw_partial(&id).exists() {
+                ServiceError::NotReady(format!(
+                    "episode {id} is still being recorded (or awaits salvage): curate it once it \
+                     is finished"
+                ))
+            } else {
+                ServiceError::NotFound(format!("episode {id}"))
+            });
+        }
+        let _one_writer = self.curation.lock().unwrap_or_else(PoisonError::into_inner);
+        let path = self.layout.sidecar(&id);
+        let mut sidecar = Sidecar::read(&path)
+            .map_err(|e| ServiceError::Io(e.to_string()))?
+            .unwrap_or_else(|| Sidecar {
+                version: taco_dataset::sidecar::SIDECAR_VERSION,
+                episode_id: id.to_string(),
+                dataset: self.layout.name().to_owned(),
+                robot: id.robot().to_owned(),
+                ..Sidecar::default()
+            });
+        taco_dataset::sidecar::apply_curation(edit, &mut sidecar)
+            .map_err(ServiceError::BadRequest)?;
+        sidecar
+            .write(&path)
+            .map_err(|e| ServiceError::Io(e.to_string()))?;
+        tracing::info!(episode = %id, "curation saved");
+        serde_json::to_vec(&sidecar).map_err(|e| ServiceError::Io(e.to_string()))
     }
 
     /// The sidecar of an episode, as its JSON.

@@ -151,6 +151,39 @@ impl Sidecar {
     }
 }
 
+/// Applies a curation edit (tags, success, notes, excluded) to a sidecar, after checking every
+/// field: on error nothing changes. Tags are trimmed and kept once each, in order. Shared by
+/// the dashboard (local datasets) and the dataset service (edits over the bus).
+pub fn apply_curation(edit: &taco_proto::CurationEdit, s: &mut Sidecar) -> Result<(), String> {
+    use taco_proto::validate::Validate as _;
+    edit.validate().map_err(|e| e.to_string())?;
+    let mut tags: Vec<String> = match &edit.tags {
+        Some(t) => t.iter().map(|t| t.trim().to_owned()).collect(),
+        None => s.tags.clone(),
+    };
+    tags.extend(edit.add_tags.iter().map(|t| t.trim().to_owned()));
+    let remove: Vec<&str> = edit.remove_tags.iter().map(|t| t.trim()).collect();
+    tags.retain(|t| !remove.contains(&t.as_str()));
+    let mut seen = std::collections::BTreeSet::new();
+    tags.retain(|t| seen.insert(t.clone()));
+    if tags.len() > taco_proto::collector::MAX_TAGS {
+        return Err(format!("at most {} tags", taco_proto::collector::MAX_TAGS));
+    }
+    s.tags = tags;
+    if edit.clear_success {
+        s.success = None;
+    } else if let Some(v) = edit.success {
+        s.success = Some(v);
+    }
+    if let Some(n) = &edit.notes {
+        s.notes.clone_from(n);
+    }
+    if let Some(x) = edit.excluded {
+        s.excluded = x;
+    }
+    Ok(())
+}
+
 /// Writes `bytes` at `path` so that readers and a crash see the old file or the new one,
 /// never a mix: a temporary file in the same folder, synced, renamed over, folder synced.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), SidecarError> {

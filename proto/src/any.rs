@@ -2,7 +2,9 @@
 //! `(encoding, bytes)` and need a typed message or a typed error.
 
 use crate::camera::{CameraCalibration, CompressedImage, FrameTransform, RawImage};
-use crate::collector::{CollectorStatus, DatasetCatalog, DatasetManifest, EpisodeEvent, FileRange};
+use crate::collector::{
+    CollectorStatus, CurationEdit, DatasetCatalog, DatasetManifest, EpisodeEvent, FileRange,
+};
 use crate::derived::DerivedStep;
 use crate::error::{DecodeError, EncodeError};
 use crate::policy::{
@@ -79,6 +81,7 @@ any_message!(
     DatasetCatalog,
     DatasetManifest,
     FileRange,
+    CurationEdit,
     DerivedStep,
     PolicyControl,
     PolicyInfo,

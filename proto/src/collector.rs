@@ -215,3 +215,78 @@ impl Validate for FileRange {
     }
 }
 serde_message!(FileRange, "taco.FileRange", Json, Reliable, 1024);
+
+/// Most tags on one episode, and the longest tag and notes a curation edit may carry.
+pub const MAX_TAGS: usize = 64;
+pub const MAX_TAG_CHARS: usize = 64;
+pub const MAX_NOTES_BYTES: usize = 64 * 1024;
+
+/// Query of `taco/curation/<dataset>`: an edit of one episode's curation fields, applied by
+/// the dataset service to the sidecar where the dataset lives (the dashboard over `--remote`).
+/// Fields left out are unchanged; the reply is the sidecar's new JSON.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CurationEdit {
+    pub episode_id: String,
+    /// Replaces the tags.
+    #[serde(default)]
+    pub tags: Option<Vec<String>>,
+    #[serde(default)]
+    pub add_tags: Vec<String>,
+    #[serde(default)]
+    pub remove_tags: Vec<String>,
+    #[serde(default)]
+    pub success: Option<bool>,
+    /// Clears the verdict (`success` is then ignored).
+    #[serde(default)]
+    pub clear_success: bool,
+    #[serde(default)]
+    pub notes: Option<String>,
+    #[serde(default)]
+    pub excluded: Option<bool>,
+}
+
+impl Validate for CurationEdit {
+    fn validate(&self) -> Result<(), Invalid> {
+        short_text("episode_id", &self.episode_id, 256)?;
+        let tags = self
+            .tags
+            .iter()
+            .flatten()
+            .chain(&self.add_tags)
+            .chain(&self.remove_tags);
+        for t in tags {
+            if t.trim().is_empty()
+                || t.chars().count() > MAX_TAG_CHARS
+                || t.chars().any(char::is_control)
+            {
+                return Err(Invalid::new(
+                    "tags",
+                    format!("{t:?} must be 1..={MAX_TAG_CHARS} printable characters"),
+                ));
+            }
+        }
+        if self.tags.as_ref().is_some_and(|t| t.len() > MAX_TAGS) || self.add_tags.len() > MAX_TAGS
+        {
+            return Err(Invalid::new("tags", format!("at most {MAX_TAGS}")));
+        }
+        if self
+            .notes
+            .as_ref()
+            .is_some_and(|n| n.len() > MAX_NOTES_BYTES)
+        {
+            return Err(Invalid::new(
+                "notes",
+                format!("at most {MAX_NOTES_BYTES} bytes"),
+            ));
+        }
+        Ok(())
+    }
+}
+serde_message!(
+    CurationEdit,
+    "taco.CurationEdit",
+    Json,
+    Reliable,
+    128 * 1024
+);

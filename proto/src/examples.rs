@@ -8,8 +8,8 @@ use crate::camera::{
     CameraCalibration, CompressedImage, FrameTransform, Quaternion, RawImage, Timestamp, Vector3,
 };
 use crate::collector::{
-    CatalogEntry, CollectorStatus, DatasetCatalog, DatasetManifest, EpisodeEvent, EpisodeEventKind,
-    EpisodeSummary, FileRange, LiveCadence, ManifestFile,
+    CatalogEntry, CollectorStatus, CurationEdit, DatasetCatalog, DatasetManifest, EpisodeEvent,
+    EpisodeEventKind, EpisodeSummary, FileRange, LiveCadence, ManifestFile,
 };
 use crate::derived::DerivedStep;
 use crate::policy::{
@@ -281,6 +281,16 @@ pub fn dataset_manifest() -> DatasetManifest {
     }
 }
 
+pub fn curation_edit() -> CurationEdit {
+    CurationEdit {
+        episode_id: "20261213T235959Z-r1-0007".into(),
+        add_tags: vec!["pick".into()],
+        success: Some(true),
+        notes: Some("clean grasp".into()),
+        ..CurationEdit::default()
+    }
+}
+
 pub fn file_range() -> FileRange {
     FileRange {
         offset: 4 << 20,
@@ -448,6 +458,7 @@ pub fn all() -> Vec<AnyMessage> {
         AnyMessage::DatasetCatalog(dataset_catalog()),
         AnyMessage::DatasetManifest(dataset_manifest()),
         AnyMessage::FileRange(file_range()),
+        AnyMessage::CurationEdit(curation_edit()),
         AnyMessage::DerivedStep(derived_step()),
         AnyMessage::PolicyControl(policy_control()),
         AnyMessage::PolicyInfo(policy_info()),

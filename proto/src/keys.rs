@@ -158,6 +158,14 @@ impl Keys {
         Ok(format!("{}/datasets/{dataset}/**", self.namespace))
     }
 
+    /// Curation edits of `dataset`'s episodes, applied by its dataset service:
+    /// `taco/curation/<dataset>` (outside `datasets/<dataset>/**`, whose queryable takes byte
+    /// ranges).
+    pub fn curation(&self, dataset: &str) -> Result<String, KeyError> {
+        validate_id("dataset", dataset)?;
+        Ok(format!("{}/curation/{dataset}", self.namespace))
+    }
+
     pub fn policy_info(&self, policy: &str) -> Result<String, KeyError> {
         validate_id("policy", policy)?;
         Ok(format!("{}/policies/{policy}/info", self.namespace))

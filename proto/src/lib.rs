@@ -32,8 +32,8 @@ pub mod wire;
 pub use any::{AnyMessage, all_schemas, decode_any};
 pub use camera::{CameraCalibration, CompressedImage, FrameTransform, RawImage, Timestamp};
 pub use collector::{
-    CatalogEntry, CollectorStatus, DatasetCatalog, DatasetManifest, EpisodeEvent, EpisodeEventKind,
-    EpisodeSummary, FileRange, LiveCadence, ManifestFile,
+    CatalogEntry, CollectorStatus, CurationEdit, DatasetCatalog, DatasetManifest, EpisodeEvent,
+    EpisodeEventKind, EpisodeSummary, FileRange, LiveCadence, ManifestFile,
 };
 pub use derived::{ACTION_DIM, DerivedStep};
 pub use error::{DecodeError, EncodeError, Invalid, KeyError};

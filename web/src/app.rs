@@ -216,7 +216,8 @@ async fn info(State(st): State<AppState>) -> Result<Json<serde_json::Value>, Api
     Ok(Json(serde_json::json!({
         "version": env!("CARGO_PKG_VERSION"),
         "remote": st.episodes.store().is_remote(),
-        "read_only": st.episodes.store().is_remote(),
+        // Edits go to the sidecar where the dataset lives, here or through its service.
+        "read_only": false,
         "datasets": datasets,
         "token_required": st.auth.required_for_reads,
     })))

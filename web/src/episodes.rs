@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use serde::{Deserialize, Serialize};
 use taco_dataset::{EpisodeId, Sidecar};
 use taco_proto::conventions::robot_obs;
-use taco_proto::{DerivedStep, EeCommand, RobotState, TeleopEvent, WireMessage};
+use taco_proto::{CurationEdit, DerivedStep, EeCommand, RobotState, TeleopEvent, WireMessage};
 
 use crate::error::ApiError;
 use crate::frames::{self, DepthRange};
@@ -347,62 +347,25 @@ pub struct BulkReply {
     pub errors: Vec<BulkError>,
 }
 
-/// Most tags on one episode, and longest tag / notes.
-const MAX_TAGS: usize = 64;
-const MAX_TAG_CHARS: usize = 64;
-const MAX_NOTES_BYTES: usize = 64 * 1024;
-
-fn clean_tag(t: &str) -> Result<String, ApiError> {
-    let t = t.trim();
-    if t.is_empty() || t.chars().count() > MAX_TAG_CHARS || t.chars().any(char::is_control) {
-        return Err(ApiError::BadRequest(format!(
-            "tag {t:?} must be 1..={MAX_TAG_CHARS} printable characters"
-        )));
-    }
-    Ok(t.to_owned())
-}
-
 impl CurationPatch {
+    /// The edit as the dataset service takes it (`success: null` → `clear_success`).
+    pub fn to_edit(&self, episode_id: &str) -> CurationEdit {
+        CurationEdit {
+            episode_id: episode_id.to_owned(),
+            tags: self.tags.clone(),
+            add_tags: self.add_tags.clone(),
+            remove_tags: self.remove_tags.clone(),
+            success: self.success.flatten(),
+            clear_success: matches!(self.success, Some(None)),
+            notes: self.notes.clone(),
+            excluded: self.excluded,
+        }
+    }
+
     /// Applies the edit to a sidecar, validating every field first (nothing changes on error).
     pub fn apply(&self, s: &mut Sidecar) -> Result<(), ApiError> {
-        let mut tags = match &self.tags {
-            Some(t) => t
-                .iter()
-                .map(|t| clean_tag(t))
-                .collect::<Result<Vec<_>, _>>()?,
-            None => s.tags.clone(),
-        };
-        for t in &self.add_tags {
-            tags.push(clean_tag(t)?);
-        }
-        let remove: Vec<String> = self
-            .remove_tags
-            .iter()
-            .map(|t| t.trim().to_owned())
-            .collect();
-        tags.retain(|t| !remove.contains(t));
-        let mut seen = std::collections::BTreeSet::new();
-        tags.retain(|t| seen.insert(t.clone()));
-        if tags.len() > MAX_TAGS {
-            return Err(ApiError::BadRequest(format!("at most {MAX_TAGS} tags")));
-        }
-        if let Some(n) = &self.notes {
-            if n.len() > MAX_NOTES_BYTES {
-                return Err(ApiError::BadRequest(format!(
-                    "notes are {} bytes; at most {MAX_NOTES_BYTES}",
-                    n.len()
-                )));
-            }
-            s.notes.clone_from(n);
-        }
-        s.tags = tags;
-        if let Some(v) = self.success {
-            s.success = v;
-        }
-        if let Some(x) = self.excluded {
-            s.excluded = x;
-        }
-        Ok(())
+        let edit = self.to_edit(&s.episode_id);
+        taco_dataset::sidecar::apply_curation(&edit, s).map_err(ApiError::BadRequest)
     }
 }
 
@@ -1574,18 +1537,7 @@ impl Episodes {
         }
         {
             let _one_writer = self.curation.lock().unwrap_or_else(PoisonError::into_inner);
-            let mut sidecar = self
-                .store
-                .sidecar(dataset, &listed.id)?
-                .unwrap_or_else(|| Sidecar {
-                    version: taco_dataset::sidecar::SIDECAR_VERSION,
-                    episode_id: listed.id.to_string(),
-                    dataset: dataset.to_owned(),
-                    robot: listed.id.robot().to_owned(),
-                    ..Sidecar::default()
-                });
-            patch.apply(&mut sidecar)?;
-            self.store.write_sidecar(dataset, &listed.id, &sidecar)?;
+            self.store.curate(dataset, &listed.id, patch)?;
         }
         tracing::info!(dataset, episode = id, "curation saved");
         Ok(self.summary(&listed))
@@ -1594,9 +1546,6 @@ impl Episodes {
     /// A curation edit on many episodes; each one is written on its own (one failing does
     /// not stop the others).
     pub fn bulk(&self, req: &BulkRequest) -> Result<BulkReply, ApiError> {
-        if self.store.is_remote() {
-            return Err(crate::store::read_only());
-        }
         // An invalid edit is refused once, before any episode changes.
         req.patch.apply(&mut Sidecar::default())?;
         let mut updated = 0;

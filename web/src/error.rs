@@ -24,9 +24,6 @@ pub enum ApiError {
     /// robot that is not calibrated).
     #[error("{0}")]
     Conflict(String),
-    /// Edits are not possible here (a remote dataset).
-    #[error("{0}")]
-    ReadOnly(String),
     #[error("{0}")]
     Internal(String),
 }
@@ -49,7 +46,6 @@ impl ApiError {
             Self::Unauthorized => "unauthorized",
             Self::Forbidden(_) => "forbidden",
             Self::Conflict(_) => "conflict",
-            Self::ReadOnly(_) => "read_only",
             Self::Internal(_) => "internal",
         }
     }
@@ -61,7 +57,7 @@ impl ApiError {
             Self::Broken(_) => StatusCode::UNPROCESSABLE_ENTITY,
             Self::Unauthorized => StatusCode::UNAUTHORIZED,
             Self::Forbidden(_) => StatusCode::FORBIDDEN,
-            Self::Conflict(_) | Self::ReadOnly(_) => StatusCode::CONFLICT,
+            Self::Conflict(_) => StatusCode::CONFLICT,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }

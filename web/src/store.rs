@@ -18,6 +18,7 @@ use taco_dataset::{DatasetLayout, EpisodeId, Sidecar};
 use taco_proto::collector::MAX_FILE_RANGE_BYTES;
 use taco_proto::{DatasetCatalog, FileRange};
 
+use crate::episodes::CurationPatch;
 use crate::error::ApiError;
 use crate::mcap_index::{LocalFile, ReadAt};
 
@@ -92,12 +93,20 @@ fn remember<V>(map: &Mutex<HashMap<String, (Instant, V)>>, key: &str, v: V) {
     map.insert(key.to_owned(), (Instant::now(), v));
 }
 
-/// The refusal of an edit to a remote dataset.
-pub fn read_only() -> ApiError {
-    ApiError::ReadOnly(
-        "curation edits are made where the dataset lives: this dashboard reads it over --remote"
-            .into(),
-    )
+/// A dataset service's refusal as the dashboard's error.
+fn remote_error(e: &taco_bus::QueryError) -> ApiError {
+    use taco_proto::ErrorCode;
+    match e {
+        taco_bus::QueryError::Remote(r) => match r.code {
+            ErrorCode::BadRequest | ErrorCode::WrongShape => {
+                ApiError::BadRequest(r.message.clone())
+            }
+            ErrorCode::NotFound => ApiError::NotFound(r.message.clone()),
+            ErrorCode::NotReady => ApiError::Conflict(r.message.clone()),
+            ErrorCode::Internal => ApiError::Internal(r.message.clone()),
+        },
+        other => ApiError::Internal(other.to_string()),
+    }
 }
 
 /// Parses an episode id from a URL.
@@ -226,21 +235,57 @@ impl Store {
         }
     }
 
-    /// Writes an episode's sidecar atomically (local datasets only).
-    pub fn write_sidecar(
+    /// Applies a curation edit to an episode's sidecar where the dataset lives: written
+    /// atomically here, or by the dataset service over the bus (`taco/curation/<dataset>`).
+    pub fn curate(
         &self,
         dataset: &str,
         id: &EpisodeId,
-        sidecar: &Sidecar,
-    ) -> Result<(), ApiError> {
+        patch: &CurationPatch,
+    ) -> Result<Sidecar, ApiError> {
         match self {
             Self::Local { root } => {
                 let path = Self::layout(root, dataset)?.sidecar(id);
+                let mut sidecar = Sidecar::read(&path)
+                    .map_err(|e| ApiError::Broken(e.to_string()))?
+                    .unwrap_or_else(|| Sidecar {
+                        version: taco_dataset::sidecar::SIDECAR_VERSION,
+                        episode_id: id.to_string(),
+                        dataset: dataset.to_owned(),
+                        robot: id.robot().to_owned(),
+                        ..Sidecar::default()
+                    });
+                patch.apply(&mut sidecar)?;
                 sidecar
                     .write(&path)
-                    .map_err(|e| ApiError::Internal(e.to_string()))
+                    .map_err(|e| ApiError::Internal(e.to_string()))?;
+                Ok(sidecar)
             }
-            Self::Remote { .. } => Err(read_only()),
+            Self::Remote { bus, rt, cache, .. } => {
+                let key = bus
+                    .keys()
+                    .curation(dataset)
+                    .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+                // Refused here, with the reason, before anything is sent.
+                patch.apply(&mut Sidecar::default())?;
+                let edit = patch.to_edit(&id.to_string());
+                let reply = rt
+                    .block_on(bus.get_bytes(&key, Some(&edit), REMOTE_TIMEOUT))
+                    .map_err(|e| {
+                        ApiError::Internal(format!(
+                            "the dataset service of {dataset} did not take the edit: {e}"
+                        ))
+                    })?;
+                let bytes = reply.map_err(|e| remote_error(&e))?;
+                // The next list shows the edit.
+                cache
+                    .catalogs
+                    .lock()
+                    .unwrap_or_else(PoisonError::into_inner)
+                    .remove(dataset);
+                serde_json::from_slice(&bytes)
+                    .map_err(|e| ApiError::Internal(format!("the service's sidecar: {e}")))
+            }
         }
     }
 

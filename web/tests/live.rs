@@ -177,8 +177,9 @@ async fn the_live_view_shows_the_newest_status_and_frames_and_sends_record_event
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn remote_datasets_read_through_the_dataset_service_match_local_ones() {
-    let root = recorded();
+async fn remote_datasets_are_read_and_curated_through_the_dataset_service() {
+    let data = common::scratch();
+    let root = data.path();
     let (a, b) = Bus::loopback_pair().await.unwrap();
     let layout = taco_dataset::DatasetLayout::new(root, "play").unwrap();
     let files = Arc::new(taco_collector::dataset_service::DatasetFiles::new(layout));
@@ -202,7 +203,7 @@ async fn remote_datasets_read_through_the_dataset_service_match_local_ones() {
     let info = remote.get("/api/info").await.json();
     assert_eq!(
         (info["remote"].clone(), info["read_only"].clone()),
-        (json!(true), json!(true))
+        (json!(true), json!(false))
     );
     let mut r = remote.get("/api/episodes").await.json();
     let mut l = local.get("/api/episodes").await.json();
@@ -223,16 +224,66 @@ async fn remote_datasets_read_through_the_dataset_service_match_local_ones() {
     }
     let uri = format!("/api/episodes/play/{id}/frame?stream=gripper/depth&t_s=2.5");
     assert_eq!(remote.get(&uri).await.body, local.get(&uri).await.body);
-    let r = remote
+    // Curation over the bus: the dataset service writes the sidecar where the dataset lives.
+    let edit = json!({"add_tags": ["remote"], "success": true, "notes": "from the laptop"});
+    let uri = format!("/api/episodes/play/{id}/curation");
+    let r = remote.send("PATCH", &uri, &edit, Some(&remote.token)).await;
+    assert_eq!(
+        r.status,
+        StatusCode::OK,
+        "{}",
+        String::from_utf8_lossy(&r.body)
+    );
+    assert_eq!(r.json()["tags"], json!(["remote"]));
+    let layout = taco_dataset::DatasetLayout::new(root, "play").unwrap();
+    let on_disk = taco_dataset::Sidecar::read(&layout.sidecar(&id.parse().unwrap()))
+        .unwrap()
+        .unwrap();
+    assert_eq!(on_disk.tags, ["remote"]);
+    assert_eq!(
+        (on_disk.success, on_disk.notes.as_str()),
+        (Some(true), "from the laptop")
+    );
+    assert!(on_disk.cadence.is_some(), "the recorder's fields are kept");
+    let row = |v: serde_json::Value| {
+        v["episodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["id"] == json!(id))
+            .cloned()
+            .unwrap()
+    };
+    assert_eq!(
+        row(remote.get("/api/episodes").await.json())["tags"],
+        json!(["remote"])
+    );
+    assert_eq!(
+        row(local.get("/api/episodes").await.json())["tags"],
+        json!(["remote"])
+    );
+    let bad = remote
         .send(
             "PATCH",
-            &format!("/api/episodes/play/{id}/curation"),
-            &json!({"tags": ["x"]}),
+            &uri,
+            &json!({"add_tags": [""]}),
             Some(&remote.token),
         )
         .await;
-    assert_eq!(r.status, StatusCode::CONFLICT);
-    assert_eq!(r.json()["kind"], json!("read_only"));
+    assert_eq!(bad.status, StatusCode::BAD_REQUEST);
+    let clear = remote
+        .send(
+            "PATCH",
+            &uri,
+            &json!({"success": null, "remove_tags": ["remote"]}),
+            Some(&remote.token),
+        )
+        .await;
+    assert_eq!(clear.status, StatusCode::OK);
+    let on_disk = taco_dataset::Sidecar::read(&layout.sidecar(&id.parse().unwrap()))
+        .unwrap()
+        .unwrap();
+    assert!(on_disk.tags.is_empty() && on_disk.success.is_none());
     let missing = remote
         .get("/api/episodes/play/20261216T100000Z-r1-0999")
         .await;
