@@ -286,13 +286,7 @@ impl DatasetFiles {
         let path = self.layout.sidecar(&id);
         let mut sidecar = Sidecar::read(&path)
             .map_err(|e| ServiceError::Io(e.to_string()))?
-            .unwrap_or_else(|| Sidecar {
-                version: taco_dataset::sidecar::SIDECAR_VERSION,
-                episode_id: id.to_string(),
-                dataset: self.layout.name().to_owned(),
-                robot: id.robot().to_owned(),
-                ..Sidecar::default()
-            });
+            .unwrap_or_else(|| Sidecar::blank(&id, self.layout.name()));
         taco_dataset::sidecar::apply_curation(edit, &mut sidecar)
             .map_err(ServiceError::BadRequest)?;
         sidecar

@@ -119,6 +119,18 @@ impl Sidecar {
         }
     }
 
+    /// The sidecar of an episode that has none yet (a curation edit before any other): its
+    /// identity only.
+    pub fn blank(id: &crate::EpisodeId, dataset: &str) -> Self {
+        Self {
+            version: SIDECAR_VERSION,
+            episode_id: id.to_string(),
+            dataset: dataset.to_owned(),
+            robot: id.robot().to_owned(),
+            ..Self::default()
+        }
+    }
+
     /// Reads a sidecar; `None` when there is none.
     pub fn read(path: &Path) -> Result<Option<Self>, SidecarError> {
         let bytes = match std::fs::read(path) {

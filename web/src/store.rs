@@ -248,13 +248,7 @@ impl Store {
                 let path = Self::layout(root, dataset)?.sidecar(id);
                 let mut sidecar = Sidecar::read(&path)
                     .map_err(|e| ApiError::Broken(e.to_string()))?
-                    .unwrap_or_else(|| Sidecar {
-                        version: taco_dataset::sidecar::SIDECAR_VERSION,
-                        episode_id: id.to_string(),
-                        dataset: dataset.to_owned(),
-                        robot: id.robot().to_owned(),
-                        ..Sidecar::default()
-                    });
+                    .unwrap_or_else(|| Sidecar::blank(id, dataset));
                 patch.apply(&mut sidecar)?;
                 sidecar
                     .write(&path)
