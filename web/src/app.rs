@@ -173,6 +173,15 @@ async fn guard(State(st): State<AppState>, req: Request, next: Next) -> Response
     next.run(req).await
 }
 
+/// Runs `f` on the episodes off the async runtime and answers its value as JSON.
+async fn episodes_json<T: serde::Serialize + Send + 'static>(
+    st: &AppState,
+    f: impl FnOnce(&Arc<Episodes>) -> Result<T, ApiError> + Send + 'static,
+) -> Result<Response, ApiError> {
+    let e = Arc::clone(&st.episodes);
+    Ok(Json(blocking(move || f(&e)).await?).into_response())
+}
+
 /// Runs blocking dataset work off the async runtime.
 async fn blocking<T: Send + 'static>(
     f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
@@ -249,24 +258,21 @@ async fn login(
 }
 
 async fn list(State(st): State<AppState>) -> Result<Response, ApiError> {
-    let e = Arc::clone(&st.episodes);
-    Ok(Json(blocking(move || e.list()).await?).into_response())
+    episodes_json(&st, move |e| e.list()).await
 }
 
 async fn detail(
     State(st): State<AppState>,
     Path((dataset, id)): Path<(String, String)>,
 ) -> Result<Response, ApiError> {
-    let e = Arc::clone(&st.episodes);
-    Ok(Json(blocking(move || e.detail(&dataset, &id)).await?).into_response())
+    episodes_json(&st, move |e| e.detail(&dataset, &id)).await
 }
 
 async fn events(
     State(st): State<AppState>,
     Path((dataset, id)): Path<(String, String)>,
 ) -> Result<Response, ApiError> {
-    let e = Arc::clone(&st.episodes);
-    Ok(Json(blocking(move || e.events(&dataset, &id)).await?).into_response())
+    episodes_json(&st, move |e| e.events(&dataset, &id)).await
 }
 
 async fn series(
@@ -275,8 +281,7 @@ async fn series(
     q: Result<Query<SeriesQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Result<Response, ApiError> {
     let Query(q) = q.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    let e = Arc::clone(&st.episodes);
-    Ok(Json(blocking(move || e.series(&dataset, &id, &q)).await?).into_response())
+    episodes_json(&st, move |e| e.series(&dataset, &id, &q)).await
 }
 
 async fn frame(
@@ -307,8 +312,7 @@ async fn curate(
     b: Result<Json<CurationPatch>, JsonRejection>,
 ) -> Result<Response, ApiError> {
     let patch = body(b)?;
-    let e = Arc::clone(&st.episodes);
-    Ok(Json(blocking(move || e.curate(&dataset, &id, &patch)).await?).into_response())
+    episodes_json(&st, move |e| e.curate(&dataset, &id, &patch)).await
 }
 
 async fn bulk(
@@ -316,8 +320,7 @@ async fn bulk(
     b: Result<Json<serde_json::Value>, JsonRejection>,
 ) -> Result<Response, ApiError> {
     let req = BulkRequest::from_json(body(b)?)?;
-    let e = Arc::clone(&st.episodes);
-    Ok(Json(blocking(move || e.bulk(&req)).await?).into_response())
+    episodes_json(&st, move |e| e.bulk(&req)).await
 }
 
 async fn live(State(st): State<AppState>) -> Response {

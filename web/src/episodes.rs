@@ -414,6 +414,8 @@ pub struct Episodes {
     depth_ranges: Lru<Option<DepthRange>>,
     /// Receive-minus-producer clock offset of each raw file.
     offsets: Lru<i64>,
+    /// Time origin of each raw file version (from its sidecar).
+    origins: Lru<u64>,
     /// Whole-file series scans, per file version and view.
     scans: Lru<Scan>,
     /// Scans running now.
@@ -423,6 +425,7 @@ pub struct Episodes {
 }
 
 /// An opened episode file with its index.
+#[derive(Clone)]
 struct File {
     opened: Opened,
     index: Arc<McapIndex>,
@@ -627,6 +630,27 @@ fn thin(groups: &[SeriesGroup], from_s: f64, to_s: f64, max_points: usize) -> Ve
         .collect()
 }
 
+/// The time origin of an episode: its sidecar's start, else the raw file's first message.
+fn origin_of(sidecar: Option<&Sidecar>, raw: &McapIndex) -> u64 {
+    sidecar
+        .map(|s| s.start_ns)
+        .filter(|t| *t > 0)
+        .unwrap_or(raw.start_ns)
+}
+
+/// The rate of the raw cameras: the first camera channel's target in the cadence report,
+/// else 30 Hz.
+fn raw_camera_hz(cadence: Option<&taco_dataset::cadence::Cadence>) -> f64 {
+    cadence
+        .and_then(|c| {
+            c.channels
+                .iter()
+                .filter(|(t, _)| View::Raw.stream_of(t).is_some())
+                .find_map(|(_, ch)| ch.target_hz)
+        })
+        .unwrap_or(30.0)
+}
+
 /// Evenly spread picks of `k` out of `items` (all when `k ≥ len`).
 fn spread<T: Copy>(items: &[T], k: usize) -> Vec<T> {
     if k >= items.len() {
@@ -645,6 +669,7 @@ impl Episodes {
             motion: Lru::new(4096),
             depth_ranges: Lru::new(1024),
             offsets: Lru::new(1024),
+            origins: Lru::new(1024),
             scans: Lru::new(4),
             scanning: Arc::default(),
             curation: Mutex::new(()),
@@ -907,16 +932,19 @@ impl Episodes {
     }
 
     /// The time origin of an episode: its sidecar's start, else the raw file's first message.
+    /// Remembered per raw file version once the sidecar gives it: every frame request needs it,
+    /// and a sidecar read per frame (a query per frame over `--remote`) is not.
     fn origin_ns(&self, listed: &Listed) -> Result<u64, ApiError> {
-        if let Some(s) = self.store.sidecar(&listed.dataset, &listed.id)?
-            && s.start_ns > 0
-        {
-            return Ok(s.start_ns);
+        let raw = self.open(&listed.dataset, &listed.id, View::Raw)?;
+        if let Some(o) = self.origins.get(&raw.opened.key) {
+            return Ok(o);
         }
-        Ok(self
-            .open(&listed.dataset, &listed.id, View::Raw)?
-            .index
-            .start_ns)
+        let sidecar = self.store.sidecar(&listed.dataset, &listed.id)?;
+        let origin = origin_of(sidecar.as_ref(), &raw.index);
+        if sidecar.is_some_and(|s| s.start_ns > 0) {
+            self.origins.put(raw.opened.key.clone(), origin);
+        }
+        Ok(origin)
     }
 
     fn view_of(listed: &Listed, view: Option<&str>) -> Result<View, ApiError> {
@@ -941,7 +969,7 @@ impl Episodes {
         }
         let raw = self.open(dataset, &listed.id, View::Raw)?;
         let sidecar = self.store.sidecar(dataset, &listed.id)?;
-        let origin = self.origin_ns(&listed)?;
+        let origin = origin_of(sidecar.as_ref(), &raw.index);
         let cadence = sidecar.as_ref().and_then(|s| s.cadence.clone());
         let hz_of = |topic: &str| {
             cadence
@@ -964,15 +992,7 @@ impl Episodes {
         let mut cameras = BTreeMap::new();
         let mut rates_hz = BTreeMap::new();
         let raw_cams = Self::cameras(&raw.index, View::Raw);
-        let raw_rate = cadence
-            .as_ref()
-            .and_then(|c| {
-                c.channels
-                    .iter()
-                    .filter(|(t, _)| View::Raw.stream_of(t).is_some())
-                    .find_map(|(_, ch)| ch.target_hz)
-            })
-            .unwrap_or(30.0);
+        let raw_rate = raw_camera_hz(cadence.as_ref());
         rates_hz.insert("raw".to_owned(), raw_rate);
         cameras.insert("raw".to_owned(), raw_cams);
         for &r in &listed.derived_rates_hz {
@@ -1042,14 +1062,7 @@ impl Episodes {
                 if !all {
                     let mut channels = Self::series_channels(View::Raw, &raw.index)?;
                     channels.push(ch);
-                    let raw2 = File {
-                        opened: Opened {
-                            file: Arc::clone(&raw.opened.file),
-                            key: raw.opened.key.clone(),
-                        },
-                        index: Arc::clone(&raw.index),
-                    };
-                    self.start_scan(scan_key, raw2, channels, View::Raw, origin, 0);
+                    self.start_scan(scan_key, raw.clone(), channels, View::Raw, origin, 0);
                 }
             }
         }
@@ -1242,17 +1255,11 @@ impl Episodes {
         }
         let raw = self.open(dataset, &listed.id, View::Raw)?;
         let origin = self.origin_ns(&listed)?;
-        let rate = self
+        let cadence = self
             .store
             .sidecar(dataset, &listed.id)?
-            .and_then(|s| s.cadence)
-            .and_then(|c| {
-                c.channels
-                    .iter()
-                    .filter(|(t, _)| View::Raw.stream_of(t).is_some())
-                    .find_map(|(_, ch)| ch.target_hz)
-            })
-            .unwrap_or(30.0);
+            .and_then(|s| s.cadence);
+        let rate = raw_camera_hz(cadence.as_ref());
         let (events, complete) = self.events_of(&raw, origin, rate)?;
         Ok(Events { events, complete })
     }

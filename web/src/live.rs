@@ -7,7 +7,9 @@ use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex, PoisonError};
 
 use serde::Serialize;
-use taco_proto::{CollectorStatus, PolicyStatus, TeleopEvent, TeleopEventKind, TeleopStatus};
+use taco_proto::{
+    CollectorStatus, PolicyStatus, TeleopEvent, TeleopEventKind, TeleopStatus, WireMessage,
+};
 
 /// Frames kept per camera to measure its rate (one second at 30 Hz, and some).
 const RATE_WINDOW: usize = 45;
@@ -81,6 +83,23 @@ fn segments<'a>(key: &'a str, namespace: &str) -> Option<Vec<&'a str>> {
     )
 }
 
+/// Decodes a status message and keeps it as the newest of `key`; `false` when malformed.
+fn keep<M: WireMessage>(
+    map: &mut BTreeMap<String, (M, u64)>,
+    key: &str,
+    encoding: &str,
+    payload: &[u8],
+    at_ns: u64,
+) -> bool {
+    match taco_proto::decode::<M>(encoding, payload) {
+        Ok(m) => {
+            map.insert(key.to_owned(), (m, at_ns));
+            true
+        }
+        Err(_) => false,
+    }
+}
+
 impl Live {
     fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
         self.inner.lock().unwrap_or_else(PoisonError::into_inner)
@@ -101,32 +120,12 @@ impl Live {
         };
         let mut inner = self.lock();
         match seg.as_slice() {
-            [robot, "teleop", "status"] => {
-                match taco_proto::decode::<TeleopStatus>(encoding, payload) {
-                    Ok(s) => {
-                        inner.teleop.insert((*robot).to_owned(), (s, at_ns));
-                        true
-                    }
-                    Err(_) => false,
-                }
-            }
+            [robot, "teleop", "status"] => keep(&mut inner.teleop, robot, encoding, payload, at_ns),
             [robot, "collector", "status"] => {
-                match taco_proto::decode::<CollectorStatus>(encoding, payload) {
-                    Ok(s) => {
-                        inner.collector.insert((*robot).to_owned(), (s, at_ns));
-                        true
-                    }
-                    Err(_) => false,
-                }
+                keep(&mut inner.collector, robot, encoding, payload, at_ns)
             }
             ["policies", name, "status"] => {
-                match taco_proto::decode::<PolicyStatus>(encoding, payload) {
-                    Ok(s) => {
-                        inner.policies.insert((*name).to_owned(), (s, at_ns));
-                        true
-                    }
-                    Err(_) => false,
-                }
+                keep(&mut inner.policies, name, encoding, payload, at_ns)
             }
             [robot, "camera", name, kind @ ("rgb" | "depth")] => {
                 let k = ((*robot).to_owned(), format!("{name}/{kind}"));
@@ -259,7 +258,6 @@ impl Live {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use taco_proto::WireMessage;
 
     #[test]
     fn keeps_the_newest_of_each_and_ignores_the_rest() {

@@ -37,6 +37,7 @@ pub struct Listed {
 }
 
 /// A file opened from a store, with a key that changes whenever the file does (for caches).
+#[derive(Clone)]
 pub struct Opened {
     pub file: Arc<dyn ReadAt>,
     pub key: String,
