@@ -1476,9 +1476,13 @@ impl Episodes {
             .get(taco_dataset::episode::ZENOH_ENCODING_KEY)
             .cloned()
             .unwrap_or_else(|| format!("application/protobuf;{}", channel.schema));
-        let auto = self
-            .depth_range(&file, channel.id, &encoding)?
-            .unwrap_or_default();
+        // Colour streams need no range: no frames are decoded to find that out.
+        let auto = if q.stream.ends_with("/depth") {
+            self.depth_range(&file, channel.id, &encoding)?
+                .unwrap_or_default()
+        } else {
+            DepthRange::default()
+        };
         let range = DepthRange {
             near_m: q.near_m.filter(|v| v.is_finite()).unwrap_or(auto.near_m),
             far_m: q.far_m.filter(|v| v.is_finite()).unwrap_or(auto.far_m),
