@@ -193,7 +193,7 @@ pub struct Recorder {
     last_finished: Option<EpisodeId>,
     next_counter: u32,
     latched: BTreeMap<String, Message>,
-    /// Measures what zstd gains per channel, to choose each file's compression.
+    /// Measures what lz4 and zstd gain and cost per channel, to choose each file's compression.
     probe: CompressionProbe,
 }
 

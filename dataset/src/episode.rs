@@ -83,9 +83,10 @@ pub fn message_encoding(encoding: &str) -> Option<&'static str> {
 /// The MCAP writer settings of every episode file (raw, salvaged, derived), with `compression`
 /// for its chunks (see [`crate::compression`] for how a recording chooses).
 pub fn write_options(compression: Option<mcap::Compression>) -> mcap::WriteOptions {
-    // zstd at its fastest level: rendered and depth images shrink ~10×, and it costs about a
-    // millisecond per tick of images. Single-threaded, so recording never competes with the
-    // robot for cores.
+    // zstd and lz4 at their fastest level (1): rendered and depth images shrink ~10× under
+    // zstd for about a millisecond per tick of sim images; the probe measures both on the
+    // streams and picks. Single-threaded, so recording never competes with the robot for
+    // cores.
     mcap::WriteOptions::new()
         .compression(compression)
         .compression_level(1)

@@ -96,7 +96,10 @@ impl EpisodeRecording {
         mut start_metadata: BTreeMap<String, String>,
         compression: &CompressionChoice,
     ) -> Result<Self, EpisodeError> {
-        start_metadata.insert("compression".into(), compression.compression.clone());
+        start_metadata.insert(
+            "compression".into(),
+            compression.compression.as_str().into(),
+        );
         start_metadata.insert(
             "compression_probe".into(),
             serde_json::to_string(compression).unwrap_or_default(),

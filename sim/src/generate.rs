@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use taco_dataset::compression::CompressionProbe;
+use taco_dataset::compression::CompressionChoice;
 use taco_dataset::episode::{self, EpisodeError};
 use taco_dataset::recording::{self, EpisodeRecording, FinishError, RecordedEpisode};
 use taco_dataset::{DatasetLayout, EpisodeId};
@@ -112,8 +112,10 @@ pub fn generate(
     let mut current: Option<EpisodeRecording> = None;
     let mut last_finished: Option<EpisodeId> = None;
     let mut counter: u32 = 0;
-    // The live recorder's measurement, so both choose the same compression.
-    let mut probe = CompressionProbe::new();
+    // Zstd, not the live recorder's measurement: the probe times codecs on this machine's
+    // CPU, and generated files must be byte-identical for a seed (the simulator's state and
+    // rendered images are what zstd is chosen for live anyway).
+    let compression = CompressionChoice::default_zstd();
     let wall = Instant::now();
 
     let sink = |item: FastItem<'_>| -> Result<(), FinishError> {
@@ -125,7 +127,6 @@ pub fn generate(
                 seq,
                 payload,
             } => {
-                probe.observe(key, payload, stamp_ns);
                 if let Some(rec) = current.as_mut() {
                     // The simulated clock is both the producer's and the "receiver's".
                     rec.write(key, encoding, stamp_ns, stamp_ns, seq, payload)?;
@@ -140,7 +141,7 @@ pub fn generate(
                         .map_err(EpisodeError::from)?;
                     let metadata = start_metadata(&layout, &id, args, stamp_ns);
                     let mut rec =
-                        EpisodeRecording::start(&layout, id, stamp_ns, metadata, &probe.choose())?;
+                        EpisodeRecording::start(&layout, id, stamp_ns, metadata, &compression)?;
                     for (name, media, data) in &attachments {
                         rec.attach(name, media, data.as_bytes())?;
                     }

@@ -357,3 +357,45 @@ impl ChunkCache {
         Ok(msgs)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use taco_dataset::{DatasetLayout, EpisodeId, EpisodeWriter};
+    use taco_proto::{RawImage, WireMessage as _, examples};
+
+    use super::*;
+
+    /// The index reads chunks itself: lz4 ones (the compression probe's middle choice) decode
+    /// like zstd and plain ones.
+    #[test]
+    fn lz4_chunks_decode_through_the_index() {
+        let dir = tempfile::tempdir().unwrap();
+        let layout = DatasetLayout::new(dir.path(), "play").unwrap();
+        let id = EpisodeId::new(1_797_206_400_000_000_000, "r1", 1).unwrap();
+        let mut w = EpisodeWriter::create_with(&layout, &id, Some(mcap::Compression::Lz4)).unwrap();
+        let frame = examples::raw_depth(640, 480).encode().unwrap();
+        for i in 0..20u64 {
+            let ns = 1_000 + i * 33_333_333;
+            w.write(
+                "taco/r1/camera/static/depth",
+                RawImage::ENCODING,
+                ns,
+                ns,
+                i,
+                &frame,
+            )
+            .unwrap();
+        }
+        let done = w.finish(BTreeMap::new()).unwrap();
+        let file = LocalFile::open(&done.path).unwrap();
+        let index = McapIndex::read(&file).unwrap();
+        assert!(index.chunk_count() > 1);
+        let mut msgs = Vec::new();
+        for i in 0..index.chunk_count() {
+            msgs.extend(index.decode_chunk(&file, i).unwrap());
+        }
+        assert_eq!(msgs.len(), 20);
+        assert!(msgs.iter().all(|m| *m.data == frame[..]));
+        assert_eq!(msgs[19].sequence, 19);
+    }
+}

@@ -1,13 +1,17 @@
 //! `taco bench record`: recording throughput, two ways.
 //!
 //! - **Capacity**: the recorder's file path (wire bytes → MCAP chunks, compression as the
-//!   probe chooses, durable flushes) fed as fast as it takes them, against a plain sequential
-//!   `write` of the same bytes to a file in the same run — the cost of the format.
+//!   probe chooses from the streams at 30 Hz, durable flushes every 500 ms) fed as fast as it
+//!   takes them, against a plain sequential `write` of the same bytes to a file in the same
+//!   run — the cost of the format.
 //! - **Live**: N cameras at 640×480 and 30 Hz (raw rgb8, or JPEG) plus robot state published
 //!   on one Zenoh session, recorded by the real `taco collect` node on another over loopback,
 //!   started and stopped by record events like the VR menu button: achieved rate and drops
 //!   per camera (from the episode's own cadence report), process CPU, MB/s written, and the
 //!   largest N held at 30 Hz with zero drops.
+//! - **Two 1280×720 RGB-D cameras** (rgb8 + 16UC1 depth, camera-like content: a textured
+//!   scene under sensor noise, depth planes with range noise and holes) plus robot state at
+//!   30 Hz, ~280 MB/s: both of the above, with the writer thread's CPU in the live run.
 
 use std::collections::BTreeMap;
 use std::io::Write as _;
@@ -16,7 +20,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 use serde_json::{Value, json};
 use taco_bus::Bus;
-use taco_dataset::compression::CompressionProbe;
+use taco_dataset::compression::{CompressionChoice, CompressionProbe};
 use taco_dataset::recording::{EpisodeRecording, start_metadata};
 use taco_dataset::{DatasetLayout, EpisodeId, Sidecar};
 use taco_proto::{
@@ -28,12 +32,190 @@ use super::Case;
 
 const WIDTH: u32 = 640;
 const HEIGHT: u32 = 480;
+/// The RGB-D case's cameras.
+const HD_WIDTH: u32 = 1280;
+const HD_HEIGHT: u32 = 720;
+const HD_CAMERAS: usize = 2;
 /// Distinct frames per camera, cycled (so a compressor cannot just repeat the last one).
 const VARIANTS: usize = 8;
+const PERIOD_NS: u64 = 33_333_333;
+/// Seconds of the streams the compression probe sees before a capacity run's episode starts.
+const PROBE_SECONDS: u64 = 6;
 
 fn process_cpu_s() -> f64 {
     let t = rustix::time::clock_gettime(rustix::time::ClockId::ProcessCPUTime);
     t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+/// CPU seconds (user + system) of this process's threads named `name` (Linux `/proc`, whose
+/// times are in USER_HZ = 100 ticks a second, and which keeps the first 15 bytes of a thread's
+/// name); 0 when there is none.
+fn thread_cpu_s(name: &str) -> f64 {
+    let name = name.get(..15).unwrap_or(name);
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return 0.0;
+    };
+    let mut ticks = 0u64;
+    for task in tasks.flatten() {
+        let comm = std::fs::read_to_string(task.path().join("comm")).unwrap_or_default();
+        if comm.trim_end() != name {
+            continue;
+        }
+        let stat = std::fs::read_to_string(task.path().join("stat")).unwrap_or_default();
+        // Fields after "pid (comm) ": state is the first, utime the 12th, stime the 13th.
+        let Some((_, rest)) = stat.rsplit_once(") ") else {
+            continue;
+        };
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        for i in [11, 12] {
+            ticks += fields
+                .get(i)
+                .and_then(|f| f.parse::<u64>().ok())
+                .unwrap_or(0);
+        }
+    }
+    ticks as f64 / 100.0
+}
+
+/// A xorshift stream of pseudo-random numbers.
+struct Noise(u64);
+
+impl Noise {
+    fn new(seed: u64) -> Self {
+        Self(0x9E37_79B9_7F4A_7C15 ^ seed.wrapping_add(1).wrapping_mul(0xD1B5_4A32_D192_ED03))
+    }
+
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+
+    /// Roughly normal, mean 0 and standard deviation 1: a sum of three uniforms on
+    /// 0..65536 (mean 98 302.5, standard deviation 65 536 · √(3/12) = 32 768).
+    fn normal(&mut self) -> f32 {
+        let x = self.next();
+        let sum: u32 = (0..3).map(|i| ((x >> (16 * i)) & 0xFFFF) as u32).sum();
+        (sum as f32 - 98_302.5) / 32_768.0
+    }
+}
+
+/// A fixed fine texture (surface detail that every frame shares), -1..1.
+fn texture(x: u32, y: u32) -> f32 {
+    let mut h = (u64::from(x / 2) * 0x9E37_79B9) ^ (u64::from(y / 2) * 0x85EB_CA6B);
+    h ^= h >> 15;
+    h = h.wrapping_mul(0x2C1B_3C6D);
+    h ^= h >> 12;
+    (h & 0xFF) as f32 / 127.5 - 1.0
+}
+
+/// A camera-like 1280×720 rgb8 frame: a lit wall and a wooden table with objects, surface
+/// texture, the camera shaking by a pixel or two between frames, and sensor noise (σ ≈ 2.5
+/// levels) that differs in every frame. Real camera frames compress about as poorly.
+fn photo_rgb(camera: usize, variant: usize) -> Vec<u8> {
+    let (w, h) = (HD_WIDTH, HD_HEIGHT);
+    let mut noise = Noise::new((camera * 1000 + variant) as u64);
+    let shift = (variant % 3) as f32 + camera as f32 * 37.0;
+    let mut px = Vec::with_capacity((w * h * 3) as usize);
+    for y in 0..h {
+        for x in 0..w {
+            let (fx, fy) = (x as f32 + shift, y as f32);
+            let light = 0.75 + 0.25 * (fx * 0.002).sin() * (fy * 0.003 + 0.5).cos();
+            let table = fy > 0.45 * h as f32;
+            let mut c = if table {
+                let grain = (fx * 0.04 + (fy * 0.015).sin() * 4.0).sin() * 14.0;
+                [150.0 + grain, 105.0 + grain * 0.8, 70.0 + grain * 0.5]
+            } else {
+                [190.0 - fy * 0.05, 185.0 - fy * 0.05, 175.0 - fy * 0.04]
+            };
+            let (ox, oy) = ((fx - 640.0) / 110.0, (fy - 450.0) / 90.0);
+            if ox * ox + oy * oy < 1.0 {
+                let shade = 1.0 - 0.3 * (ox + oy);
+                c = [200.0 * shade, 40.0 * shade, 35.0 * shade];
+            } else if (fx - 300.0).abs() < 80.0 && (fy - 420.0).abs() < 60.0 {
+                c = [40.0, 90.0 + (fy - 360.0) * 0.3, 160.0];
+            }
+            let t = texture(x + shift as u32, y) * 6.0;
+            for v in c {
+                let v = v * light + t + noise.normal() * 2.5;
+                px.push(v.clamp(0.0, 255.0) as u8);
+            }
+        }
+    }
+    px
+}
+
+/// The depth (16UC1, mm) of the same view: the table receding, the objects standing on it,
+/// range noise of 0.5 % of the distance and 2 % holes (0 = no return), new in every frame.
+fn depth_mm(camera: usize, variant: usize) -> Vec<u8> {
+    let (w, h) = (HD_WIDTH, HD_HEIGHT);
+    let mut noise = Noise::new((camera * 1000 + variant) as u64 ^ 0xDEE9);
+    let shift = (variant % 3) as f32 + camera as f32 * 37.0;
+    let mut out = Vec::with_capacity((w * h * 2) as usize);
+    for y in 0..h {
+        for x in 0..w {
+            let (fx, fy) = (x as f32 + shift, y as f32);
+            let mut d = if fy > 0.45 * h as f32 {
+                1600.0 - (fy - 0.45 * h as f32) * 1.6
+            } else {
+                1900.0 + fx * 0.05
+            };
+            let (ox, oy) = ((fx - 640.0) / 110.0, (fy - 450.0) / 90.0);
+            if ox * ox + oy * oy < 1.0 {
+                d = 1050.0 + 60.0 * (ox * ox + oy * oy);
+            } else if (fx - 300.0).abs() < 80.0 && (fy - 420.0).abs() < 60.0 {
+                d = 1150.0;
+            }
+            let hole = noise.next() % 100 < 2;
+            let v = if hole {
+                0.0
+            } else {
+                d * (1.0 + 0.005 * noise.normal())
+            };
+            out.extend_from_slice(&(v.max(0.0) as u16).to_le_bytes());
+        }
+    }
+    out
+}
+
+fn raw_image(width: u32, encoding: &str, bytes_per_px: u32, data: Vec<u8>) -> RawImage {
+    RawImage {
+        timestamp: stamp(0),
+        frame_id: "cam".into(),
+        width,
+        height: data.len() as u32 / (width * bytes_per_px),
+        encoding: encoding.into(),
+        step: width * bytes_per_px,
+        data: data.into(),
+    }
+}
+
+/// One stream of a bench: its key and its frames (decoded, to be restamped when published).
+struct Feed {
+    key: String,
+    frames: Vec<RawImage>,
+}
+
+/// The RGB-D case's image streams: for each camera `c<i>`, rgb and depth.
+fn hd_feeds(keys: &taco_proto::Keys) -> anyhow::Result<Vec<Feed>> {
+    let mut feeds = Vec::new();
+    for c in 0..HD_CAMERAS {
+        let name = format!("c{c}");
+        feeds.push(Feed {
+            key: keys.camera_rgb(&name)?,
+            frames: (0..VARIANTS)
+                .map(|v| raw_image(HD_WIDTH, "rgb8", 3, photo_rgb(c, v)))
+                .collect(),
+        });
+        feeds.push(Feed {
+            key: keys.camera_depth(&name)?,
+            frames: (0..VARIANTS)
+                .map(|v| raw_image(HD_WIDTH, "16UC1", 2, depth_mm(c, v)))
+                .collect(),
+        });
+    }
+    Ok(feeds)
 }
 
 fn stamp(ns: u64) -> Option<Timestamp> {
@@ -98,59 +280,141 @@ fn frames(jpeg: bool) -> anyhow::Result<Vec<(String, Vec<u8>)>> {
         .collect()
 }
 
-/// The recorder's file path at full speed vs a plain sequential write of the same bytes.
-fn capacity(jpeg: bool, frames_n: usize) -> anyhow::Result<(Value, Case)> {
+/// One stream written by a capacity run: topic, encoding and payloads (cycled).
+struct Stream {
+    topic: String,
+    encoding: String,
+    payloads: Vec<Vec<u8>>,
+}
+
+/// A stream's payload at `tick`.
+fn payload(s: &Stream, tick: usize) -> &[u8] {
+    &s.payloads[tick % s.payloads.len()]
+}
+
+/// What a capacity run measured.
+struct Capacity {
+    input_mb: f64,
+    file_mb: f64,
+    taco_mb_per_s: f64,
+    plain_mb_per_s: f64,
+    choice: CompressionChoice,
+}
+
+impl Capacity {
+    fn to_json(&self, ticks: usize) -> Value {
+        json!({
+            "ticks": ticks, "input_mb": self.input_mb, "file_mb": self.file_mb,
+            "recorder_mb_per_s": self.taco_mb_per_s, "plain_mb_per_s": self.plain_mb_per_s,
+            "capacity_cost": self.plain_mb_per_s / self.taco_mb_per_s,
+            "compression": self.choice.compression,
+            "estimated_saving": self.choice.estimated_saving,
+            "probe": {
+                "bytes_per_s": self.choice.bytes_per_s,
+                "estimates": self.choice.estimates,
+            },
+        })
+    }
+}
+
+/// Rounds of a capacity run, alternating which side goes first; the best of each side counts
+/// (this VM's disk and CPU drift from one second to the next, and whichever side runs first
+/// on fresh page-cache memory pays for it).
+const CAPACITY_ROUNDS: usize = 3;
+
+/// The recorder's file path at full speed vs a plain sequential write of the same bytes:
+/// `ticks` ticks of one payload per stream, the compression chosen by the probe from the
+/// first [`PROBE_SECONDS`] of the streams at 30 Hz (what the collector sees before an episode).
+fn capacity(streams: &[Stream], ticks: usize) -> anyhow::Result<Capacity> {
     let dir = tempfile::tempdir()?;
     let layout = DatasetLayout::new(dir.path(), "bench")?;
-    let variants = frames(jpeg)?;
     let mut probe = CompressionProbe::new();
-    for (i, (_, p)) in variants.iter().enumerate() {
-        probe.observe("taco/r1/camera/c0/rgb", p, i as u64 * 5_000_000_000);
+    for tick in 0..(PROBE_SECONDS * 30) as usize {
+        for s in streams {
+            probe.observe(&s.topic, payload(s, tick), tick as u64 * PERIOD_NS);
+        }
     }
     let choice = probe.choose();
-    let id = EpisodeId::new(1_797_206_400_000_000_000, "r1", 1)?;
-    let meta = start_metadata(&layout, &id, "bench", 0, None, BTreeMap::new());
-    let total_bytes: u64 = (0..frames_n)
-        .map(|i| variants[i % VARIANTS].1.len() as u64)
+    let total_bytes: u64 = (0..ticks)
+        .flat_map(|t| streams.iter().map(move |s| payload(s, t).len() as u64))
         .sum();
-    let t = Instant::now();
-    let mut rec = EpisodeRecording::start(&layout, id, 0, meta, &choice)?;
+    let (mut taco_s, mut plain_s, mut file_bytes) = (f64::INFINITY, f64::INFINITY, 0);
+    for round in 0..CAPACITY_ROUNDS {
+        let id = EpisodeId::new(1_797_206_400_000_000_000, "r1", round as u32 + 1)?;
+        for side in [round % 2, 1 - round % 2] {
+            if side == 0 {
+                let t = Instant::now();
+                file_bytes = record_ticks(&layout, id.clone(), streams, ticks, &choice)?;
+                taco_s = taco_s.min(t.elapsed().as_secs_f64());
+                drop(std::fs::remove_file(layout.raw(&id)));
+            } else {
+                let plain = dir.path().join("plain.bin");
+                let t = Instant::now();
+                let mut f =
+                    std::io::BufWriter::with_capacity(1 << 20, std::fs::File::create(&plain)?);
+                for tick in 0..ticks {
+                    for s in streams {
+                        f.write_all(payload(s, tick))?;
+                    }
+                }
+                let f = f.into_inner().map_err(|e| e.into_error())?;
+                f.sync_all()?;
+                plain_s = plain_s.min(t.elapsed().as_secs_f64());
+                drop(std::fs::remove_file(&plain));
+            }
+        }
+    }
+    let mb = total_bytes as f64 / 1e6;
+    Ok(Capacity {
+        input_mb: mb,
+        file_mb: file_bytes as f64 / 1e6,
+        taco_mb_per_s: mb / taco_s,
+        plain_mb_per_s: mb / plain_s,
+        choice,
+    })
+}
+
+/// One episode of `ticks` ticks through the recorder's file path, flushed (synced) every
+/// 500 ms as the collector does; the file's size.
+fn record_ticks(
+    layout: &DatasetLayout,
+    id: EpisodeId,
+    streams: &[Stream],
+    ticks: usize,
+    choice: &CompressionChoice,
+) -> anyhow::Result<u64> {
+    let meta = start_metadata(layout, &id, "bench", 0, None, BTreeMap::new());
+    let mut rec = EpisodeRecording::start(layout, id, 0, meta, choice)?;
     let mut last_flush = Instant::now();
-    for i in 0..frames_n {
-        let (enc, p) = &variants[i % VARIANTS];
-        let ns = i as u64 * 33_333_333;
-        rec.write("taco/r1/camera/c0/rgb", enc, ns, ns, None, p)?;
+    for tick in 0..ticks {
+        let ns = tick as u64 * PERIOD_NS;
+        for s in streams {
+            rec.write(&s.topic, &s.encoding, ns, ns, None, payload(s, tick))?;
+        }
         if last_flush.elapsed() >= Duration::from_millis(500) {
             rec.flush()?;
             last_flush = Instant::now();
         }
     }
     let done = rec
-        .finish(
-            frames_n as u64 * 33_333_333,
-            BTreeMap::new(),
-            BTreeMap::new(),
-        )
+        .finish(ticks as u64 * PERIOD_NS, BTreeMap::new(), BTreeMap::new())
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let taco_s = t.elapsed().as_secs_f64();
+    Ok(done.bytes)
+}
 
-    let plain = dir.path().join("plain.bin");
-    let t = Instant::now();
-    let mut f = std::io::BufWriter::with_capacity(1 << 20, std::fs::File::create(&plain)?);
-    for i in 0..frames_n {
-        f.write_all(&variants[i % VARIANTS].1)?;
-    }
-    let f = f.into_inner().map_err(|e| e.into_error())?;
-    f.sync_all()?;
-    let plain_s = t.elapsed().as_secs_f64();
-    let mb = total_bytes as f64 / 1e6;
-    let kind = if jpeg { "jpeg" } else { "raw" };
+/// The 640×480 single-camera capacity case (raw or JPEG).
+fn capacity_640(jpeg: bool, frames_n: usize) -> anyhow::Result<(Value, Case)> {
+    let variants = frames(jpeg)?;
+    let stream = Stream {
+        topic: "taco/r1/camera/c0/rgb".into(),
+        encoding: variants[0].0.clone(),
+        payloads: variants.into_iter().map(|(_, p)| p).collect(),
+    };
+    let run = capacity(&[stream], frames_n)?;
+    let mut cfg = run.to_json(frames_n);
+    cfg["format"] = json!(if jpeg { "jpeg" } else { "raw" });
     Ok((
-        json!({
-            "format": kind, "frames": frames_n, "input_mb": mb,
-            "file_mb": done.bytes as f64 / 1e6, "compression": choice.compression,
-            "estimated_saving": choice.estimated_saving,
-        }),
+        cfg,
         Case {
             name: if jpeg {
                 "record capacity, 640x480 JPEG"
@@ -158,12 +422,26 @@ fn capacity(jpeg: bool, frames_n: usize) -> anyhow::Result<(Value, Case)> {
                 "record capacity, 640x480 raw rgb8"
             },
             unit: "MB/s",
-            taco: mb / taco_s,
+            taco: run.taco_mb_per_s,
             baseline_name: "plain sequential write + fsync",
-            baseline: mb / plain_s,
+            baseline: run.plain_mb_per_s,
             lower_is_better: false,
         },
     ))
+}
+
+/// Robot state payloads (JSON), one per variant.
+fn state_payloads() -> anyhow::Result<Vec<Vec<u8>>> {
+    (0..VARIANTS as u64)
+        .map(|seq| {
+            let s = RobotState {
+                stamp_ns: seq * PERIOD_NS,
+                seq,
+                ..examples::robot_state()
+            };
+            Ok(s.encode()?)
+        })
+        .collect()
 }
 
 fn teleop_event(kind: TeleopEventKind, seq: u64) -> TeleopEvent {
@@ -181,7 +459,14 @@ struct LiveRun {
     worst_hz: f64,
     dropped: u64,
     missing: u64,
+    /// Frames published between a stream's first and last recorded frame that are not in the
+    /// file (lost anywhere on the way: Zenoh, the collector's queues, the writer).
+    lost: u64,
+    /// Ticks the publisher itself sent late, by 1.5 periods or more after the one before (on
+    /// a busy machine; the cadence counts each such gap as missing frames of every stream).
+    late_ticks: u64,
     cpu_percent: f64,
+    writer_cpu_percent: f64,
     mb_per_s: f64,
     compression: String,
 }
@@ -193,22 +478,36 @@ impl LiveRun {
 
     fn to_json(&self) -> Value {
         json!({
-            "cameras": self.cameras, "worst_camera_hz": self.worst_hz,
-            "dropped": self.dropped, "missing": self.missing,
-            "cpu_percent_of_one_core": self.cpu_percent, "written_mb_per_s": self.mb_per_s,
+            "cameras": self.cameras, "worst_stream_hz": self.worst_hz,
+            "dropped": self.dropped, "missing": self.missing, "lost": self.lost,
+            "publisher_late_ticks": self.late_ticks,
+            "cpu_percent_of_one_core": self.cpu_percent,
+            "writer_thread_cpu_percent_of_one_core": self.writer_cpu_percent,
+            "written_mb_per_s": self.mb_per_s,
             "compression": self.compression, "held_30hz": self.held(),
         })
     }
 }
 
-/// A camera's publisher and its frames.
+/// What a live run's cameras send.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Live {
+    /// 640×480 raw rgb8.
+    Raw,
+    /// 640×480 JPEG.
+    Jpeg,
+    /// 1280×720 rgb8 + 16UC1 depth.
+    Rgbd720,
+}
+
+/// A camera stream's publisher and its frames.
 enum Camera {
     Raw(taco_bus::Publisher<RawImage>, Vec<RawImage>),
     Jpeg(taco_bus::Publisher<CompressedImage>, Vec<CompressedImage>),
 }
 
 /// N cameras at 30 Hz for `seconds`, recorded by the collector node over loopback Zenoh.
-async fn live(cameras: usize, jpeg: bool, seconds: f64) -> anyhow::Result<LiveRun> {
+async fn live(cameras: usize, kind: Live, seconds: f64) -> anyhow::Result<LiveRun> {
     let dir = tempfile::tempdir()?;
     let (robot, collector_bus) = Bus::loopback_pair().await?;
     let args = taco_collector::CollectArgs {
@@ -227,24 +526,32 @@ async fn live(cameras: usize, jpeg: bool, seconds: f64) -> anyhow::Result<LiveRu
         })
     };
     let keys = robot.keys().clone();
-    let variants = frames(jpeg)?;
     // Decoded once, restamped per frame (what a camera driver does).
-    let mut cams = Vec::new();
-    for c in 0..cameras {
-        let key = keys.camera_rgb(&format!("c{c}"))?;
-        cams.push(if jpeg {
-            let frames = variants
-                .iter()
-                .map(|(_, p)| CompressedImage::decode(p))
-                .collect::<Result<_, _>>()?;
-            Camera::Jpeg(robot.publisher(&key).await?, frames)
-        } else {
-            let frames = variants
-                .iter()
-                .map(|(_, p)| RawImage::decode(p))
-                .collect::<Result<_, _>>()?;
-            Camera::Raw(robot.publisher(&key).await?, frames)
-        });
+    let mut streams: Vec<(String, Camera)> = Vec::new();
+    if kind == Live::Rgbd720 {
+        for feed in hd_feeds(&keys)? {
+            let publisher = robot.publisher(&feed.key).await?;
+            streams.push((feed.key, Camera::Raw(publisher, feed.frames)));
+        }
+    } else {
+        let variants = frames(kind == Live::Jpeg)?;
+        for c in 0..cameras {
+            let key = keys.camera_rgb(&format!("c{c}"))?;
+            let camera = if kind == Live::Jpeg {
+                let frames = variants
+                    .iter()
+                    .map(|(_, p)| CompressedImage::decode(p))
+                    .collect::<Result<_, _>>()?;
+                Camera::Jpeg(robot.publisher(&key).await?, frames)
+            } else {
+                let frames = variants
+                    .iter()
+                    .map(|(_, p)| RawImage::decode(p))
+                    .collect::<Result<_, _>>()?;
+                Camera::Raw(robot.publisher(&key).await?, frames)
+            };
+            streams.push((key, camera));
+        }
     }
     let states = robot.publisher::<RobotState>(&keys.robot_state()).await?;
     let events = robot.publisher::<TeleopEvent>(&keys.teleop_event()).await?;
@@ -253,10 +560,14 @@ async fn live(cameras: usize, jpeg: bool, seconds: f64) -> anyhow::Result<LiveRu
     let ticks = (seconds * 30.0) as u64;
     let warmup = 15u64;
     let cpu0 = process_cpu_s();
+    let writer0 = thread_cpu_s("collector-writer");
     let wall = Instant::now();
     let mut interval = tokio::time::interval(Duration::from_nanos(1_000_000_000 / 30));
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let mut seq = 0;
+    let mut late_ticks = 0;
+    let mut last_t: Option<u64> = None;
+    let mut sent_ns = Vec::new();
     for tick in 0..warmup + ticks {
         interval.tick().await;
         if tick == warmup {
@@ -266,7 +577,12 @@ async fn live(cameras: usize, jpeg: bool, seconds: f64) -> anyhow::Result<LiveRu
                 .await?;
         }
         let t = now_ns();
-        for (c, cam) in cams.iter().enumerate() {
+        if tick > warmup && last_t.is_some_and(|l| t.saturating_sub(l) >= PERIOD_NS * 3 / 2) {
+            late_ticks += 1;
+        }
+        last_t = Some(t);
+        sent_ns.push(t);
+        for (c, (_, cam)) in streams.iter().enumerate() {
             let v = (tick as usize + c) % VARIANTS;
             match cam {
                 Camera::Jpeg(publisher, frames) => {
@@ -296,6 +612,7 @@ async fn live(cameras: usize, jpeg: bool, seconds: f64) -> anyhow::Result<LiveRu
     // The stop finalizes in well under a second; then the node is stopped.
     tokio::time::sleep(Duration::from_millis(1500)).await;
     let cpu_s = process_cpu_s() - cpu0;
+    let writer_s = thread_cpu_s("collector-writer") - writer0;
     let _ = stop.send(());
     let report = node.await.context("collector task")??;
     robot.close().await?;
@@ -309,23 +626,37 @@ async fn live(cameras: usize, jpeg: bool, seconds: f64) -> anyhow::Result<LiveRu
     let cadence = sidecar.cadence.clone().unwrap_or_default();
     let mut worst_hz = f64::INFINITY;
     let mut missing = 0;
-    for c in 0..cameras {
+    let mut lost = 0;
+    for (key, _) in &streams {
         let ch = cadence
             .channels
-            .get(&keys.camera_rgb(&format!("c{c}"))?)
-            .context("a camera recorded nothing")?;
+            .get(key)
+            .with_context(|| format!("{key} recorded nothing"))?;
         worst_hz = worst_hz.min(ch.achieved_hz);
         missing += ch.missing_by_stamp;
+        if let (Some(first), Some(last)) = (ch.first_stamp_ns, ch.last_stamp_ns) {
+            // Stamps pass through Timestamp (whole ns), so they compare exactly.
+            let sent = sent_ns.iter().filter(|&&t| t >= first && t <= last).count() as u64;
+            lost += sent.saturating_sub(ch.messages);
+        }
     }
     let raw_path = layout.raw(&id.parse()?);
     let start = taco_dataset::reader::metadata_records(&raw_path)?;
+    let wall_s = elapsed + 1.5;
     Ok(LiveRun {
-        cameras,
+        cameras: if kind == Live::Rgbd720 {
+            HD_CAMERAS
+        } else {
+            cameras
+        },
         worst_hz,
         dropped: sidecar.dropped.values().sum(),
         missing,
+        lost,
+        late_ticks,
         // Publisher and collector share this process: the CPU of both.
-        cpu_percent: 100.0 * cpu_s / (elapsed + 1.5),
+        cpu_percent: 100.0 * cpu_s / wall_s,
+        writer_cpu_percent: 100.0 * writer_s / wall_s,
         mb_per_s: sidecar.bytes as f64 / 1e6 / sidecar.duration_s.max(1e-9),
         compression: start
             .get("episode_start")
@@ -334,18 +665,71 @@ async fn live(cameras: usize, jpeg: bool, seconds: f64) -> anyhow::Result<LiveRu
     })
 }
 
+/// The RGB-D case: capacity (recorder file path vs a plain write of the same bytes), then a
+/// live run through the collector node.
+async fn rgbd_720(scale: f64, seconds: f64) -> anyhow::Result<(Value, Case)> {
+    let keys = taco_proto::Keys::default();
+    let mut streams = Vec::new();
+    for feed in hd_feeds(&keys)? {
+        let payloads = feed
+            .frames
+            .iter()
+            .map(WireMessage::encode)
+            .collect::<Result<_, _>>()?;
+        streams.push(Stream {
+            topic: feed.key,
+            encoding: RawImage::ENCODING.to_owned(),
+            payloads,
+        });
+    }
+    streams.push(Stream {
+        topic: keys.robot_state(),
+        encoding: RobotState::ENCODING.to_owned(),
+        payloads: state_payloads()?,
+    });
+    let ticks = ((150.0 * scale) as usize).max(30);
+    let cap = capacity(&streams, ticks)?;
+    drop(streams);
+    let run = live(HD_CAMERAS, Live::Rgbd720, seconds).await?;
+    let cost = cap.plain_mb_per_s / cap.taco_mb_per_s;
+    Ok((
+        json!({
+            "cameras": HD_CAMERAS, "width": HD_WIDTH, "height": HD_HEIGHT,
+            "streams": "rgb8 + 16UC1 depth per camera, robot state, 30 Hz",
+            "capacity": cap.to_json(ticks),
+            "live": run.to_json(),
+            "targets": {
+                "capacity_cost_at_most": 1.5, "capacity_cost_met": cost <= 1.5,
+                "zero_drops": run.dropped == 0 && run.lost == 0, "held_30hz": run.held(),
+            },
+        }),
+        Case {
+            name: "record capacity, 2x 1280x720 RGB-D + state",
+            unit: "MB/s",
+            taco: cap.taco_mb_per_s,
+            baseline_name: "plain sequential write + fsync",
+            baseline: cap.plain_mb_per_s,
+            lower_is_better: false,
+        },
+    ))
+}
+
 pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
     let frames_n = ((600.0 * scale) as usize).max(60);
-    let (raw_cfg, raw_case) = capacity(false, frames_n)?;
-    let (jpeg_cfg, jpeg_case) = capacity(true, frames_n * 4)?;
+    let (raw_cfg, raw_case) = capacity_640(false, frames_n)?;
+    let (jpeg_cfg, jpeg_case) = capacity_640(true, frames_n * 4)?;
     let seconds = (4.0 * scale).max(1.0);
+    let (rgbd_cfg, rgbd_case) = rgbd_720(scale, seconds).await?;
     let mut sweeps = serde_json::Map::new();
     let mut best = BTreeMap::new();
-    for (jpeg, counts) in [(false, [1usize, 2, 4, 6, 8]), (true, [1, 2, 4, 8, 12])] {
+    for (kind, counts) in [
+        (Live::Raw, [1usize, 2, 4, 6, 8]),
+        (Live::Jpeg, [1, 2, 4, 8, 12]),
+    ] {
         let mut runs = Vec::new();
         let mut largest = 0;
         for n in counts {
-            let run = live(n, jpeg, seconds).await?;
+            let run = live(n, kind, seconds).await?;
             let held = run.held();
             runs.push(run.to_json());
             if held {
@@ -354,18 +738,19 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
                 break; // more cameras would not hold either
             }
         }
-        let kind = if jpeg { "jpeg" } else { "raw" };
-        best.insert(kind, largest);
-        sweeps.insert(kind.into(), Value::Array(runs));
+        let name = if kind == Live::Jpeg { "jpeg" } else { "raw" };
+        best.insert(name, largest);
+        sweeps.insert(name.into(), Value::Array(runs));
     }
     Ok((
         json!({
             "capacity": { "raw": raw_cfg, "jpeg": jpeg_cfg },
+            "rgbd_720p": rgbd_cfg,
             "live_seconds_per_run": seconds,
             "live": sweeps,
             "largest_cameras_held_at_30hz": best,
             "width": WIDTH, "height": HEIGHT,
         }),
-        vec![raw_case, jpeg_case],
+        vec![raw_case, jpeg_case, rgbd_case],
     ))
 }
