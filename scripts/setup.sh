@@ -85,4 +85,6 @@ if [ ! -f .cargo/config.toml ] || [ "$(cat .cargo/config.toml)" != "$config" ]; 
   printf '%s\n' "$config" > .cargo/config.toml
   echo "setup: wrote .cargo/config.toml (LIBTORCH=$libtorch)"
 fi
+# The RealSense bridge's peer in a venv of its own (its pins clash with .venv's).
+scripts/setup-realsense.sh
 echo "setup: done"
