@@ -35,6 +35,7 @@ bench: setup bench-setup
 	$(CARGO) run --release -p taco -- bench teleop --json
 	$(CARGO) run --release -p taco -- bench record --json
 	$(CARGO) run --release -p taco -- bench derive --json
+	$(CARGO) run --release -p taco -- bench robot --json
 	$(CARGO) run --release -p taco -- bench train --json
 	$(CARGO) run --release -p taco -- bench policy --json
 	$(CARGO) run --release -p taco -- bench web --json

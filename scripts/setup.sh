@@ -85,6 +85,8 @@ if [ ! -f .cargo/config.toml ] || [ "$(cat .cargo/config.toml)" != "$config" ]; 
   printf '%s\n' "$config" > .cargo/config.toml
   echo "setup: wrote .cargo/config.toml (LIBTORCH=$libtorch)"
 fi
-# The RealSense bridge's peer in a venv of its own (its pins clash with .venv's).
+# The real-robot tests' peers, each in a venv of its own (their pins clash with .venv's):
+# franka-sim (the libfranka protocol's simulator) and pyrealsense2 (the RealSense bridge).
+scripts/setup-franka.sh
 scripts/setup-realsense.sh
 echo "setup: done"

@@ -15,7 +15,8 @@ use std::time::Duration;
 
 pub use config::{BusArgs, DEFAULT_ENDPOINT, Mode};
 pub use pubsub::{
-    Delivery, Publisher, RawSample, RawSubscriber, Received, Subscriber, SubscriberStats,
+    Delivery, Publisher, RawPublisher, RawSample, RawSubscriber, Received, Subscriber,
+    SubscriberStats,
 };
 pub use query::{QueryError, Queryable, Request};
 pub use taco_proto::{Keys, WireMessage};

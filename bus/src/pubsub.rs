@@ -114,6 +114,34 @@ impl<M: WireMessage> Publisher<M> {
     }
 }
 
+/// Publishes encoded messages of one encoding on one key (see [`Bus::raw_publisher`]).
+pub struct RawPublisher {
+    inner: zenoh::pubsub::Publisher<'static>,
+    key: String,
+}
+
+impl std::fmt::Debug for RawPublisher {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RawPublisher")
+            .field("key", &self.key)
+            .finish()
+    }
+}
+
+impl RawPublisher {
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+
+    /// Puts bytes the caller encoded (with the encoding the publisher was declared with).
+    pub async fn put(&self, bytes: Vec<u8>) -> Result<()> {
+        self.inner
+            .put(bytes)
+            .await
+            .map_err(|e| zenoh_err("put", &self.key, e))
+    }
+}
+
 /// How a subscriber queues samples until they are read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Delivery {
@@ -316,6 +344,25 @@ impl Bus {
             inner,
             key: key.to_owned(),
             _m: PhantomData,
+        })
+    }
+
+    /// Declares a publisher of already-encoded messages with `encoding` and the QoS of
+    /// class `qos` (for code that publishes messages of a type it learns at run time).
+    pub async fn raw_publisher(&self, key: &str, encoding: &str, qos: Qos) -> Result<RawPublisher> {
+        let (priority, congestion, express) = zenoh_qos(qos);
+        let inner = self
+            .session
+            .declare_publisher(key.to_owned())
+            .encoding(Encoding::from(encoding.to_owned()))
+            .priority(priority)
+            .congestion_control(congestion)
+            .express(express)
+            .await
+            .map_err(|e| zenoh_err("declare publisher", key, e))?;
+        Ok(RawPublisher {
+            inner,
+            key: key.to_owned(),
         })
     }
 

@@ -31,6 +31,12 @@ pub struct DemoArgs {
     /// serving the dashboard until Ctrl-C.
     #[arg(long)]
     exit: bool,
+    /// Skip the Franka stage even when franka-sim is installed.
+    #[arg(long)]
+    no_franka: bool,
+    /// Wall-clock seconds of the Franka stage (franka-sim driven through teleop).
+    #[arg(long, default_value_t = 16.0)]
+    franka_seconds: f64,
     /// Where the dashboard serves at the end of the demo.
     #[arg(long, default_value = "127.0.0.1:8080")]
     web_listen: std::net::SocketAddr,
@@ -571,6 +577,25 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
         .await
         .context("serve and eval stage")?;
 
+    let franka = match args.no_franka {
+        true => None,
+        false => crate::demo_franka::run(&args.out, args.franka_seconds)
+            .await
+            .context("franka stage")?,
+    };
+    if let Some(f) = &franka {
+        ensure!(
+            f.faults == 0,
+            "the Franka driver reported {} faults",
+            f.faults
+        );
+        ensure!(
+            args.franka_seconds < 12.0 || f.operator.tcp_travel_m > 0.02,
+            "teleop never moved the simulated Franka ({:.3} m)",
+            f.operator.tcp_travel_m
+        );
+    }
+
     let schemas = crate::write_schemas_to(&args.out.join("schemas"))?;
 
     println!();
@@ -630,6 +655,26 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
             "{} {line}",
             if i == 0 { "  serve    " } else { "           " }
         );
+    }
+    match &franka {
+        Some(f) => {
+            println!(
+                "  franka    franka-sim (libfranka protocol) through teleop: {} commands, {} accepted by the driver, TCP moved up to {:.2} m",
+                f.teleop_commands, f.accepted, f.operator.tcp_travel_m
+            );
+            println!(
+                "            1 kHz loop {}, FCI command success rate {}, mode at the end {:?}, {} faults",
+                f.loop_rate_hz.map_or("-".into(), |r| format!("{r:.0} Hz")),
+                f.command_success_rate
+                    .map_or("-".into(), |r| format!("{r:.3}")),
+                f.last_mode,
+                f.faults
+            );
+        }
+        None if args.no_franka => println!("  franka    skipped (--no-franka)"),
+        None => {
+            println!("  franka    skipped: franka-sim is not installed (`make setup` installs it)");
+        }
     }
     println!(
         "  schemas   {schemas} message schemas in {}",

@@ -6,8 +6,11 @@
 
 mod bench;
 mod demo;
+mod demo_franka;
+mod franka_sim;
 mod http;
 mod machine;
+mod robot;
 #[cfg(feature = "torch")]
 mod train;
 
@@ -42,6 +45,8 @@ struct Pending {
 enum Command {
     /// Tabletop simulator node (robot, cameras, scene), optionally with the scripted operator.
     Sim(Box<SimCommand>),
+    /// Real robots: drivers behind the robot seam, and the conformance check.
+    Robot(Box<robot::RobotCommand>),
     /// VR controller to end-effector targets: calibration, clutch, safety filter.
     Teleop(Box<TeleopCommand>),
     /// Record episodes to crash-safe MCAP files (started and stopped by teleop's record events).
@@ -116,6 +121,17 @@ enum SimAction {
     /// Generate play episodes faster than real time (sim + scripted operator on a simulated
     /// clock) and write them as raw MCAP files.
     Generate(taco_sim::generate::GenerateArgs),
+    /// The scripted operator alone, in front of whatever robot the bus has (a real arm behind
+    /// `taco robot`, through `taco teleop`): vr/controller at 90 Hz.
+    Operator(Box<OperatorCommand>),
+}
+
+#[derive(Debug, Clone, clap::Args)]
+struct OperatorCommand {
+    #[command(flatten)]
+    bus: taco_bus::BusArgs,
+    #[command(flatten)]
+    operator: taco_sim::operator_node::OperatorArgs,
 }
 
 fn init_logging() {
@@ -130,6 +146,12 @@ fn init_logging() {
 }
 
 fn run_async<F: Future<Output = anyhow::Result<()>>>(f: impl FnOnce() -> F) -> anyhow::Result<()> {
+    run_async_value(f)
+}
+
+fn run_async_value<T, F: Future<Output = anyhow::Result<T>>>(
+    f: impl FnOnce() -> F,
+) -> anyhow::Result<T> {
     // Zenoh needs the multi-thread runtime.
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -143,7 +165,12 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Sim(cmd) => match &cmd.action {
             Some(SimAction::Generate(args)) => sim_generate(args),
+            Some(SimAction::Operator(op)) => run_async(|| sim_operator((**op).clone())),
             None => run_async(|| sim(*cmd)),
+        },
+        Command::Robot(cmd) => match robot::run(*cmd) {
+            Ok(code) => return code,
+            Err(e) => Err(e),
         },
         Command::Teleop(cmd) => run_async(|| teleop(*cmd)),
         Command::Collect(cmd) => run_async(|| collect(*cmd)),
@@ -221,6 +248,24 @@ fn sim_generate(args: &taco_sim::generate::GenerateArgs) -> anyhow::Result<()> {
         report.wall_s,
         report.sim_s / report.wall_s.max(1e-9),
         report.tasks_started
+    );
+    Ok(())
+}
+
+async fn sim_operator(cmd: OperatorCommand) -> anyhow::Result<()> {
+    let (config, duration) = cmd.operator.config().map_err(anyhow::Error::msg)?;
+    let bus = open_bus(&cmd.bus).await?;
+    let r = taco_sim::operator_node::operate(&bus, config, duration, cmd.operator.episodes).await?;
+    bus.close().await?;
+    println!(
+        "operator: {} controller samples, {} episodes started, {} stopped, {} calibrations redone; \
+         the robot's TCP moved up to {:.3} m ({} states seen)",
+        r.samples,
+        r.episodes_started,
+        r.episodes_stopped,
+        r.calibrations_retried,
+        r.tcp_travel_m,
+        r.robot_states
     );
     Ok(())
 }

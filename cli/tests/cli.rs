@@ -14,7 +14,8 @@ fn help_lists_every_subcommand() {
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
     for sub in [
-        "sim", "teleop", "collect", "derive", "train", "serve", "eval", "web", "demo", "bench",
+        "sim", "robot", "teleop", "collect", "derive", "train", "serve", "eval", "web", "demo",
+        "bench",
     ] {
         assert!(
             text.lines().any(|l| l.trim_start().starts_with(sub)),

@@ -11,7 +11,7 @@ use crate::policy::{
     ActReply, ActRequest, CheckpointAnnouncement, ErrorReply, PolicyControl, PolicyInfo,
     PolicyStatus,
 };
-use crate::robot::{EeCommand, RobotState};
+use crate::robot::{EeCommand, RobotState, RobotStatus};
 use crate::scene::SceneState;
 use crate::teleop::{TeleopEvent, TeleopStatus, VrControllerState};
 use crate::wire::{Schema, WireMessage};
@@ -37,6 +37,13 @@ macro_rules! any_message {
             pub fn encoding(&self) -> &'static str {
                 match self {
                     $(AnyMessage::$variant(_) => <$variant as WireMessage>::ENCODING,)*
+                }
+            }
+
+            /// QoS class of the message.
+            pub fn qos(&self) -> crate::wire::Qos {
+                match self {
+                    $(AnyMessage::$variant(_) => <$variant as WireMessage>::QOS,)*
                 }
             }
 
@@ -71,6 +78,7 @@ any_message!(
     TeleopEvent,
     EeCommand,
     RobotState,
+    RobotStatus,
     RawImage,
     CompressedImage,
     CameraCalibration,

@@ -17,7 +17,10 @@ use crate::policy::{
     ErrorReply, Goal, ImageFrame, Observation, PolicyCommand, PolicyControl, PolicyInfo,
     PolicyStatus, ServerTiming,
 };
-use crate::robot::{CommandSource, EeCommand, Pose, RobotState};
+use crate::robot::{
+    CommandSource, ControlLoopFigures, EeCommand, Pose, RobotCommandCounters, RobotMode,
+    RobotState, RobotStatus,
+};
 use crate::scene::{JointState, LightState, ObjectState, SceneState};
 use crate::teleop::{
     SafetyCounters, TeleopEvent, TeleopEventKind, TeleopState, TeleopStatus, VrControllerState,
@@ -156,6 +159,31 @@ pub fn camera_extrinsics() -> FrameTransform {
             y: 0.0,
             z: 0.0,
             w: 1.0,
+        }),
+    }
+}
+
+pub fn robot_status() -> RobotStatus {
+    RobotStatus {
+        stamp_ns: STAMP_NS,
+        seq: 21,
+        driver: "franka".into(),
+        mode: RobotMode::Following,
+        last_error: None,
+        counters: RobotCommandCounters {
+            accepted: 1200,
+            clamped_workspace: 3,
+            ..RobotCommandCounters::default()
+        },
+        workspace_min_m: [0.2, -0.45, 0.0],
+        workspace_max_m: [0.8, 0.45, 0.6],
+        state_rate_hz: 30.0,
+        late_ticks: 0,
+        command_age_ms: Some(12.5),
+        control_loop: Some(ControlLoopFigures {
+            rate_hz: 1000.0,
+            command_success_rate: Some(0.999),
+            cycles: 40_000,
         }),
     }
 }
@@ -448,6 +476,7 @@ pub fn all() -> Vec<AnyMessage> {
         AnyMessage::TeleopEvent(teleop_event()),
         AnyMessage::EeCommand(ee_command()),
         AnyMessage::RobotState(robot_state()),
+        AnyMessage::RobotStatus(robot_status()),
         AnyMessage::RawImage(raw_rgb(8, 6)),
         AnyMessage::CompressedImage(compressed_image()),
         AnyMessage::CameraCalibration(camera_calibration()),

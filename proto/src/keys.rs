@@ -105,6 +105,11 @@ impl Keys {
         self.robot_key("robot/state")
     }
 
+    /// The robot node's health (`RobotStatus`).
+    pub fn robot_status(&self) -> String {
+        self.robot_key("robot/status")
+    }
+
     pub fn camera_rgb(&self, camera: &str) -> Result<String, KeyError> {
         validate_id("camera", camera)?;
         Ok(self.robot_key(&format!("camera/{camera}/rgb")))

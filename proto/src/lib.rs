@@ -43,7 +43,10 @@ pub use policy::{
     ErrorReply, Goal, ImageFrame, Observation, PolicyCommand, PolicyControl, PolicyInfo,
     PolicyStatus, ServerTiming,
 };
-pub use robot::{ARM_JOINTS, CommandSource, EeCommand, Pose, RobotState};
+pub use robot::{
+    ARM_JOINTS, CommandSource, ControlLoopFigures, EeCommand, Pose, RobotCommandCounters,
+    RobotMode, RobotState, RobotStatus,
+};
 pub use scene::{JointState, LightState, ObjectState, SceneState};
 pub use teleop::{
     SafetyCounters, TeleopEvent, TeleopEventKind, TeleopState, TeleopStatus, VrControllerState,

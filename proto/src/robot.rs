@@ -103,3 +103,105 @@ impl Validate for RobotState {
     }
 }
 serde_message!(RobotState, "taco.RobotState", Json, State, 16 * 1024);
+
+/// What a robot node is doing, for `RobotStatus`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum RobotMode {
+    /// Reaching the robot (a driver before its first state, or reconnecting after a loss).
+    Connecting,
+    /// Up and holding where it is: no command has arrived yet.
+    Idle,
+    /// Tracking fresh commands.
+    Following,
+    /// Commands stopped for longer than the stale limit: holding the last target.
+    Holding,
+    /// The robot refused or lost control (a reflex, a communication error, gone): the
+    /// reason is in `last_error`; no state is published as fresh while in this mode.
+    Fault,
+}
+
+/// How the commands of `robot/cmd` fared at the robot node since it started.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct RobotCommandCounters {
+    /// Commands taken as the new target (clamped ones included).
+    pub accepted: u64,
+    /// Refused: a non-finite value in the pose.
+    pub rejected_non_finite: u64,
+    /// Refused: a quaternion whose norm is not 1 within the node's tolerance.
+    pub rejected_quaternion: u64,
+    /// Refused: a gripper action other than +1 or −1.
+    pub rejected_gripper: u64,
+    /// Accepted after pulling the position back inside the workspace.
+    pub clamped_workspace: u64,
+    /// Payloads on `robot/cmd` that did not decode.
+    pub malformed: u64,
+    /// Times the command stream went stale and the node started holding its last target.
+    pub stale_holds: u64,
+}
+
+impl RobotCommandCounters {
+    /// Every refused command, whatever the reason.
+    pub fn rejected(&self) -> u64 {
+        self.rejected_non_finite + self.rejected_quaternion + self.rejected_gripper
+    }
+}
+
+/// The low-level control loop under a driver (the Franka's 1 kHz FCI loop), where it has one.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ControlLoopFigures {
+    /// Loop rate achieved over the last status period, Hz.
+    pub rate_hz: f64,
+    /// Share of the loop's commands the robot received in time (the FCI's
+    /// `control_command_success_rate`; 1 = none lost), when the robot reports it.
+    pub command_success_rate: Option<f64>,
+    /// Cycles of the loop since the driver started.
+    pub cycles: u64,
+}
+
+/// `taco/<robot>/robot/status`: the robot node's health, 10 Hz and on every mode change.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct RobotStatus {
+    pub stamp_ns: u64,
+    pub seq: u64,
+    /// Which driver runs the robot (`sim`, `franka`, …).
+    pub driver: String,
+    pub mode: RobotMode,
+    /// The most recent error the driver or the robot reported, with the robot's own reason.
+    pub last_error: Option<String>,
+    pub counters: RobotCommandCounters,
+    /// The workspace commands are clamped to: an axis-aligned box in the base frame, metres.
+    pub workspace_min_m: [f64; 3],
+    pub workspace_max_m: [f64; 3],
+    /// `robot/state` messages published per second over the last status period.
+    pub state_rate_hz: f64,
+    /// Ticks of the node's loop that started more than one period late.
+    pub late_ticks: u64,
+    /// Age of the newest accepted command, ms; `None` before the first.
+    pub command_age_ms: Option<f64>,
+    /// The driver's control loop, where it has one of its own.
+    pub control_loop: Option<ControlLoopFigures>,
+}
+
+impl Validate for RobotStatus {
+    fn validate(&self) -> Result<(), Invalid> {
+        crate::validate::short_text("driver", &self.driver, 256)?;
+        if let Some(e) = &self.last_error {
+            crate::validate::short_text("last_error", e, 4096)?;
+        }
+        finite("workspace_min_m", &self.workspace_min_m)?;
+        finite("workspace_max_m", &self.workspace_max_m)?;
+        in_range("state_rate_hz", self.state_rate_hz, 0.0, 1e6)?;
+        if let Some(age) = self.command_age_ms {
+            in_range("command_age_ms", age, 0.0, f64::MAX)?;
+        }
+        if let Some(l) = &self.control_loop {
+            in_range("control_loop.rate_hz", l.rate_hz, 0.0, 1e7)?;
+            if let Some(r) = l.command_success_rate {
+                in_range("control_loop.command_success_rate", r, 0.0, 1.0)?;
+            }
+        }
+        Ok(())
+    }
+}
+serde_message!(RobotStatus, "taco.RobotStatus", Json, Status, 64 * 1024);

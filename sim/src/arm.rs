@@ -9,12 +9,15 @@
 //! profile about the axis of the remaining rotation. The gripper width moves toward open
 //! (0.08 m) or closed (0 m, or the width of whatever is between the fingers) at a finite speed.
 //!
-//! Commands are checked before they are accepted: non-finite values or a quaternion whose norm
-//! is off by more than a tolerance are rejected, a target outside the reachable box is clamped
-//! onto it; each case is counted. Nothing a payload contains can make this code panic.
+//! Commands pass the robot seam's shared guard ([`taco_robot::CommandGuard`]) before they are
+//! accepted: non-finite values, a quaternion whose norm is off by more than a tolerance or a
+//! bad gripper action are rejected, a target outside the workspace is clamped onto it; each
+//! case is counted. Nothing a payload contains can make this code panic.
 
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use taco_proto::{EeCommand, Pose};
+pub use taco_robot::CommandRejected;
+use taco_robot::{CommandGuard, GuardConfig, GuardedCommand};
 
 /// Fully open gripper, metres.
 pub const GRIPPER_OPEN_M: f64 = 0.08;
@@ -28,11 +31,8 @@ pub struct ArmLimits {
     pub max_angular_accel_rad_s2: f64,
     /// Finger opening speed, metres of width per second.
     pub gripper_speed_m_s: f64,
-    /// Reachable box in the robot base frame: targets outside are clamped onto it.
-    pub workspace_min_m: [f64; 3],
-    pub workspace_max_m: [f64; 3],
-    /// Largest accepted `| |q| − 1 |` of a commanded quaternion.
-    pub quat_norm_tolerance: f64,
+    /// The command guard's workspace and quaternion tolerance (the robot seam's defaults).
+    pub guard: GuardConfig,
 }
 
 impl Default for ArmLimits {
@@ -45,22 +45,9 @@ impl Default for ArmLimits {
             max_angular_accel_rad_s2: 10.0,
             // Fully open to closed in 0.8 s.
             gripper_speed_m_s: 0.1,
-            workspace_min_m: [0.2, -0.45, 0.0],
-            workspace_max_m: [0.8, 0.45, 0.6],
-            quat_norm_tolerance: 1e-3,
+            guard: GuardConfig::default(),
         }
     }
-}
-
-/// Why a command was not accepted.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum CommandRejected {
-    #[error("non-finite value in the commanded pose")]
-    NonFinite,
-    #[error("commanded quaternion has norm {norm:.6}; must be 1 within {tolerance}")]
-    NonUnitQuaternion { norm: f64, tolerance: f64 },
-    #[error("gripper action {0} is not +1 or -1")]
-    BadGripperAction(i8),
 }
 
 /// How commands fared since the arm was created.
@@ -82,7 +69,7 @@ pub struct Arm {
     gripper_width_m: f64,
     gripper_action: i8,
     target: Isometry3<f64>,
-    counters: CommandCounters,
+    guard: CommandGuard,
 }
 
 /// The highest speed from which braking at `accel` in steps of `dt` stops within `distance`:
@@ -100,7 +87,10 @@ impl Arm {
     /// An arm at rest at `home`, gripper open, holding `home` as its target.
     pub fn new(limits: ArmLimits, home: &Pose) -> Self {
         let home = isometry(home);
+        // An unusable workspace in the limits falls back to the default one.
+        let guard = CommandGuard::new(limits.guard.clone()).unwrap_or_default();
         Self {
+            guard,
             limits,
             base_from_tcp: home,
             linear_velocity_m_s: Vector3::zeros(),
@@ -108,7 +98,6 @@ impl Arm {
             gripper_width_m: GRIPPER_OPEN_M,
             gripper_action: -1,
             target: home,
-            counters: CommandCounters::default(),
         }
     }
 
@@ -155,56 +144,26 @@ impl Arm {
     }
 
     pub fn counters(&self) -> CommandCounters {
-        self.counters
+        let c = self.guard.counters();
+        CommandCounters {
+            accepted: c.accepted,
+            rejected: c.rejected(),
+            clamped: c.clamped_workspace,
+        }
     }
 
-    /// Accepts `cmd` as the new target, clamped onto the workspace, or rejects it.
+    /// Accepts `cmd` as the new target, clamped onto the workspace, or rejects it (the
+    /// shared guard decides and counts).
     pub fn command(&mut self, cmd: &EeCommand) -> Result<(), CommandRejected> {
-        let result = self.check(cmd);
-        match &result {
-            Ok(()) => self.counters.accepted += 1,
-            Err(_) => self.counters.rejected += 1,
-        }
-        result
+        let g = self.guard.check(cmd)?;
+        self.set_target(&g);
+        Ok(())
     }
 
-    fn check(&mut self, cmd: &EeCommand) -> Result<(), CommandRejected> {
-        let pose = &cmd.base_from_tcp;
-        if pose
-            .pos_m
-            .iter()
-            .chain(&pose.quat_xyzw)
-            .any(|v| !v.is_finite())
-        {
-            return Err(CommandRejected::NonFinite);
-        }
-        let norm = pose.quat_norm();
-        if (norm - 1.0).abs() > self.limits.quat_norm_tolerance {
-            return Err(CommandRejected::NonUnitQuaternion {
-                norm,
-                tolerance: self.limits.quat_norm_tolerance,
-            });
-        }
-        if cmd.gripper_action != 1 && cmd.gripper_action != -1 {
-            return Err(CommandRejected::BadGripperAction(cmd.gripper_action));
-        }
-        let mut target = isometry(pose);
-        let p = &mut target.translation.vector;
-        let mut clamped = false;
-        for i in 0..3 {
-            let c = p[i].clamp(
-                self.limits.workspace_min_m[i],
-                self.limits.workspace_max_m[i],
-            );
-            clamped |= c != p[i];
-            p[i] = c;
-        }
-        if clamped {
-            self.counters.clamped += 1;
-        }
-        self.target = target;
-        self.gripper_action = cmd.gripper_action;
-        Ok(())
+    /// Takes a target that already passed a guard (the robot node's).
+    pub fn set_target(&mut self, g: &GuardedCommand) {
+        self.target = isometry(&g.base_from_tcp);
+        self.gripper_action = g.gripper_action;
     }
 
     /// Advances the arm by `dt_s` seconds. `closed_width_m` is where closing fingers stop:
@@ -400,15 +359,8 @@ mod tests {
         arm.command(&cmd([5.0, -5.0, -1.0], [1.0, 0.0, 0.0, 0.0], 1))
             .unwrap();
         let t = arm.target().translation.vector;
-        let l = arm.limits();
-        assert_eq!(
-            [t.x, t.y, t.z],
-            [
-                l.workspace_max_m[0],
-                l.workspace_min_m[1],
-                l.workspace_min_m[2]
-            ]
-        );
+        let (min_m, max_m) = arm.limits().guard.workspace.bounding_box();
+        assert_eq!([t.x, t.y, t.z], [max_m[0], min_m[1], min_m[2]]);
         assert_eq!(
             arm.counters(),
             CommandCounters {

@@ -13,8 +13,9 @@
 //!   `taco sim generate`, which writes the operator's episodes as raw MCAP files.
 //! - [`eval`]: goal sets from held-out play, the paper's evaluation protocols and tables;
 //!   [`eval_node`]: `taco eval`, which drives them with policies served over Zenoh.
-//! - [`node`]: `taco sim`, the Zenoh node on the wall clock (with `eval_node`, the only modules
-//!   that know the bus).
+//! - [`node`]: `taco sim`, the Zenoh node on the wall clock, a driver behind the robot seam;
+//!   [`operator_node`]: `taco sim operator`, the operator alone in front of any robot (with
+//!   `eval_node`, the only modules that know the bus).
 
 pub mod arm;
 pub mod cameras;
@@ -26,6 +27,7 @@ pub mod ik;
 pub mod layout;
 pub mod node;
 pub mod operator;
+pub mod operator_node;
 pub mod oracle;
 pub mod outputs;
 pub mod render;

@@ -1,11 +1,15 @@
-//! `taco sim`: the simulator as a Zenoh node on the wall clock.
+//! `taco sim`: the simulator as a Zenoh node on the wall clock, a driver behind the robot
+//! seam's runner ([`taco_robot::run`]), which does the command guard, staleness, `robot/state`,
+//! `robot/status` and liveliness exactly as for a real arm.
 //!
-//! Every tick (30 Hz by default) it applies the `robot/cmd` samples that arrived, steps the
-//! scene by one tick of simulated time, renders both cameras and publishes `robot/state`,
-//! `camera/<name>/{rgb,depth}`, `sim/scene`, and once a second each camera's `calibration` and
-//! `extrinsics`. With `--operator` the scripted operator publishes `vr/controller` at 90 Hz;
-//! with `--operator-commands` it also sends its targets on `robot/cmd` (for runs without the
-//! teleop service). Commands go through the bus even then, so a collector sees them.
+//! Every tick (30 Hz by default) the driver takes the newest guarded target, steps the scene
+//! by one tick of simulated time, renders both cameras and publishes `camera/<name>/{rgb,depth}`,
+//! `sim/scene`, and once a second each camera's `calibration` and `extrinsics`. With
+//! `--operator` the scripted operator publishes `vr/controller` at 90 Hz; it waits for a teleop
+//! service (its `teleop/status`) before the calibration gesture and does the gesture again
+//! while teleop reports uncalibrated. With `--operator-commands` it also sends its targets on
+//! `robot/cmd` (for runs without the teleop service). Commands go through the bus even then,
+//! so a collector sees them.
 //!
 //! Bad input never stops the node: undecodable payloads are counted by the subscription,
 //! commands with non-finite values, non-unit quaternions or bad gripper actions are rejected
@@ -15,11 +19,9 @@ use std::future::Future;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use taco_bus::{Bus, BusError, Delivery, Publisher};
-use taco_proto::{
-    CameraCalibration, EeCommand, FrameTransform, RawImage, RobotState, SceneState,
-    VrControllerState, now_ns,
-};
+use taco_bus::{Bus, BusError};
+use taco_proto::{AnyMessage, Keys, RobotState, SceneState, TeleopState, now_ns};
+use taco_robot::{DriverFault, DriverHealth, GuardedCommand, Output, RobotDriver, RunnerConfig};
 
 use crate::arm::ArmLimits;
 use crate::cameras::{self, Cameras, ImageError};
@@ -43,7 +45,8 @@ pub struct SimArgs {
     /// Seed of the operator.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Stop after this many seconds of wall time (default: until Ctrl-C).
+    /// Stop after this many seconds of wall time (default: until Ctrl-C). With --operator,
+    /// the operator stops its episode (menu press) 1.5 s before the end.
     #[arg(long)]
     pub duration_s: Option<f64>,
     /// Start from this SceneState (a JSON file, as published on sim/scene).
@@ -100,6 +103,8 @@ pub enum NodeError {
     #[error(transparent)]
     Bus(#[from] BusError),
     #[error(transparent)]
+    Robot(#[from] taco_robot::RunnerError),
+    #[error(transparent)]
     Key(#[from] taco_proto::KeyError),
     #[error("cannot restore {path}: {reason}")]
     Restore { path: PathBuf, reason: String },
@@ -132,11 +137,147 @@ pub struct NodeReport {
     pub operator_tasks_started: u64,
 }
 
-struct CameraPubs {
-    rgb: Publisher<RawImage>,
-    depth: Publisher<RawImage>,
-    calibration: Publisher<CameraCalibration>,
-    extrinsics: Publisher<FrameTransform>,
+/// With `--operator` and `--duration-s`: the operator stops its episode this long before the end.
+const WIND_DOWN_S: f64 = 1.5;
+
+/// The play table behind the robot seam: the scene, its cameras and, with `--operator`, the
+/// person at the headset.
+struct SimDriver {
+    scene: Scene,
+    cams: Cameras,
+    keys: Keys,
+    outgoing: Vec<Outgoing>,
+    operator: Option<Operator>,
+    operator_commands: bool,
+    /// The newest teleop status the operator saw, and when.
+    teleop: Option<(TeleopState, Instant)>,
+    last_calibration: Option<Instant>,
+    vr_samples: u64,
+    tasks_started: u64,
+    /// With `--duration-s`: when the operator stops its episode, ahead of the robot.
+    wind_down_at: Option<Instant>,
+}
+
+impl SimDriver {
+    fn operate(&mut self, stamp_ns: u64, tick: bool, out: &mut Vec<Output>) {
+        let Some(op) = self.operator.as_mut() else {
+            return;
+        };
+        if self.wind_down_at.is_some_and(|t| Instant::now() >= t) {
+            self.wind_down_at = None;
+            tracing::info!(
+                recording = op.is_recording(),
+                "operator winding down before the sim stops"
+            );
+            op.wind_down();
+        }
+        let view = crate::operator_node::teleop_view(self.teleop);
+        op.see_teleop(view);
+        let sample = op.step(stamp_ns, &self.scene);
+        out.push(Output {
+            key: self.keys.vr_controller(),
+            message: AnyMessage::VrControllerState(sample.vr),
+        });
+        self.vr_samples += 1;
+        // Commands at the robot's rate, like teleop: the last sample before each tick. They
+        // go through the bus even so, so that a collector sees them.
+        if let (true, true, Some(cmd)) = (self.operator_commands, tick, sample.command) {
+            out.push(Output {
+                key: self.keys.robot_cmd(),
+                message: AnyMessage::EeCommand(cmd),
+            });
+        }
+        for e in sample.events {
+            tracing::info!(event = ?e, "operator");
+            if matches!(e, OperatorEvent::TaskStarted { .. }) {
+                self.tasks_started += 1;
+            }
+        }
+    }
+}
+
+impl RobotDriver for SimDriver {
+    fn name(&self) -> &str {
+        "sim"
+    }
+
+    fn substeps(&self) -> u32 {
+        if self.operator.is_some() { 3 } else { 1 }
+    }
+
+    fn inputs(&self, keys: &Keys) -> Vec<String> {
+        match (&self.operator, self.operator_commands) {
+            (Some(_), false) => vec![keys.teleop_status()],
+            _ => Vec::new(),
+        }
+    }
+
+    fn input(&mut self, _key: &str, message: AnyMessage) {
+        if let AnyMessage::TeleopStatus(s) = message {
+            self.teleop = Some((s.state, Instant::now()));
+        }
+    }
+
+    fn command(&mut self, command: &GuardedCommand, _resumed: bool) {
+        self.scene.command_guarded(command);
+    }
+
+    fn substep(&mut self, stamp_ns: u64, out: &mut Vec<Output>) {
+        self.operate(stamp_ns, false, out);
+    }
+
+    fn step(
+        &mut self,
+        stamp_ns: u64,
+        dt_ns: u64,
+        out: &mut Vec<Output>,
+    ) -> Result<Option<RobotState>, DriverFault> {
+        self.operate(stamp_ns, true, out);
+        self.scene.step(dt_ns);
+        let send_calibration = self
+            .last_calibration
+            .is_none_or(|t: Instant| t.elapsed() >= Duration::from_secs(1));
+        if send_calibration {
+            self.last_calibration = Some(Instant::now());
+        }
+        tick_outputs(
+            &mut self.scene,
+            &mut self.cams,
+            now_ns(),
+            send_calibration,
+            &mut self.outgoing,
+        );
+        let mut state = None;
+        for msg in self.outgoing.drain(..) {
+            let key = match msg.key(&self.keys, &self.cams) {
+                Ok(k) => k,
+                Err(e) => {
+                    tracing::warn!(error = %e, "sim output without a key");
+                    continue;
+                }
+            };
+            let message = match msg {
+                Outgoing::State(m) => {
+                    state = Some(m);
+                    continue;
+                }
+                Outgoing::Scene(m) => AnyMessage::SceneState(m),
+                Outgoing::Rgb { image, .. } | Outgoing::Depth { image, .. } => {
+                    AnyMessage::RawImage(image)
+                }
+                Outgoing::Calibration { calibration, .. } => {
+                    AnyMessage::CameraCalibration(calibration)
+                }
+                Outgoing::Extrinsics { transform, .. } => AnyMessage::FrameTransform(transform),
+            };
+            out.push(Output { key, message });
+        }
+        Ok(state)
+    }
+
+    fn health(&self) -> DriverHealth {
+        DriverHealth::default()
+    }
 }
 
 /// Runs the node until `shutdown` resolves or `--duration-s` passes.
@@ -146,173 +287,72 @@ pub async fn run(
     shutdown: impl Future<Output = ()>,
 ) -> Result<NodeReport, NodeError> {
     args.validate()?;
-    let mut scene = match &args.restore {
+    let scene = match &args.restore {
         Some(path) => restore(path)?,
         None => Scene::default(),
     };
     let keys = bus.keys().clone();
-    let mut commands = bus
-        .subscriber::<EeCommand>(&keys.robot_cmd(), Delivery::Queue(256))
-        .await?;
-    let state_pub = bus.publisher::<RobotState>(&keys.robot_state()).await?;
-    let scene_pub = bus.publisher::<SceneState>(&keys.sim_scene()).await?;
-    let mut cams = Cameras::new();
-    let mut camera_pubs = Vec::new();
-    for rig in cams.rigs() {
-        camera_pubs.push(CameraPubs {
-            rgb: bus.publisher(&keys.camera_rgb(rig.name)?).await?,
-            depth: bus.publisher(&keys.camera_depth(rig.name)?).await?,
-            calibration: bus.publisher(&keys.camera_calibration(rig.name)?).await?,
-            extrinsics: bus.publisher(&keys.camera_extrinsics(rig.name)?).await?,
-        });
-    }
-    let mut operator = args.operator.then(|| {
-        Operator::new(
+    let operator = args.operator.then(|| {
+        let mut op = Operator::new(
             OperatorConfig {
                 seed: args.seed,
                 episode_s: (args.episode_s[0], args.episode_s[1]),
                 ..OperatorConfig::default()
             },
             &scene,
-        )
+        );
+        // A person waits for the teleop service and calibrates again while it says
+        // uncalibrated; with --operator-commands there is no teleop to wait for.
+        if !args.operator_commands {
+            op.watch_teleop();
+        }
+        op
     });
-    let vr_pub = match operator {
-        Some(_) => Some(
-            bus.publisher::<VrControllerState>(&keys.vr_controller())
-                .await?,
-        ),
-        None => None,
+    let mut driver = SimDriver {
+        scene,
+        cams: Cameras::new(),
+        keys: keys.clone(),
+        outgoing: Vec::new(),
+        operator,
+        operator_commands: args.operator_commands,
+        teleop: None,
+        last_calibration: None,
+        vr_samples: 0,
+        tasks_started: 0,
+        // The recording stops before the robot does, so that its last second has states.
+        wind_down_at: args
+            .duration_s
+            .filter(|_| args.operator)
+            .map(|d| Instant::now() + Duration::from_secs_f64((d - WIND_DOWN_S).max(0.0))),
     };
-    let cmd_pub = match args.operator_commands {
-        true => Some(bus.publisher::<EeCommand>(&keys.robot_cmd()).await?),
-        false => None,
-    };
-    let _alive = bus.alive("sim", keys.robot()).await?;
-
-    let tick_ns = (1e9 / args.rate_hz).round() as u64;
-    let substeps: u64 = if operator.is_some() { 3 } else { 1 };
-    let period = Duration::from_nanos(tick_ns / substeps);
-    let mut interval = tokio::time::interval(period);
-    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     tracing::info!(
         robot = keys.robot(),
-        rate_hz = args.rate_hz,
         operator = args.operator,
         operator_commands = args.operator_commands,
         seed = args.seed,
-        "sim running"
+        "sim starting"
     );
-
-    let mut report = NodeReport::default();
-    let mut outgoing = Vec::new();
-    let mut substep: u64 = 0;
-    let mut last_calibration: Option<Instant> = None;
-    let mut last_log = Instant::now();
-    let mut expected = Instant::now();
-    let mut late = false;
-    let stop = taco_bus::node::until(shutdown, args.duration_s);
-    tokio::pin!(stop);
-    loop {
-        tokio::select! {
-            () = &mut stop => break,
-            at = interval.tick() => {
-                // Skipped grid points mean the loop fell behind; counted once per physics tick.
-                late |= at.into_std() > expected + period;
-                expected = at.into_std() + period;
-            }
-        }
-        if let Some(op) = operator.as_mut() {
-            let sample = op.step(now_ns(), &scene);
-            if let Some(p) = &vr_pub {
-                p.put(&sample.vr).await?;
-                report.vr_samples += 1;
-            }
-            // Commands at the robot's rate, like teleop: the last sample before each tick.
-            let last_before_tick = (substep + 1).is_multiple_of(substeps);
-            if let (Some(p), Some(cmd), true) = (&cmd_pub, &sample.command, last_before_tick) {
-                p.put(cmd).await?;
-            }
-            for e in sample.events {
-                tracing::info!(event = ?e, "operator");
-                if matches!(e, OperatorEvent::TaskStarted { .. }) {
-                    report.operator_tasks_started += 1;
-                }
-            }
-        }
-        substep += 1;
-        if !substep.is_multiple_of(substeps) {
-            continue;
-        }
-        if std::mem::take(&mut late) {
-            report.late_ticks += 1;
-        }
-
-        while let Some(received) = commands.try_recv() {
-            if let Err(e) = scene.command(&received.msg) {
-                tracing::warn!(seq = received.msg.seq, error = %e, "rejected robot/cmd");
-            }
-        }
-        scene.step(tick_ns);
-        let send_calibration =
-            last_calibration.is_none_or(|t: Instant| t.elapsed() >= Duration::from_secs(1));
-        if send_calibration {
-            last_calibration = Some(Instant::now());
-        }
-        tick_outputs(
-            &mut scene,
-            &mut cams,
-            now_ns(),
-            send_calibration,
-            &mut outgoing,
-        );
-        for msg in &outgoing {
-            match msg {
-                Outgoing::State(m) => state_pub.put(m).await?,
-                Outgoing::Scene(m) => scene_pub.put(m).await?,
-                Outgoing::Rgb { camera, image } => camera_pubs[*camera].rgb.put(image).await?,
-                Outgoing::Depth { camera, image } => camera_pubs[*camera].depth.put(image).await?,
-                Outgoing::Calibration {
-                    camera,
-                    calibration,
-                } => camera_pubs[*camera].calibration.put(calibration).await?,
-                Outgoing::Extrinsics { camera, transform } => {
-                    camera_pubs[*camera].extrinsics.put(transform).await?;
-                }
-            }
-        }
-        report.ticks += 1;
-        if last_log.elapsed() >= Duration::from_secs(10) {
-            last_log = Instant::now();
-            let c = scene.robot().arm().counters();
-            tracing::info!(
-                ticks = report.ticks,
-                accepted = c.accepted,
-                rejected = c.rejected,
-                clamped = c.clamped,
-                malformed = commands.stats().malformed,
-                late_ticks = report.late_ticks,
-                "sim status"
-            );
-        }
-    }
-
-    let c = scene.robot().arm().counters();
-    report.commands_accepted = c.accepted;
-    report.commands_rejected = c.rejected;
-    report.commands_clamped = c.clamped;
-    report.commands_malformed = commands.stats().malformed;
+    let config = RunnerConfig {
+        rate_hz: args.rate_hz,
+        guard: driver.scene.robot().arm().limits().guard.clone(),
+        duration_s: args.duration_s,
+        ..RunnerConfig::default()
+    };
+    let run = taco_robot::run(bus, &mut driver, &config, shutdown).await?;
+    let mut report = NodeReport {
+        ticks: run.ticks,
+        commands_accepted: run.counters.accepted,
+        commands_rejected: run.counters.rejected(),
+        commands_clamped: run.counters.clamped_workspace,
+        commands_malformed: run.counters.malformed,
+        vr_samples: driver.vr_samples,
+        late_ticks: run.late_ticks,
+        snapshots: Vec::new(),
+        operator_tasks_started: driver.tasks_started,
+    };
     if let Some(dir) = &args.snapshot_dir {
-        report.snapshots = write_snapshots(&mut cams, &scene, dir)?;
+        report.snapshots = write_snapshots(&mut driver.cams, &driver.scene, dir)?;
     }
-    tracing::info!(
-        ticks = report.ticks,
-        accepted = report.commands_accepted,
-        rejected = report.commands_rejected,
-        clamped = report.commands_clamped,
-        malformed = report.commands_malformed,
-        late_ticks = report.late_ticks,
-        "sim stopped"
-    );
     Ok(report)
 }
 

@@ -94,7 +94,24 @@ pub enum OperatorEvent {
     TaskStarted { intent: String },
     /// The operator considers the task done (the oracle decides whether it was).
     TaskEnded,
+    /// Teleop still reported uncalibrated after the gesture: the operator does it again.
+    CalibrationRetried,
 }
+
+/// What the operator sees of the teleop service in the headset, when it watches one (a
+/// live session); the fast generator and `--operator-commands` runs have no teleop to watch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TeleopView {
+    /// No teleop status seen recently: nobody is listening to the controller yet.
+    Absent,
+    /// Teleop is up but has no calibration (or is in the middle of one).
+    Uncalibrated,
+    /// Teleop is up and calibrated.
+    Calibrated,
+}
+
+/// How long the operator waits after the gesture for teleop to report calibrated.
+const CONFIRM_CALIBRATION_S: f64 = 2.0;
 
 /// One 90 Hz sample.
 #[derive(Debug, Clone, PartialEq)]
@@ -132,6 +149,10 @@ enum Act {
         duration_s: f64,
     },
     Mark(OperatorEvent),
+    /// Hand at rest until a teleop service is seen (instant when not watching one).
+    AwaitTeleop,
+    /// Until teleop reports calibrated, or the gesture is redone after a while.
+    ConfirmCalibration,
     StartEpisode,
     Plan,
 }
@@ -175,6 +196,10 @@ pub struct Operator {
     episode_end_s: f64,
     episode_length_s: f64,
     tremor_phase: [f64; 6],
+    /// `None`: not watching a teleop service (acts that wait for it pass at once).
+    teleop: Option<TeleopView>,
+    /// Between the menu presses that start and stop an episode.
+    recording: bool,
 }
 
 fn min_jerk(tau: f64) -> f64 {
@@ -248,9 +273,54 @@ impl Operator {
             episode_end_s: 0.0,
             episode_length_s: 0.0,
             tremor_phase,
+            teleop: None,
+            recording: false,
         };
+        op.acts.push_back(Act::AwaitTeleop);
         op.calibration_gesture();
+        op.acts.push_back(Act::StartEpisode);
         op
+    }
+
+    /// From now on the operator watches the teleop service: it waits for one before the
+    /// calibration gesture and redoes the gesture while teleop reports uncalibrated. Call
+    /// [`Operator::see_teleop`] with what the headset shows before each step.
+    pub fn watch_teleop(&mut self) {
+        self.teleop.get_or_insert(TeleopView::Absent);
+    }
+
+    /// What the teleop service shows now (ignored unless watching, see
+    /// [`Operator::watch_teleop`]).
+    pub fn see_teleop(&mut self, view: TeleopView) {
+        if let Some(v) = self.teleop.as_mut() {
+            *v = view;
+        }
+    }
+
+    /// The session is ending: let go of the grip, stop the episode being recorded (a menu
+    /// press) and stand still from then on, as a person does before the robot is switched off.
+    pub fn wind_down(&mut self) {
+        self.acts.clear();
+        self.running = None;
+        self.menu = false;
+        self.acts.push_back(Act::GripRelease);
+        if self.recording {
+            self.acts.extend([
+                Act::Wait { duration_s: 0.3 },
+                Act::Menu { duration_s: 0.2 },
+                Act::Mark(OperatorEvent::RecordStop),
+            ]);
+        }
+        self.acts.push_back(Act::Wait { duration_s: 1e9 });
+    }
+
+    /// Whether an episode the operator started is still being recorded.
+    pub fn is_recording(&self) -> bool {
+        self.recording
+    }
+
+    fn teleop_calibrated(&self) -> bool {
+        self.teleop.is_none_or(|v| v == TeleopView::Calibrated)
     }
 
     /// Where the robot base is in VR tracking space (what calibration should find).
@@ -299,7 +369,7 @@ impl Operator {
             Act::Wait {
                 duration_s: rest_again,
             },
-            Act::StartEpisode,
+            Act::ConfirmCalibration,
         ]);
     }
 
@@ -403,7 +473,14 @@ impl Operator {
 
     fn begin(&mut self, act: Act, scene: &Scene, events: &mut Vec<OperatorEvent>) {
         match act {
-            Act::Mark(e) => events.push(e),
+            Act::Mark(e) => {
+                match e {
+                    OperatorEvent::RecordStart => self.recording = true,
+                    OperatorEvent::RecordStop => self.recording = false,
+                    _ => {}
+                }
+                events.push(e);
+            }
             Act::GripPress { engage } => {
                 self.grip = true;
                 if engage {
@@ -424,6 +501,14 @@ impl Operator {
             Act::GripRelease => {
                 self.grip = false;
                 self.clutch = None;
+            }
+            Act::StartEpisode if !self.teleop_calibrated() => {
+                // Teleop lost its calibration (restarted): calibrate again first.
+                self.acts.push_front(Act::StartEpisode);
+                self.acts.push_front(Act::AwaitTeleop);
+                let rest: Vec<Act> = self.acts.drain(..).collect();
+                self.calibration_gesture();
+                self.acts.extend(rest);
             }
             Act::StartEpisode => {
                 let (lo, hi) = self.config.episode_s;
@@ -476,6 +561,9 @@ impl Operator {
                 }
                 self.start(Act::Move { to, duration_s });
             }
+            // Already satisfied (or not watching a teleop): no time passes.
+            Act::AwaitTeleop if self.teleop.is_none_or(|v| v != TeleopView::Absent) => {}
+            Act::ConfirmCalibration if self.teleop_calibrated() => {}
             other => self.start(other),
         }
     }
@@ -507,6 +595,10 @@ impl Operator {
                 run.elapsed_s >= *duration_s
             }
             Act::Wait { duration_s } | Act::Menu { duration_s } => run.elapsed_s >= *duration_s,
+            Act::AwaitTeleop => self.teleop.is_none_or(|v| v != TeleopView::Absent),
+            Act::ConfirmCalibration => {
+                self.teleop_calibrated() || run.elapsed_s >= CONFIRM_CALIBRATION_S
+            }
             Act::Trigger { close } => {
                 // A finger squeezes or lets go over ~0.15 s.
                 let s = (run.elapsed_s / 0.15).min(1.0);
@@ -518,8 +610,17 @@ impl Operator {
     }
 
     fn finish(&mut self, act: &Act) {
-        if let Act::Menu { .. } = act {
-            self.menu = false;
+        match act {
+            Act::Menu { .. } => self.menu = false,
+            Act::ConfirmCalibration if !self.teleop_calibrated() => {
+                let rest: Vec<Act> = self.acts.drain(..).collect();
+                self.acts
+                    .push_back(Act::Mark(OperatorEvent::CalibrationRetried));
+                self.acts.push_back(Act::AwaitTeleop);
+                self.calibration_gesture();
+                self.acts.extend(rest);
+            }
+            _ => {}
         }
     }
 

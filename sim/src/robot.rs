@@ -69,6 +69,11 @@ impl SimRobot {
         self.arm.command(cmd)
     }
 
+    /// Takes a target that already passed the robot node's guard.
+    pub fn set_target(&mut self, command: &taco_robot::GuardedCommand) {
+        self.arm.set_target(command);
+    }
+
     /// Advances by `dt_ns`; `closed_width_m` is where closing fingers stop.
     pub fn step(&mut self, dt_ns: u64, closed_width_m: f64) {
         self.arm.step(dt_ns as f64 * 1e-9, closed_width_m);

@@ -288,6 +288,11 @@ impl Scene {
         self.robot.command(cmd)
     }
 
+    /// Hands a target that already passed the robot node's guard to the arm.
+    pub fn command_guarded(&mut self, command: &taco_robot::GuardedCommand) {
+        self.robot.set_target(command);
+    }
+
     /// What the robot reports on `robot/state`.
     pub fn robot_state(&mut self, stamp_ns: u64) -> RobotState {
         self.robot.state(stamp_ns)

@@ -105,12 +105,7 @@ impl TeleopArgs {
         taco_bus::node::check_duration_s(self.duration_s).map_err(NodeError::Flags)?;
         let workspace = match self.workspace.as_str() {
             "box" => SafetyConfig::default().workspace,
-            "cylinder" => Workspace::Cylinder {
-                r_min_m: 0.3,
-                r_max_m: 0.8,
-                z_min_m: 0.0,
-                z_max_m: 0.6,
-            },
+            "cylinder" => Workspace::default_cylinder(),
             other => {
                 return Err(NodeError::Flags(format!(
                     "--workspace {other:?} must be `box` or `cylinder`"

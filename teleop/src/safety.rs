@@ -15,22 +15,9 @@
 use nalgebra::{Isometry3, Translation3, Vector3};
 use taco_proto::{Pose, SafetyCounters};
 
-/// Where targets may go, robot base frame, metres.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Workspace {
-    Box {
-        min_m: [f64; 3],
-        max_m: [f64; 3],
-    },
-    /// A hollow cylinder about the base z axis: radius within `[r_min_m, r_max_m]`, height
-    /// within `[z_min_m, z_max_m]`.
-    Cylinder {
-        r_min_m: f64,
-        r_max_m: f64,
-        z_min_m: f64,
-        z_max_m: f64,
-    },
-}
+/// Where targets may go: the robot seam's definition, the same region the robot node's guard
+/// clamps to.
+pub use taco_robot::Workspace;
 
 /// Filter settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -55,10 +42,7 @@ impl Default for SafetyConfig {
     fn default() -> Self {
         Self {
             enabled: true,
-            workspace: Workspace::Box {
-                min_m: [0.2, -0.45, 0.0],
-                max_m: [0.8, 0.45, 0.6],
-            },
+            workspace: Workspace::default(),
             max_step_m: 0.03,
             max_step_rad: 0.2,
             jump_m: 0.05,
@@ -92,31 +76,12 @@ impl SafetyConfig {
                 return Err(SafetyConfigError::NotPositive { field, value });
             }
         }
-        let ordered = |lo: f64, hi: f64| lo.is_finite() && hi.is_finite() && lo < hi;
-        match &self.workspace {
-            Workspace::Box { min_m, max_m } => {
-                if !(0..3).all(|i| ordered(min_m[i], max_m[i])) {
-                    return Err(SafetyConfigError::EmptyWorkspace {
-                        what: "box",
-                        detail: format!("min {min_m:?}, max {max_m:?}"),
-                    });
-                }
-            }
-            Workspace::Cylinder {
-                r_min_m,
-                r_max_m,
-                z_min_m,
-                z_max_m,
-            } => {
-                if !(*r_min_m >= 0.0 && ordered(*r_min_m, *r_max_m) && ordered(*z_min_m, *z_max_m))
-                {
-                    return Err(SafetyConfigError::EmptyWorkspace {
-                        what: "cylinder",
-                        detail: format!("r {r_min_m}..{r_max_m}, z {z_min_m}..{z_max_m}"),
-                    });
-                }
-            }
-        }
+        self.workspace
+            .validate()
+            .map_err(|e| SafetyConfigError::EmptyWorkspace {
+                what: e.what,
+                detail: e.detail,
+            })?;
         Ok(())
     }
 }
@@ -261,26 +226,5 @@ fn check(pose: &Pose, tolerance: f64) -> Result<Isometry3<f64>, InputRejected> {
 }
 
 fn clamp_to_workspace(w: &Workspace, p: &Vector3<f64>) -> Vector3<f64> {
-    match w {
-        Workspace::Box { min_m, max_m } => Vector3::new(
-            p.x.clamp(min_m[0], max_m[0]),
-            p.y.clamp(min_m[1], max_m[1]),
-            p.z.clamp(min_m[2], max_m[2]),
-        ),
-        Workspace::Cylinder {
-            r_min_m,
-            r_max_m,
-            z_min_m,
-            z_max_m,
-        } => {
-            let r = (p.x * p.x + p.y * p.y).sqrt();
-            let (x, y) = if r < 1e-12 {
-                (*r_min_m, 0.0)
-            } else {
-                let rc = r.clamp(*r_min_m, *r_max_m);
-                (p.x * rc / r, p.y * rc / r)
-            };
-            Vector3::new(x, y, p.z.clamp(*z_min_m, *z_max_m))
-        }
-    }
+    Vector3::from(w.clamp([p.x, p.y, p.z]))
 }

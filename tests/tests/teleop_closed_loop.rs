@@ -46,7 +46,7 @@ fn the_operator_through_teleop_completes_its_tasks() {
                     | OperatorEvent::DiscardLast => {
                         op_records.push(e);
                     }
-                    OperatorEvent::CalibrationGesture => {}
+                    OperatorEvent::CalibrationGesture | OperatorEvent::CalibrationRetried => {}
                 }
             }
         }

@@ -14,6 +14,7 @@ mod derive;
 #[cfg(feature = "torch")]
 mod policy;
 mod record;
+mod robot;
 mod teleop;
 #[cfg(feature = "torch")]
 mod train;
@@ -36,6 +37,9 @@ enum Name {
     Record,
     /// Derivation raw → 15 Hz against just reading the raw file.
     Derive,
+    /// The Franka driver on franka-sim: command → moved state against a bare Zenoh round
+    /// trip, and the driver's CPU per second.
+    Robot,
     /// LMP and TACO-RL updates (cpu and paper presets) against the same model in PyTorch, and
     /// fed by the prefetching loader against a batch in memory.
     #[cfg(feature = "torch")]
@@ -454,6 +458,10 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
         Name::Web => (
             "web",
             web::cases(args.scale).await.context("web benchmark")?,
+        ),
+        Name::Robot => (
+            "robot",
+            robot::cases(args.scale).await.context("robot benchmark")?,
         ),
         Name::Derive => (
             "derive",
