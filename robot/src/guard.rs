@@ -107,35 +107,40 @@ impl CommandGuard {
     }
 
     fn judge(&self, cmd: &EeCommand) -> Result<GuardedCommand, CommandRejected> {
-        let pose = &cmd.base_from_tcp;
-        if pose
-            .pos_m
-            .iter()
-            .chain(&pose.quat_xyzw)
-            .any(|v| !v.is_finite())
-        {
-            return Err(CommandRejected::NonFinite);
-        }
-        let norm = pose.quat_norm();
-        let tolerance = self.config.quat_norm_tolerance;
-        if (norm - 1.0).abs() > tolerance {
-            return Err(CommandRejected::NonUnitQuaternion { norm, tolerance });
-        }
+        let pose = check_pose(&cmd.base_from_tcp, self.config.quat_norm_tolerance)?;
         if cmd.gripper_action != 1 && cmd.gripper_action != -1 {
             return Err(CommandRejected::BadGripperAction(cmd.gripper_action));
         }
         let pos_m = self.config.workspace.clamp(pose.pos_m);
-        let q = pose.quat_xyzw;
         Ok(GuardedCommand {
-            base_from_tcp: Pose {
-                pos_m,
-                // Within the tolerance, but drivers get an exact unit quaternion.
-                quat_xyzw: [q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm],
-            },
+            base_from_tcp: Pose { pos_m, ..pose },
             gripper_action: cmd.gripper_action,
             clamped: pos_m != pose.pos_m,
         })
     }
+}
+
+/// `pose` with an exact unit quaternion, or why it is refused: a non-finite value, or a
+/// quaternion whose norm is off 1 by more than `tolerance`. The one pose check of every
+/// command path (the robot-side guard, teleop's and the policy server's safety filter).
+pub fn check_pose(pose: &Pose, tolerance: f64) -> Result<Pose, CommandRejected> {
+    if pose
+        .pos_m
+        .iter()
+        .chain(&pose.quat_xyzw)
+        .any(|v| !v.is_finite())
+    {
+        return Err(CommandRejected::NonFinite);
+    }
+    let norm = pose.quat_norm();
+    if (norm - 1.0).abs() > tolerance {
+        return Err(CommandRejected::NonUnitQuaternion { norm, tolerance });
+    }
+    let q = pose.quat_xyzw;
+    Ok(Pose {
+        pos_m: pose.pos_m,
+        quat_xyzw: [q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm],
+    })
 }
 
 #[cfg(test)]

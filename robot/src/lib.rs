@@ -18,6 +18,6 @@ pub mod runner;
 pub mod workspace;
 
 pub use driver::{DriverFault, DriverHealth, Output, RobotDriver};
-pub use guard::{CommandGuard, CommandRejected, GuardConfig, GuardedCommand};
+pub use guard::{CommandGuard, CommandRejected, GuardConfig, GuardedCommand, check_pose};
 pub use runner::{RunReport, RunnerConfig, RunnerError, run};
 pub use workspace::Workspace;

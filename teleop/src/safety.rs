@@ -15,6 +15,7 @@
 use nalgebra::{Isometry3, Translation3, Vector3};
 use taco_proto::{Pose, SafetyCounters};
 
+use taco_robot::CommandRejected;
 /// Where targets may go: the robot seam's definition, the same region the robot node's guard
 /// clamps to.
 pub use taco_robot::Workspace;
@@ -210,19 +211,13 @@ impl SafetyFilter {
 }
 
 fn check(pose: &Pose, tolerance: f64) -> Result<Isometry3<f64>, InputRejected> {
-    if pose
-        .pos_m
-        .iter()
-        .chain(&pose.quat_xyzw)
-        .any(|v| !v.is_finite())
-    {
-        return Err(InputRejected::NonFinite);
+    match taco_robot::check_pose(pose, tolerance) {
+        Ok(p) => Ok(taco_proto::na::isometry(&p)),
+        Err(CommandRejected::NonUnitQuaternion { norm, tolerance }) => {
+            Err(InputRejected::NonUnitQuaternion { norm, tolerance })
+        }
+        Err(_) => Err(InputRejected::NonFinite),
     }
-    let norm = pose.quat_norm();
-    if (norm - 1.0).abs() > tolerance {
-        return Err(InputRejected::NonUnitQuaternion { norm, tolerance });
-    }
-    Ok(taco_proto::na::isometry(pose))
 }
 
 fn clamp_to_workspace(w: &Workspace, p: &Vector3<f64>) -> Vector3<f64> {

@@ -182,6 +182,11 @@ pub(crate) fn at_most(name: &str, value: Option<f64>, limit: f64, unit: &str) ->
     rule(name, value, format!("<= {limit} {unit}"), |v| v <= limit)
 }
 
+/// A yes/no rule: passed when `ok`.
+pub(crate) fn holds(name: &str, ok: bool) -> Rule {
+    at_least(name, Some(f64::from(u8::from(ok))), 1.0, "(1 = yes)")
+}
+
 pub(crate) fn at_least(name: &str, value: Option<f64>, limit: f64, unit: &str) -> Rule {
     rule(name, value, format!(">= {limit} {unit}"), |v| v >= limit)
 }

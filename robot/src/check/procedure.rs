@@ -13,6 +13,7 @@ use taco_proto::{
 use super::analysis::{rate_figures, step_figures};
 use super::{
     BadCommandResult, CheckArgs, CheckReport, GripperFigures, Rule, StepResult, at_least, at_most,
+    holds,
 };
 
 /// Why the check could not run (a failed rule is not an error: it is in the report).
@@ -383,12 +384,7 @@ pub async fn run_check(bus: &Bus, args: &CheckArgs) -> Result<CheckReport, Check
         args.hold_mm,
         "mm",
     ));
-    rules.push(at_least(
-        "holding reported in silence",
-        Some(f64::from(u8::from(silence_mode_holding))),
-        1.0,
-        "",
-    ));
+    rules.push(holds("holding reported in silence", silence_mode_holding));
 
     // A command after the pause is followed as usual.
     let mut target = home;
@@ -492,12 +488,7 @@ async fn check_gripper(
         5.0,
         "mm",
     ));
-    rules.push(at_least(
-        "gripper action reported",
-        Some(f64::from(u8::from(g.action_followed))),
-        1.0,
-        "",
-    ));
+    rules.push(holds("gripper action reported", g.action_followed));
     Ok(g)
 }
 

@@ -319,7 +319,7 @@ impl FrankaDriver {
             if control.is_running() {
                 // Still waiting on a robot that is gone: stopping joins the loop thread, which
                 // ends only at the crate's UDP timeout (~1 s). Not on the node's tick.
-                drop_elsewhere(Some(StopOnDrop(Some(control))));
+                drop_elsewhere(StopOnDrop(Some(control)));
             } else if let Err(e) = control.stop() {
                 // The loop's own result carries the robot's reason.
                 let why = describe(&e);
@@ -329,7 +329,9 @@ impl FrankaDriver {
             self.link = if gone {
                 // The hand's reader blocks on the gripper's UDP until its timeout: joining
                 // it (its Drop) must not hold up the tick either.
-                drop_elsewhere(hand);
+                if let Some(h) = hand {
+                    drop_elsewhere(h);
+                }
                 Link::Waiting(Instant::now() + RECONNECT_EVERY)
             } else {
                 Link::Stopped(robot, hand)
@@ -351,13 +353,10 @@ impl Drop for StopOnDrop {
 
 /// Drops `value` on a thread of its own: for handles whose drop joins a thread blocked on a
 /// robot that is gone.
-fn drop_elsewhere<T: Send + 'static>(value: Option<T>) {
-    let Some(v) = value else {
-        return;
-    };
+fn drop_elsewhere<T: Send + 'static>(value: T) {
     if let Err(e) = std::thread::Builder::new()
         .name("franka-drop".into())
-        .spawn(move || drop(v))
+        .spawn(move || drop(value))
     {
         tracing::warn!(error = %e, "cannot start a thread to release a robot handle");
     }
