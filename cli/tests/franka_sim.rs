@@ -65,7 +65,10 @@ struct FrankaSim {
 }
 
 impl FrankaSim {
-    fn start(bin: &Path, log: &Path) -> Self {
+    /// Starts the server and, with `handshake`, waits for a real handshake (`franka-sim-check`)
+    /// — only while no other client may connect: the server takes one client at a time, and a
+    /// driver already retrying would win the race. Without it, waits for the port.
+    fn start(bin: &Path, log: &Path, handshake: bool) -> Self {
         let models = root().join("robot/franka-sim");
         let child = Command::new(bin.join("run-franka-sim-server"))
             .env("FR3_MJCF", models.join("fr3v2_nomesh.xml"))
@@ -74,7 +77,12 @@ impl FrankaSim {
             .stderr(Stdio::from(std::fs::File::create(log).unwrap()))
             .spawn()
             .unwrap();
-        // A real handshake, not just an open port.
+        // Owned before anything can fail, so a failed start leaves no server behind.
+        let sim = Self { child };
+        if !handshake {
+            wait_listening(1337, "franka-sim");
+            return sim;
+        }
         let ready = Command::new(bin.join("franka-sim-check"))
             .args(["--host", "127.0.0.1", "--timeout", "60"])
             .output()
@@ -85,7 +93,7 @@ impl FrankaSim {
             String::from_utf8_lossy(&ready.stderr),
             std::fs::read_to_string(log).unwrap_or_default()
         );
-        Self { child }
+        sim
     }
 
     fn kill(&mut self) {
@@ -138,7 +146,7 @@ fn the_franka_driver_on_franka_sim() {
     };
     let dir = tempfile::tempdir().unwrap();
     let logs = dir.path();
-    let mut sim = FrankaSim::start(&bin, &logs.join("franka-sim.log"));
+    let mut sim = FrankaSim::start(&bin, &logs.join("franka-sim.log"), true);
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let _driver = Killed(
@@ -162,7 +170,18 @@ fn the_franka_driver_on_franka_sim() {
 
     // 1. The conformance check, over the bus only.
     let out = taco()
-        .args(["robot", "check", "--json", "--zenoh-connect", &endpoint])
+        // 30° turns rise in 0.8–1.2 s on franka-sim here (the rotation budget of the target
+        // control and the impedance lag of a simulated arm on a shared 2-core machine without
+        // a real-time kernel); the default 1 s limit is for a real arm.
+        .args([
+            "robot",
+            "check",
+            "--json",
+            "--max-rise-s",
+            "1.5",
+            "--zenoh-connect",
+            &endpoint,
+        ])
         .output()
         .unwrap();
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
@@ -308,7 +327,8 @@ fn the_franka_driver_on_franka_sim() {
             fresh.len()
         );
 
-        sim = FrankaSim::start(&bin, &logs.join("franka-sim-2.log"));
+        // The driver is retrying every second: it is the client that proves the server is up.
+        sim = FrankaSim::start(&bin, &logs.join("franka-sim-2.log"), false);
         let back = Instant::now();
         loop {
             let s = tokio::time::timeout(Duration::from_secs(15), status.recv())
