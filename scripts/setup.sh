@@ -61,10 +61,16 @@ for c in node npm; do
   have_cmd "$c" || { echo "setup: '$c' is not on PATH; install Node.js (the browser tests need it)" >&2; exit 1; }
 done
 browser=$root/web/tests/browser
-want=$(sed -n 's/.*"playwright-core": *"\([^"]*\)".*/\1/p' "$browser/package.json")
-have=$(sed -n 's/.*"version": *"\([^"]*\)".*/\1/p' "$browser/node_modules/playwright-core/package.json" 2>/dev/null | head -1 || true)
-if [ "$want" != "$have" ]; then
-  echo "setup: installing playwright-core $want (npm, no browser download)"
+# Each pinned package (playwright-core; iwer, the emulated headset of the XR page's test): npm ci
+# when any installed version differs from package.json's pin.
+stale=""
+for pkg in playwright-core iwer; do
+  want=$(sed -n 's/.*"'"$pkg"'": *"\([^"]*\)".*/\1/p' "$browser/package.json")
+  have=$(sed -n 's/.*"version": *"\([^"]*\)".*/\1/p' "$browser/node_modules/$pkg/package.json" 2>/dev/null | head -1 || true)
+  [ "$want" = "$have" ] || stale="$stale $pkg@$want"
+done
+if [ -n "$stale" ]; then
+  echo "setup: installing$stale (npm, no browser download)"
   (cd "$browser" && PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1 npm ci --no-audit --no-fund --loglevel=error)
 fi
 

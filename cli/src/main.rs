@@ -446,6 +446,12 @@ async fn serve(args: taco_policy_server::ServeArgs) -> anyhow::Result<()> {
 async fn web(args: taco_web::WebArgs) -> anyhow::Result<()> {
     taco_web::node::run(args, ctrl_c(), |d| {
         println!("dashboard: {} (Ctrl-C stops)", d.url());
+        if let Some(tls) = &d.tls {
+            let made = if tls.generated { "new" } else { "reused" };
+            println!("certificate: {} ({made})", tls.cert_path.display());
+            println!("certificate SHA-256: {}", tls.fingerprint_sha256);
+            println!("certificate names: {}", tls.names.join(", "));
+        }
     })
     .await?;
     Ok(())

@@ -34,6 +34,8 @@ const APP_CSS: &str = include_str!("../assets/app.css");
 
 /// The name of the token cookie.
 pub const TOKEN_COOKIE: &str = "taco_token";
+/// How long the token cookie is kept: 30 days.
+pub const COOKIE_MAX_AGE_S: u64 = 30 * 24 * 3600;
 
 /// Who may do what.
 #[derive(Debug, Clone)]
@@ -43,6 +45,8 @@ pub struct Auth {
     pub required_for_reads: bool,
     /// Bound to loopback: only loopback host names are answered.
     pub loopback: bool,
+    /// Served over HTTPS (--tls): the login cookie is `Secure`.
+    pub secure: bool,
 }
 
 /// Everything the handlers share.
@@ -52,8 +56,10 @@ pub struct AppState {
     pub live: Arc<Live>,
     pub runs: Arc<Runs>,
     pub auth: Arc<Auth>,
-    /// The bus, for the record buttons (none in tests of the data routes).
+    /// The bus, for the record buttons and the XR link (none in tests of the data routes).
     pub bus: Option<Bus>,
+    /// The headsets' sessions (web/XR.md).
+    pub xr: Arc<crate::xr::XrHub>,
 }
 
 /// The dashboard's router.
@@ -74,6 +80,9 @@ pub fn router(state: AppState) -> Router {
         .route("/api/runs", get(runs))
         .route("/api/runs/{name}/metrics", get(metrics))
         .route("/api/evals", get(evals))
+        .route("/api/xr", get(crate::xr::status))
+        .route("/api/xr/auth", get(crate::xr::auth))
+        .route("/api/xr/ws", get(crate::xr::ws))
         .route("/api/{*rest}", get(no_route).post(no_route).patch(no_route));
     Router::new()
         .merge(api)
@@ -85,6 +94,11 @@ pub fn router(state: AppState) -> Router {
             "/assets/app.css",
             get(|| async { asset("text/css", APP_CSS) }),
         )
+        .route(
+            "/assets/xr.js",
+            get(|| async { asset("text/javascript", crate::xr::XR_JS) }),
+        )
+        .route("/xr", get(crate::xr::page))
         .fallback(page)
         .layer(axum::middleware::from_fn_with_state(state.clone(), guard))
         .with_state(state)
@@ -125,6 +139,11 @@ fn presented(headers: &HeaderMap) -> Option<String> {
         })
 }
 
+/// Whether a request carries the dashboard's token.
+pub(crate) fn token_presented(auth: &Auth, headers: &HeaderMap) -> bool {
+    presented(headers).is_some_and(|t| equal_time(t.as_bytes(), auth.token.as_bytes()))
+}
+
 fn loopback_host(headers: &HeaderMap) -> bool {
     let Some(host) = headers.get(header::HOST).and_then(|h| h.to_str().ok()) else {
         // HTTP/1.0 without Host: only a local tool does that.
@@ -149,14 +168,11 @@ async fn guard(State(st): State<AppState>, req: Request, next: Next) -> Response
         .into_response();
     }
     let path = req.uri().path();
-    if path.starts_with("/api/") && path != "/api/login" {
+    // Login, and the headset page's question whether it holds the token yet, need none.
+    if path.starts_with("/api/") && path != "/api/login" && path != "/api/xr/auth" {
         let mutation = !matches!(*req.method(), Method::GET | Method::HEAD);
-        if mutation || auth.required_for_reads {
-            let ok = presented(req.headers())
-                .is_some_and(|t| equal_time(t.as_bytes(), auth.token.as_bytes()));
-            if !ok {
-                return ApiError::Unauthorized.into_response();
-            }
+        if (mutation || auth.required_for_reads) && !token_presented(auth, req.headers()) {
+            return ApiError::Unauthorized.into_response();
         }
         if mutation {
             let json = req
@@ -245,8 +261,10 @@ async fn login(
     if !equal_time(login.token.as_bytes(), st.auth.token.as_bytes()) {
         return Err(ApiError::Unauthorized);
     }
+    // Kept 30 days, so a headset asks for the token once.
+    let secure = if st.auth.secure { "; Secure" } else { "" };
     let cookie = format!(
-        "{TOKEN_COOKIE}={}; HttpOnly; SameSite=Strict; Path=/",
+        "{TOKEN_COOKIE}={}; HttpOnly; SameSite=Strict; Path=/; Max-Age={COOKIE_MAX_AGE_S}{secure}",
         st.auth.token
     );
     let mut resp = StatusCode::NO_CONTENT.into_response();

@@ -8,8 +8,10 @@
 //! - [`frames`]: recorded frames (RGB, depth colour-mapped) as JPEGs.
 //! - [`live`]: the newest status and frame of every robot and policy, for the live view.
 //! - [`runs`]: training runs (metrics, checkpoints) and evaluation results.
+//! - [`xr`]: the WebXR teleop link: a headset's browser streams its controller to the bus.
 //! - [`app`]: the routes and the guard (loopback by default, tokens, host check).
 //! - [`node`]: `taco web`'s flags, the server and its subscriptions.
+//! - [`tls`]: `--tls`: the persisted self-signed certificate for the LAN and its listener.
 
 pub mod app;
 pub mod episodes;
@@ -20,6 +22,8 @@ pub mod mcap_index;
 pub mod node;
 pub mod runs;
 pub mod store;
+pub mod tls;
+pub mod xr;
 
 pub use error::ApiError;
 pub use node::{Dashboard, WebArgs, WebError};

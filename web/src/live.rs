@@ -8,7 +8,8 @@ use std::sync::{Arc, Mutex, PoisonError};
 
 use serde::Serialize;
 use taco_proto::{
-    CollectorStatus, PolicyStatus, TeleopEvent, TeleopEventKind, TeleopStatus, WireMessage,
+    CollectorStatus, PolicyStatus, SafetyCounters, TeleopEvent, TeleopEventKind, TeleopStatus,
+    WireMessage,
 };
 
 /// Frames kept per camera to measure its rate (one second at 30 Hz, and some).
@@ -29,7 +30,52 @@ struct Inner {
     collector: BTreeMap<String, (CollectorStatus, u64)>,
     cameras: BTreeMap<(String, String), LatestFrame>,
     policies: BTreeMap<String, (PolicyStatus, u64)>,
+    /// Per robot: the newest safety intervention (the counter that rose) and when.
+    interventions: BTreeMap<String, (&'static str, u64)>,
+    /// Per robot: when this dashboard saw the running episode start.
+    recording_since: BTreeMap<String, u64>,
     event_seq: u64,
+}
+
+/// What a headset's HUD shows of its robot, as of a moment.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct HudFacts {
+    /// The newest teleop status and its age, seconds.
+    pub teleop: Option<(TeleopStatus, f64)>,
+    /// How long the running episode has been recording, seconds (from the collector).
+    pub episode_s: Option<f64>,
+    /// The newest safety intervention: the counter's name and its age, seconds.
+    pub last_intervention: Option<(&'static str, f64)>,
+}
+
+/// The counter that rose between two teleop statuses, if any (the first in a fixed order).
+fn rose(before: &SafetyCounters, after: &SafetyCounters) -> Option<&'static str> {
+    [
+        (
+            "workspace_clamps",
+            before.workspace_clamps,
+            after.workspace_clamps,
+        ),
+        ("step_clamps", before.step_clamps, after.step_clamps),
+        (
+            "tracking_jumps",
+            before.tracking_jumps,
+            after.tracking_jumps,
+        ),
+        ("stale_inputs", before.stale_inputs, after.stale_inputs),
+        (
+            "rejected_inputs",
+            before.rejected_inputs,
+            after.rejected_inputs,
+        ),
+        (
+            "refused_engages",
+            before.refused_engages,
+            after.refused_engages,
+        ),
+    ]
+    .into_iter()
+    .find_map(|(name, b, a)| (a > b).then_some(name))
 }
 
 /// What the live page polls.
@@ -120,9 +166,40 @@ impl Live {
         };
         let mut inner = self.lock();
         match seg.as_slice() {
-            [robot, "teleop", "status"] => keep(&mut inner.teleop, robot, encoding, payload, at_ns),
+            [robot, "teleop", "status"] => {
+                let before = inner.teleop.get(*robot).map(|(s, _)| s.counters.clone());
+                let kept = keep(&mut inner.teleop, robot, encoding, payload, at_ns);
+                let after = inner.teleop.get(*robot).map(|(s, _)| &s.counters);
+                if kept
+                    && let (Some(b), Some(a)) = (before, after)
+                    && let Some(kind) = rose(&b, a)
+                {
+                    inner
+                        .interventions
+                        .insert((*robot).to_owned(), (kind, at_ns));
+                }
+                kept
+            }
             [robot, "collector", "status"] => {
-                keep(&mut inner.collector, robot, encoding, payload, at_ns)
+                let was = inner
+                    .collector
+                    .get(*robot)
+                    .map(|(s, _)| s.episode_id.clone());
+                let kept = keep(&mut inner.collector, robot, encoding, payload, at_ns);
+                let now = inner
+                    .collector
+                    .get(*robot)
+                    .map(|(s, _)| (s.recording, s.episode_id.clone()));
+                match now {
+                    Some((true, id)) if kept && was.as_ref() != Some(&id) => {
+                        inner.recording_since.insert((*robot).to_owned(), at_ns);
+                    }
+                    Some((false, _)) => {
+                        inner.recording_since.remove(*robot);
+                    }
+                    _ => {}
+                }
+                kept
             }
             ["policies", name, "status"] => {
                 keep(&mut inner.policies, name, encoding, payload, at_ns)
@@ -154,6 +231,25 @@ impl Live {
             .cameras
             .get(&(robot.to_owned(), stream.to_owned()))
             .cloned()
+    }
+
+    /// What a headset's HUD shows of `robot`, as of `now_ns`.
+    pub fn hud(&self, robot: &str, now_ns: u64) -> HudFacts {
+        let inner = self.lock();
+        HudFacts {
+            teleop: inner
+                .teleop
+                .get(robot)
+                .map(|(s, at)| (s.clone(), age_s(now_ns, *at))),
+            episode_s: inner
+                .recording_since
+                .get(robot)
+                .map(|at| age_s(now_ns, *at)),
+            last_intervention: inner
+                .interventions
+                .get(robot)
+                .map(|(kind, at)| (*kind, age_s(now_ns, *at))),
+        }
     }
 
     /// Everything, with ages as of `now_ns`.

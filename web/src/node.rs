@@ -12,6 +12,7 @@ use crate::episodes::Episodes;
 use crate::live::Live;
 use crate::runs::Runs;
 use crate::store::Store;
+use crate::tls::{HANDSHAKE_TIMEOUT, TlsInfo, TlsListener};
 
 /// Flags of `taco web`.
 #[derive(Debug, Clone, clap::Args)]
@@ -47,6 +48,13 @@ pub struct WebArgs {
     /// Stop after this many seconds (tests); default: until Ctrl-C.
     #[arg(long)]
     pub duration_s: Option<f64>,
+    /// Serve HTTPS with a self-signed certificate for this machine's names and addresses, made
+    /// once in --tls-dir and reused (WebXR needs a secure context anywhere but localhost).
+    #[arg(long)]
+    pub tls: bool,
+    /// Where --tls keeps its certificate and key (cert.pem, key.pem).
+    #[arg(long, value_name = "DIR", default_value = "tls")]
+    pub tls_dir: PathBuf,
     #[command(flatten)]
     pub bus: BusArgs,
 }
@@ -63,6 +71,8 @@ impl WebArgs {
             listen: SocketAddr::from(([127, 0, 0, 1], port)),
             token: None,
             duration_s: None,
+            tls: false,
+            tls_dir: PathBuf::from("tls"),
             bus: BusArgs::loopback(None, &[]),
         }
     }
@@ -81,6 +91,8 @@ pub enum WebError {
     Bus(#[from] BusError),
     #[error("serving: {0}")]
     Serve(std::io::Error),
+    #[error("TLS: {0}")]
+    Tls(#[from] crate::tls::TlsError),
 }
 
 /// A random token (128 bits from the OS, hex).
@@ -99,6 +111,8 @@ pub struct Dashboard {
     pub addr: SocketAddr,
     /// The token (given, or made at start).
     pub token: String,
+    /// The certificate, when serving HTTPS (--tls).
+    pub tls: Option<TlsInfo>,
     stop: tokio::sync::watch::Sender<bool>,
     server: JoinHandle<std::io::Result<()>>,
     feeds: Vec<JoinHandle<()>>,
@@ -107,7 +121,15 @@ pub struct Dashboard {
 impl Dashboard {
     /// The dashboard's page.
     pub fn url(&self) -> String {
-        format!("http://{}/", self.addr)
+        let Some(tls) = &self.tls else {
+            return format!("http://{}/", self.addr);
+        };
+        // On 0.0.0.0 or ::, the address (or name) another machine opens.
+        match (&tls.lan_host, self.addr.ip().is_unspecified()) {
+            (Some(host), true) => format!("https://{host}:{}/", self.addr.port()),
+            (None, true) => format!("https://localhost:{}/", self.addr.port()),
+            (_, false) => format!("https://{}/", self.addr),
+        }
     }
 
     /// Stops serving (requests in progress finish) and ends the subscriptions.
@@ -207,6 +229,7 @@ pub async fn build(
         token,
         required_for_reads: args.token.is_some(),
         loopback: args.listen.ip().is_loopback(),
+        secure: args.tls,
     };
     let live = Arc::new(Live::default());
     let feeds = match &bus {
@@ -222,6 +245,7 @@ pub async fn build(
         }),
         auth: Arc::new(auth),
         bus,
+        xr: Arc::default(),
     };
     Ok((state, feeds))
 }
@@ -229,6 +253,13 @@ pub async fn build(
 /// Starts the dashboard on `args.listen` with `bus` for the live view, the record buttons and
 /// (with --remote) the datasets.
 pub async fn start(bus: Bus, args: &WebArgs) -> Result<Dashboard, WebError> {
+    let identity = if args.tls {
+        let dir = args.tls_dir.clone();
+        let made = tokio::task::spawn_blocking(move || crate::tls::load_or_generate(&dir)).await;
+        Some(made.map_err(|e| WebError::Serve(std::io::Error::other(e)))??)
+    } else {
+        None
+    };
     let (state, feeds) = build(Some(bus), args).await?;
     let token = state.auth.token.clone();
     let listener = tokio::net::TcpListener::bind(args.listen)
@@ -243,17 +274,40 @@ pub async fn start(bus: Bus, args: &WebArgs) -> Result<Dashboard, WebError> {
     })?;
     let (stop, mut stopped) = tokio::sync::watch::channel(false);
     let app = router(state);
-    let server = tokio::spawn(async move {
-        axum::serve(listener, app)
-            .with_graceful_shutdown(async move {
-                let _ = stopped.wait_for(|s| *s).await;
+    let stopped = async move {
+        let _ = stopped.wait_for(|s| *s).await;
+    };
+    let server = match &identity {
+        None => tokio::spawn(async move {
+            axum::serve(listener, app)
+                .with_graceful_shutdown(stopped)
+                .await
+        }),
+        Some(id) => {
+            let listener = TlsListener::new(listener, id.server_config(), HANDSHAKE_TIMEOUT)
+                .map_err(|source| WebError::Bind {
+                    addr: args.listen,
+                    source,
+                })?;
+            tokio::spawn(async move {
+                axum::serve(listener, app)
+                    .with_graceful_shutdown(stopped)
+                    .await
             })
-            .await
-    });
-    tracing::info!(%addr, remote = args.remote, "dashboard serving");
+        }
+    };
+    let tls = identity.map(|id| id.info);
+    tracing::info!(
+        %addr,
+        remote = args.remote,
+        tls = tls.is_some(),
+        fingerprint_sha256 = tls.as_ref().map(|t| t.fingerprint_sha256.as_str()),
+        "dashboard serving"
+    );
     Ok(Dashboard {
         addr,
         token,
+        tls,
         stop,
         server,
         feeds,
