@@ -39,6 +39,7 @@ bench: setup bench-setup
 	$(CARGO) run --release -p taco -- bench train --json
 	$(CARGO) run --release -p taco -- bench policy --json
 	$(CARGO) run --release -p taco -- bench web --json
+	$(CARGO) run --release -p taco -- bench xr --json
 
 clean-venv:
 	rm -rf .venv .venv-bench .cargo/config.toml

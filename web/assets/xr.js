@@ -22,6 +22,7 @@
 (() => {
   const $ = (id) => document.getElementById(id);
   const params = new URLSearchParams(location.search);
+  const SEND_BACKLOG_BYTES = 4096;
   const HUD_W = 1024;
   const HUD_H = 512;
   const INSTRUCTIONS = {
@@ -46,7 +47,7 @@
     fps: 0,
     maxFrameGapMs: 0, // the longest time between two XR frames (hitches)
   };
-  const counters = { sent: 0, frames: 0, pings: 0, pongs: 0, statuses: 0, refused: 0, invalidPoses: 0 };
+  const counters = { sent: 0, held: 0, frames: 0, pings: 0, pongs: 0, statuses: 0, refused: 0, invalidPoses: 0 };
   const xr = { session: null, space: null, gl: null, prog: null, hudTex: null, camTex: null, quad: null };
   let socket = null;
   let lastStatus = null;
@@ -259,7 +260,7 @@
   }
 
   /** One sample from this XR frame: the chosen hand's grip pose and gamepad. */
-  function sample(t, frame) {
+  function sample(frame) {
     const src = [...xr.session.inputSources].find((s) => s.handedness === state.hand && s.gripSpace);
     const pose = src ? frame.getPose(src.gripSpace, xr.space) : null;
     const gp = src && src.gamepad;
@@ -277,10 +278,18 @@
     bDown = b;
     if (!socket || socket.readyState !== WebSocket.OPEN || state.link !== 'open') return;
     seq += 1;
+    // A stalled link (Wi-Fi, the headset busy) must not queue a backlog that would arrive late
+    // and all at once: this frame is skipped (the server counts the gap in seq).
+    if (socket.bufferedAmount > SEND_BACKLOG_BYTES) {
+      counters.held++;
+      return;
+    }
     socket.send(JSON.stringify({
       type: 'sample',
       seq,
-      t_ms: t,
+      // When the pose was read, on the clock the pongs use (the frame's own time `t` is the
+      // predicted display time, ahead of now).
+      t_ms: performance.now(),
       p: [p.x, p.y, p.z],
       q: [q.x, q.y, q.z, q.w],
       valid,
@@ -435,7 +444,7 @@
         prev = t;
         if (++n >= 30) { state.fps = (n * 1000) / (t - last); last = t; n = 0; }
         if (!last) last = t;
-        sample(t, frame);
+        sample(frame);
         draw(frame);
       };
       session.requestAnimationFrame(onFrame);

@@ -4,6 +4,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use axum::serve::ListenerExt as _;
 use taco_bus::{Bus, BusArgs, BusError, Delivery};
 use tokio::task::JoinHandle;
 
@@ -279,6 +280,11 @@ pub async fn start(bus: Bus, args: &WebArgs) -> Result<Dashboard, WebError> {
     };
     let server = match &identity {
         None => tokio::spawn(async move {
+            // Small messages (the XR link's pings and statuses) go out at once: without
+            // TCP_NODELAY two back to back wait ~40 ms for a delayed ACK.
+            let listener = listener.tap_io(|tcp| {
+                let _ = tcp.set_nodelay(true);
+            });
             axum::serve(listener, app)
                 .with_graceful_shutdown(stopped)
                 .await

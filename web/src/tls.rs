@@ -103,7 +103,7 @@ impl fmt::Display for San {
 /// The names this machine is reached by.
 ///
 /// `required` must all be covered for a persisted certificate to be reused: the host names,
-/// loopback, and the IPv4 interface addresses. `optional` names go into a new certificate but
+/// loopback, and the IPv4 addresses of physical interfaces. `optional` names go into a new certificate but
 /// a persisted one is not replaced for lacking them: IPv6 interface addresses come and go
 /// (privacy addresses rotate daily), and replacing the certificate each time would make every
 /// headset accept it again. Link-local addresses are left out: a browser cannot open them.
@@ -118,8 +118,20 @@ pub struct MachineNames {
     pub hostname: Option<String>,
 }
 
-/// Interfaces of containers and VMs, whose addresses no other machine reaches.
-const VIRTUAL_INTERFACES: [&str; 6] = ["docker", "br-", "veth", "virbr", "lxc", "cni"];
+/// Interfaces of containers, VMs and VPNs: their addresses come and go with the software that
+/// made them, so a certificate covers them but is not replaced for lacking them.
+const VIRTUAL_INTERFACES: [&str; 10] = [
+    "docker",
+    "br-",
+    "veth",
+    "virbr",
+    "lxc",
+    "cni",
+    "tun",
+    "wg",
+    "tailscale",
+    "zt",
+];
 
 impl MachineNames {
     /// This machine's names, from its host name and interfaces.
@@ -141,6 +153,14 @@ impl MachineNames {
             IpAddr::V4(v4) if usable(IpAddr::V4(v4)) => Some(v4),
             _ => None,
         });
+        for i in &interfaces {
+            let ip = San::Ip(i.ip());
+            if VIRTUAL_INTERFACES.iter().any(|p| i.name.starts_with(p))
+                && names.required.remove(&ip)
+            {
+                names.optional.insert(ip);
+            }
+        }
         names.primary_ipv4 = default_route_ipv4()
             .filter(|ip| names.required.contains(&San::Ip(IpAddr::V4(*ip))))
             .or(first_physical_v4.min());

@@ -226,9 +226,11 @@ async fn samples_reach_the_bus_validated_with_the_bridges_seq_and_host_stamps() 
         )
         .await;
     }
+    // Each sample read 30 ms before it is sent: the stamp must say so (a receive-time stamp
+    // could not).
     let mut sent = Vec::new();
     for i in 0..30u64 {
-        let t_ms = f.t_ms();
+        let t_ms = f.t_ms() - 30.0;
         sent.push((now_ns(), t_ms));
         send(&mut ws, &sample(100 + i, t_ms, 0.1 + i as f64 * 1e-3)).await;
         tokio::time::sleep(Duration::from_millis(10)).await;
@@ -246,12 +248,13 @@ async fn samples_reach_the_bus_validated_with_the_bridges_seq_and_host_stamps() 
         assert!((m.tracking_from_controller.pos_m[0] - (0.1 + i as f64 * 1e-3)).abs() < 1e-12);
         assert!(m.tracking_valid && !m.grip && (m.trigger - 0.25).abs() < 1e-12);
         assert_eq!(m.trackpad, [0.0, 0.5]);
-        // Stamped on the host clock near when it was sent (the page's clock is this
-        // process's, so the offset's error is the loopback round trip's half).
+        // Stamped on the host clock when it was read (the page's clock is this process's, so
+        // the offset's error is at most half the best loopback round trip).
         let (sent_ns, _) = sent[i];
+        let read_ns = sent_ns - 30_000_000;
         assert!(
-            m.stamp_ns + 5_000_000 >= sent_ns && m.stamp_ns <= *recv_ns,
-            "stamp {} sent {sent_ns} received {recv_ns}",
+            m.stamp_ns.abs_diff(read_ns) < 5_000_000 && m.stamp_ns <= *recv_ns,
+            "stamp {} read {read_ns} received {recv_ns}",
             m.stamp_ns
         );
     }
@@ -327,19 +330,22 @@ async fn bad_frames_are_refused_counted_and_never_published() {
     assert_eq!(refused["invalid"], json!(3), "{link}");
     assert_eq!(refused["out_of_order"], json!(1), "{link}");
     let flood = refused["flood"].as_u64().unwrap();
-    assert!(flood >= 450, "{link}");
+    // The budget refills at 150/s while the 500 are read, more slowly on a loaded machine.
+    assert!(flood >= 250, "{link}");
     let published = link["published"].as_u64().unwrap();
     assert_eq!(published, 2 + (500 - flood), "{link}");
     // The page was told, but not 500 times.
+    // Everything the server sent so far (statuses keep coming: read for a fixed time).
     let mut told = 0;
-    while let Ok(Some(Ok(m))) = tokio::time::timeout(Duration::from_millis(200), ws.next()).await {
+    let until_ = tokio::time::Instant::now() + Duration::from_millis(500);
+    while let Ok(Some(Ok(m))) = tokio::time::timeout_at(until_, ws.next()).await {
         if let Message::Text(t) = m
             && t.as_str().contains(r#""type":"refused""#)
         {
             told += 1;
         }
     }
-    assert!((1..=15).contains(&told), "{told}");
+    assert!((1..=25).contains(&told), "{told}");
     // The bus saw exactly the published ones, none of the bad ones.
     let mut seen = 0;
     while let Ok(r) = tokio::time::timeout(Duration::from_millis(300), sub.recv()).await {

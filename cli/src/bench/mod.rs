@@ -19,6 +19,7 @@ mod teleop;
 #[cfg(feature = "torch")]
 mod train;
 mod web;
+mod xr;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 enum Name {
@@ -51,6 +52,10 @@ enum Name {
     /// The dashboard on a one-hour episode over HTTP: first frame and plot data against the
     /// 2 s target and an index-less read, playback frames/s against JPEG encoding alone.
     Web,
+    /// The WebXR link (web/XR.md) on loopback: a WebSocket sample → `vr/controller` against a
+    /// bare Zenoh put of the same bytes, and sample → `robot/cmd` through `taco sim` and
+    /// `taco teleop` against the same sample put on the bus directly.
+    Xr,
 }
 
 #[derive(Debug, clap::Args)]
@@ -459,6 +464,7 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
             "web",
             web::cases(args.scale).await.context("web benchmark")?,
         ),
+        Name::Xr => ("xr", xr::cases(args.scale).await.context("xr benchmark")?),
         Name::Robot => (
             "robot",
             robot::cases(args.scale).await.context("robot benchmark")?,

@@ -131,6 +131,8 @@ async fn accept_loop(
                 continue;
             }
         };
+        // Small messages (samples, pings) go out at once, not after a delayed ACK.
+        let _ = stream.set_nodelay(true);
         let _ = stream.set_nodelay(true);
         let (acceptor, tx, stats) = (acceptor.clone(), tx.clone(), Arc::clone(&stats));
         handshakes.spawn(async move {

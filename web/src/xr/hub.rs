@@ -196,6 +196,14 @@ impl XrHub {
         entry.finished.add(counters);
     }
 
+    /// Counts what a socket that never got a session (no hello, or busy) sent, on a robot
+    /// already known (unknown robot ids make no entry).
+    pub fn count_unclaimed(&self, robot: &str, counters: &Counters) {
+        if let Some(entry) = self.lock().get_mut(robot) {
+            entry.finished.add(counters);
+        }
+    }
+
     /// Every robot ever driven, as of `now_ns`.
     pub fn snapshot(&self, now_ns: u64) -> Vec<RobotXr> {
         self.lock()

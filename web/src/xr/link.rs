@@ -15,8 +15,10 @@ use super::wire::{LinkFigures, Refusal, Refused, SampleMsg};
 pub const MAX_RATE_HZ: f64 = 150.0;
 /// Samples a page may send back to back before the rate applies (a frame hitch's catch-up).
 pub const BURST: f64 = 8.0;
-/// A sample older than this on arrival never drives the robot.
-pub const MAX_AGE_NS: u64 = 250_000_000;
+/// A sample older than this on arrival never drives the robot: teleop's own staleness limit.
+pub const MAX_AGE_NS: u64 = 100_000_000;
+/// The largest page time accepted, ms (a page open for 30 years): keeps the arithmetic exact.
+pub const MAX_T_MS: f64 = 1e12;
 /// Largest accepted `| |q| − 1 |` (the safety filter's default).
 pub const QUAT_NORM_TOLERANCE: f64 = 1e-3;
 /// Pings whose round trips the clock offset is chosen from.
@@ -51,7 +53,7 @@ impl Clock {
             return false;
         };
         let (_, sent_ns) = self.pending.remove(i).unwrap_or((id, recv_ns));
-        if !(t_ms.is_finite() && t_ms >= 0.0) || recv_ns < sent_ns {
+        if !(0.0..=MAX_T_MS).contains(&t_ms) || recv_ns < sent_ns {
             return false;
         }
         let rtt_ns = recv_ns - sent_ns;
@@ -75,7 +77,8 @@ impl Clock {
     /// The page's time `t_ms` on the host clock, or `None` before the first pong.
     pub fn to_host_ns(&self, t_ms: f64) -> Option<u64> {
         let (_, offset_ns) = self.best()?;
-        let ns = (t_ms * 1e6).round() as i128 + i128::from(offset_ns);
+        let ns = ((t_ms.clamp(0.0, MAX_T_MS) * 1e6).round() as i128)
+            .saturating_add(i128::from(offset_ns));
         u64::try_from(ns).ok()
     }
 }
@@ -91,20 +94,22 @@ pub struct Counters {
 
 impl Counters {
     pub fn refuse(&mut self, r: Refusal) {
-        *self.refused.entry(r).or_default() += 1;
+        let n = self.refused.entry(r).or_default();
+        *n = n.saturating_add(1);
     }
 
     pub fn refused_total(&self) -> u64 {
-        self.refused.values().sum()
+        self.refused.values().fold(0, |a, n| a.saturating_add(*n))
     }
 
     /// Adds `other` (a finished session) into these totals.
     pub fn add(&mut self, other: &Self) {
-        self.accepted += other.accepted;
-        self.published += other.published;
-        self.page_gaps += other.page_gaps;
+        self.accepted = self.accepted.saturating_add(other.accepted);
+        self.published = self.published.saturating_add(other.published);
+        self.page_gaps = self.page_gaps.saturating_add(other.page_gaps);
         for (r, n) in &other.refused {
-            *self.refused.entry(*r).or_default() += n;
+            let mine = self.refused.entry(*r).or_default();
+            *mine = mine.saturating_add(*n);
         }
     }
 }
@@ -118,6 +123,12 @@ pub struct Link {
     last_refill_ns: Option<u64>,
     last_t_ms: Option<f64>,
     last_seq: Option<u64>,
+    last_stamp_ns: u64,
+    /// Grip and menu pass through only once the page has shown them released: a session that
+    /// starts (or takes over) with a button held must not hand teleop a held grip, which it
+    /// would take for the old session's, still engaged.
+    grip_armed: bool,
+    menu_armed: bool,
     /// Receive times of accepted samples in the last second, for the rate.
     recent_ns: VecDeque<u64>,
 }
@@ -155,8 +166,11 @@ impl Link {
             ));
         }
         self.tokens -= 1.0;
-        if !s.t_ms.is_finite() {
-            return Err(Refused::new(Refusal::Invalid, "t_ms is not finite"));
+        if !(0.0..=MAX_T_MS).contains(&s.t_ms) {
+            return Err(Refused::new(
+                Refusal::Invalid,
+                format!("t_ms {} is outside 0..={MAX_T_MS}", s.t_ms),
+            ));
         }
         let state = VrControllerState {
             stamp_ns: recv_ns,
@@ -193,12 +207,13 @@ impl Link {
                 ),
             ));
         }
-        // The frame time is the predicted display time, which can lie slightly ahead of its
-        // arrival: a stamp is never later than the arrival.
+        // The offset is known to ±rtt/2: a stamp is never later than the arrival, and never
+        // earlier than the previous one (a better ping can move the offset back).
         let stamp_ns = self
             .clock
             .to_host_ns(s.t_ms)
-            .map_or(recv_ns, |ns| ns.min(recv_ns));
+            .map_or(recv_ns, |ns| ns.min(recv_ns))
+            .max(self.last_stamp_ns.min(recv_ns));
         let age_ns = recv_ns - stamp_ns;
         if age_ns > MAX_AGE_NS {
             return Err(Refused::new(
@@ -211,11 +226,19 @@ impl Link {
             ));
         }
         if let Some(q) = self.last_seq {
-            self.counters.page_gaps += s.seq - q - 1;
+            self.counters.page_gaps = self.counters.page_gaps.saturating_add(s.seq - q - 1);
         }
         self.last_seq = Some(s.seq);
         self.last_t_ms = Some(s.t_ms);
-        Ok(VrControllerState { stamp_ns, ..state })
+        self.last_stamp_ns = stamp_ns;
+        self.grip_armed |= !s.grip;
+        self.menu_armed |= !s.menu;
+        Ok(VrControllerState {
+            stamp_ns,
+            grip: s.grip && self.grip_armed,
+            menu: s.menu && self.menu_armed,
+            ..state
+        })
     }
 
     /// The figures as of `now_ns`.
@@ -301,13 +324,42 @@ mod tests {
         assert!(l.clock.pong(id, 20.0, EPOCH + 21 * MS));
         let s = l.sample(&sample(2, 40.0), EPOCH + 45 * MS).unwrap();
         assert_eq!(s.stamp_ns, EPOCH + 40 * MS);
-        // A predicted display time ahead of arrival is stamped at arrival.
+        // A page time ahead of its arrival (the offset's error) is stamped at arrival.
         let s = l.sample(&sample(3, 80.0), EPOCH + 70 * MS).unwrap();
         assert_eq!(s.stamp_ns, EPOCH + 70 * MS);
         // A backlog released after a stall is stale.
-        let r = l.sample(&sample(4, 100.0), EPOCH + 400 * MS).unwrap_err();
+        let r = l.sample(&sample(4, 100.0), EPOCH + 201 * MS).unwrap_err();
         assert_eq!(r.reason, Refusal::Stale);
         assert_eq!(l.counters.accepted, 3);
+    }
+
+    #[test]
+    fn a_button_held_when_the_session_starts_passes_only_after_its_release() {
+        let mut l = Link::default();
+        let held = |seq: u64, grip: bool, menu: bool| SampleMsg {
+            grip,
+            menu,
+            ..sample(seq, seq as f64)
+        };
+        let s = l.sample(&held(1, true, true), EPOCH).unwrap();
+        assert!(!s.grip && !s.menu, "held since before the session");
+        let s = l.sample(&held(2, false, true), EPOCH + MS).unwrap();
+        assert!(!s.grip && !s.menu);
+        let s = l.sample(&held(3, true, false), EPOCH + 2 * MS).unwrap();
+        assert!(s.grip && !s.menu, "a new press passes");
+        let s = l.sample(&held(4, true, true), EPOCH + 3 * MS).unwrap();
+        assert!(s.grip && s.menu);
+        // Absurd numbers are refused, never overflow.
+        let mut far = sample(5, 1e300);
+        far.seq = u64::MAX;
+        assert_eq!(
+            l.sample(&far, EPOCH + 4 * MS).unwrap_err().reason,
+            Refusal::Invalid
+        );
+        let mut gap = sample(u64::MAX, 10.0);
+        gap.t_ms = 10.0;
+        assert!(l.sample(&gap, EPOCH + 5 * MS).is_ok());
+        assert_eq!(l.counters.page_gaps, u64::MAX - 5);
     }
 
     #[test]

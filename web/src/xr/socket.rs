@@ -25,10 +25,14 @@ use crate::live::Live;
 pub const CLOSE_BUSY: u16 = 4409;
 pub const CLOSE_TAKEN_OVER: u16 = 4408;
 pub const CLOSE_NO_HELLO: u16 = 4400;
+pub const CLOSE_SILENT: u16 = 4410;
 
 const PING_PERIOD: Duration = Duration::from_millis(500);
 const STATUS_PERIOD: Duration = Duration::from_millis(200);
 const HELLO_TIMEOUT: Duration = Duration::from_secs(10);
+/// A session that sends nothing (not even pongs) this long is closed: a headset asleep or
+/// gone must not keep the robot from everyone else.
+const SILENT_CLOSE_NS: u64 = 5_000_000_000;
 /// Refusals echoed to the page per second, at most (a flood is counted, not echoed).
 const REFUSALS_ECHOED_PER_S: u32 = 5;
 
@@ -76,6 +80,14 @@ pub fn upgrade(ws: WebSocketUpgrade, robot: String, deps: SessionDeps) -> Respon
 /// An answer for a refused handshake.
 pub fn refuse(e: ApiError) -> Response {
     e.into_response()
+}
+
+/// What became of one message.
+enum Taken {
+    Done,
+    Refused(Refused),
+    /// The page said bye: nothing more is taken from it.
+    Bye,
 }
 
 struct Session {
@@ -151,7 +163,7 @@ impl Session {
         let hello = match hello {
             Ok(Some(h)) => h,
             other => {
-                self.deps.hub.release(&self.robot, 0, &early);
+                self.deps.hub.count_unclaimed(&self.robot, &early);
                 return other.map(|_| ());
             }
         };
@@ -167,7 +179,7 @@ impl Session {
         let grant = match grant {
             Ok(g) => g,
             Err(busy) => {
-                self.deps.hub.release(&self.robot, 0, &early);
+                self.deps.hub.count_unclaimed(&self.robot, &early);
                 let robot = self.robot.clone();
                 self.send(&ServerMsg::Busy {
                     robot,
@@ -235,6 +247,7 @@ impl Session {
         .await?;
         let mut ping = tokio::time::interval(PING_PERIOD);
         let mut status = tokio::time::interval(STATUS_PERIOD);
+        let mut heard_ns = now_ns();
         loop {
             tokio::select! {
                 by = &mut kicked => {
@@ -244,6 +257,10 @@ impl Session {
                     return Ok(());
                 }
                 _ = ping.tick() => {
+                    if now_ns().saturating_sub(heard_ns) > SILENT_CLOSE_NS {
+                        self.close(CLOSE_SILENT, "nothing heard for 5 s").await;
+                        return Ok(());
+                    }
                     let id = link.clock.ping(now_ns());
                     self.send(&ServerMsg::Ping { id }).await?;
                 }
@@ -255,14 +272,19 @@ impl Session {
                     let msg = match msg {
                         None | Some(Ok(Message::Close(_))) => return Ok(()),
                         Some(Err(e)) => {
-                            // Over the socket's own limit, or a broken connection.
-                            link.counters.refuse(Refusal::Oversize);
+                            // tungstenite's capacity error: a message past the socket's limit.
+                            if e.to_string().contains("too long") {
+                                link.counters.refuse(Refusal::Oversize);
+                            }
                             return Err(e);
                         }
                         Some(Ok(m)) => m,
                     };
-                    if let Some(r) = self.take(msg, link, session, &publisher).await {
-                        self.tell(r).await?;
+                    heard_ns = now_ns();
+                    match self.take(msg, link, session, &publisher).await {
+                        Taken::Done => {}
+                        Taken::Refused(r) => self.tell(r).await?,
+                        Taken::Bye => return Ok(()),
                     }
                 }
             }
@@ -276,7 +298,7 @@ impl Session {
         link: &mut Link,
         session: u64,
         publisher: &Publisher<VrControllerState>,
-    ) -> Option<Refused> {
+    ) -> Taken {
         let recv_ns = now_ns();
         let parsed = match msg {
             Message::Text(t) => wire::parse(t.as_str()),
@@ -284,13 +306,15 @@ impl Session {
                 Refusal::Malformed,
                 "binary frames are refused",
             )),
-            Message::Ping(_) | Message::Pong(_) | Message::Close(_) => return None,
+            Message::Ping(_) | Message::Pong(_) | Message::Close(_) => return Taken::Done,
         };
         let r = match parsed {
             Ok(ClientMsg::Sample(s)) => match link.sample(&s, recv_ns) {
                 Ok(mut state) => {
                     // Taken over between two messages: the newcomer drives now.
-                    let seq = self.deps.hub.next_seq(&self.robot, session, recv_ns)?;
+                    let Some(seq) = self.deps.hub.next_seq(&self.robot, session, recv_ns) else {
+                        return Taken::Done;
+                    };
                     state.seq = seq;
                     match publisher.put(&state).await {
                         Ok(()) => link.counters.published += 1,
@@ -298,25 +322,25 @@ impl Session {
                             tracing::warn!(robot = self.robot, error = %e, "xr: publish failed");
                         }
                     }
-                    return None;
+                    return Taken::Done;
                 }
-                Err(r) => return Some(r),
+                Err(r) => return Taken::Refused(r),
             },
             Ok(ClientMsg::Pong { id, t_ms }) => {
                 if link.clock.pong(id, t_ms, recv_ns) {
-                    return None;
+                    return Taken::Done;
                 }
                 Refused::new(Refusal::Malformed, format!("pong {id} answers no ping"))
             }
             Ok(ClientMsg::Hello(_)) => Refused::new(Refusal::Malformed, "hello was already sent"),
             Ok(ClientMsg::Bye) => {
                 self.close(1000, "bye").await;
-                return None;
+                return Taken::Bye;
             }
             Err(r) => r,
         };
         link.counters.refuse(r.reason);
-        Some(r)
+        Taken::Refused(r)
     }
 
     fn status(&self, link: &mut Link, session: u64) -> ServerMsg {
