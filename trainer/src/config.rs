@@ -175,6 +175,15 @@ pub struct ModelConfig {
     pub decoder: DecoderConfig,
     pub critic_layers: i64,
     pub critic_hidden: i64,
+    /// Steps a plan is followed before the high-level policy is asked again (the reference's
+    /// `plan_duration`: 15 at 15 Hz); recorded in each checkpoint's action spec, which the
+    /// policy server and evaluation follow.
+    #[serde(default = "default_plan_duration_steps")]
+    pub plan_duration_steps: u32,
+}
+
+fn default_plan_duration_steps() -> u32 {
+    15
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -330,6 +339,7 @@ impl TrainConfig {
                 },
                 critic_layers: 3,
                 critic_hidden: 256,
+                plan_duration_steps: default_plan_duration_steps(),
             },
             lmp: LmpConfig {
                 steps: 100_000,
@@ -570,6 +580,9 @@ impl TrainConfig {
         if positive.iter().any(|&v| v <= 0) || m.vision.channels.iter().any(|&c| c <= 0) {
             return bad("every model size must be positive".into());
         }
+        if m.plan_duration_steps == 0 {
+            return bad("model.plan_duration_steps must be at least 1".into());
+        }
         if m.decoder.classes < 2 {
             return bad("model.decoder.classes must be at least 2".into());
         }
@@ -669,5 +682,19 @@ mod tests {
         )
         .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(depth.data.modalities, ["rgb_static", "depth_static"]);
+    }
+
+    #[test]
+    fn the_plan_duration_comes_from_the_config() {
+        let c = TrainConfig::resolve("state", None, &[]).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c.model.plan_duration_steps, 15, "the reference's");
+        let c = TrainConfig::resolve("state", None, &["model.plan_duration_steps=7".into()])
+            .unwrap_or_else(|e| panic!("{e}"));
+        let spec = crate::train::action_spec(&c, 15, &serde_json::Value::Null);
+        assert_eq!(spec.plan_duration_steps, 7);
+        assert!(matches!(
+            TrainConfig::resolve("state", None, &["model.plan_duration_steps=0".into()]),
+            Err(ConfigError::Invalid(_))
+        ));
     }
 }

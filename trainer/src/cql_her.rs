@@ -42,7 +42,7 @@ impl FlatActor {
                 m.prior_layers,
                 m.prior_hidden,
             ),
-            gripper: nn::linear(p / "gripper", m.prior_hidden, 2, Default::default()),
+            gripper: crate::models::torch_linear(p / "gripper", m.prior_hidden, 2),
             perceptual,
             gumbel_tau: cfg.cql_her.gumbel_tau,
         }

@@ -28,10 +28,50 @@ pub fn obs_narrow(obs: &Obs, start: i64, len: i64) -> Obs {
     obs.iter().map(|t| t.narrow(1, start, len)).collect()
 }
 
+/// PyTorch's default weight initialisation of `nn.Linear` and `nn.Conv2d`,
+/// `kaiming_uniform_(a=√5)`: U(±1/√fan_in). tch's own default (Kaiming uniform with the ReLU
+/// gain) is √6 ≈ 2.45× wider, which saturates the posterior's tanh at init; the authors' code
+/// uses PyTorch's defaults.
+pub const TORCH_DEFAULT_WEIGHTS: nn::Init = nn::Init::Kaiming {
+    dist: nn::init::NormalOrUniform::Uniform,
+    fan: nn::init::FanInOut::FanIn,
+    // gain √(2 / (1 + a²)) with a = √5; the bound is gain·√3/√fan_in = 1/√fan_in.
+    non_linearity: nn::init::NonLinearity::ExplicitGain(0.577_350_269_189_625_8),
+};
+
+/// A linear layer initialised as PyTorch's `nn.Linear` (bias U(±1/√fan_in), tch's default).
+pub fn torch_linear(p: nn::Path<'_>, in_dim: i64, out_dim: i64) -> nn::Linear {
+    nn::linear(
+        p,
+        in_dim,
+        out_dim,
+        nn::LinearConfig {
+            ws_init: TORCH_DEFAULT_WEIGHTS,
+            bs_init: None,
+            bias: true,
+        },
+    )
+}
+
+/// A convolution initialised as PyTorch's `nn.Conv2d` (bias U(±1/√fan_in); tch's is zero).
+fn torch_conv2d(p: nn::Path<'_>, in_c: i64, out_c: i64, kernel: i64, stride: i64) -> nn::Conv2D {
+    let bound = 1.0 / ((in_c * kernel * kernel) as f64).sqrt();
+    let cfg = nn::ConvConfig {
+        stride,
+        ws_init: TORCH_DEFAULT_WEIGHTS,
+        bs_init: nn::Init::Uniform {
+            lo: -bound,
+            up: bound,
+        },
+        ..Default::default()
+    };
+    nn::conv2d(p, in_c, out_c, kernel, cfg)
+}
+
 fn mlp(p: &nn::Path<'_>, dims: &[i64], prefix: &str) -> Vec<nn::Linear> {
     dims.windows(2)
         .enumerate()
-        .map(|(i, w)| nn::linear(p / format!("{prefix}{i}"), w[0], w[1], Default::default()))
+        .map(|(i, w)| torch_linear(p / format!("{prefix}{i}"), w[0], w[1]))
         .collect()
 }
 
@@ -81,16 +121,12 @@ impl VisionEncoder {
         let (mut h, mut w) = (height, width);
         let mut convs = Vec::new();
         for (i, out) in cfg.vision.channels.iter().enumerate() {
-            let conv_cfg = nn::ConvConfig {
-                stride: STRIDES[i],
-                ..Default::default()
-            };
-            convs.push(nn::conv2d(
+            convs.push(torch_conv2d(
                 p / format!("conv{}", i + 1),
                 channels,
                 *out,
                 KERNELS[i],
-                conv_cfg,
+                STRIDES[i],
             ));
             channels = *out;
             h = conv_out(h, KERNELS[i], STRIDES[i]);
@@ -101,18 +137,8 @@ impl VisionEncoder {
         let cols = Tensor::arange(w, (Kind::Float, device)).repeat([h]);
         let rows = Tensor::arange(h, (Kind::Float, device)).repeat_interleave_self_int(w, 0, None);
         let grid = Tensor::stack(&[cols, rows], 0);
-        let fc1 = nn::linear(
-            p / "fc1",
-            2 * channels,
-            cfg.vision.hidden,
-            Default::default(),
-        );
-        let fc2 = nn::linear(
-            p / "fc2",
-            cfg.vision.hidden,
-            cfg.emb_dim,
-            Default::default(),
-        );
+        let fc1 = torch_linear(p / "fc1", 2 * channels, cfg.vision.hidden);
+        let fc2 = torch_linear(p / "fc2", cfg.vision.hidden, cfg.emb_dim);
         Self {
             convs,
             temperature,
@@ -151,8 +177,8 @@ pub struct StateEncoder {
 impl StateEncoder {
     pub fn new(p: &nn::Path<'_>, dim: i64, cfg: &ModelConfig) -> Self {
         Self {
-            fc1: nn::linear(p / "fc1", dim, cfg.state_hidden, Default::default()),
-            fc2: nn::linear(p / "fc2", cfg.state_hidden, cfg.emb_dim, Default::default()),
+            fc1: torch_linear(p / "fc1", dim, cfg.state_hidden),
+            fc2: torch_linear(p / "fc2", cfg.state_hidden, cfg.emb_dim),
         }
     }
 
@@ -312,16 +338,19 @@ impl EncoderLayer {
             &attn / "out_proj",
             d,
             d,
+            // PyTorch's MultiheadAttention: out_proj is an nn.Linear (its default weights),
+            // the bias then zeroed.
             nn::LinearConfig {
+                ws_init: TORCH_DEFAULT_WEIGHTS,
                 bs_init: Some(nn::Init::Const(0.0)),
-                ..Default::default()
+                bias: true,
             },
         );
         Self {
             in_proj,
             out_proj,
-            linear1: nn::linear(p / "linear1", d, ffn, Default::default()),
-            linear2: nn::linear(p / "linear2", ffn, d, Default::default()),
+            linear1: torch_linear(p / "linear1", d, ffn),
+            linear2: torch_linear(p / "linear2", ffn, d),
             norm1: nn::layer_norm(p / "norm1", vec![d], Default::default()),
             norm2: nn::layer_norm(p / "norm2", vec![d], Default::default()),
             heads,
@@ -375,14 +404,9 @@ impl PlanRecognition {
             layers: (0..tc.layers)
                 .map(|i| EncoderLayer::new(&(p / "layers" / i), d, tc.heads, tc.ffn, tc.dropout))
                 .collect(),
-            fc: nn::linear(p / "fc", d, tc.fc_hidden, Default::default()),
-            mean_fc: nn::linear(
-                p / "mean_fc",
-                tc.fc_hidden,
-                cfg.plan_dim,
-                Default::default(),
-            ),
-            std_fc: nn::linear(p / "std_fc", tc.fc_hidden, cfg.plan_dim, Default::default()),
+            fc: torch_linear(p / "fc", d, tc.fc_hidden),
+            mean_fc: torch_linear(p / "mean_fc", tc.fc_hidden, cfg.plan_dim),
+            std_fc: torch_linear(p / "std_fc", tc.fc_hidden, cfg.plan_dim),
             dropout: tc.dropout,
         }
     }
@@ -513,10 +537,10 @@ impl ActionDecoder {
             rnn,
             layers: d.rnn_layers,
             hidden: d.rnn_hidden,
-            mean_fc: nn::linear(p / "mean_fc", d.rnn_hidden, heads, Default::default()),
-            log_scale_fc: nn::linear(p / "log_scale_fc", d.rnn_hidden, heads, Default::default()),
-            prob_fc: nn::linear(p / "prob_fc", d.rnn_hidden, heads, Default::default()),
-            gripper_fc: nn::linear(p / "gripper_fc", d.rnn_hidden, 2, Default::default()),
+            mean_fc: torch_linear(p / "mean_fc", d.rnn_hidden, heads),
+            log_scale_fc: torch_linear(p / "log_scale_fc", d.rnn_hidden, heads),
+            prob_fc: torch_linear(p / "prob_fc", d.rnn_hidden, heads),
+            gripper_fc: torch_linear(p / "gripper_fc", d.rnn_hidden, 2),
             mixtures: d.mixtures,
             classes: d.classes,
             log_scale_min: d.log_scale_min,

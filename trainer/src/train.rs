@@ -245,7 +245,7 @@ fn derive_params(cache: &Cache) -> serde_json::Value {
 
 /// The action spec a checkpoint records: relative actions in the config's frame, scaled as
 /// the derivation's parameters say (DESIGN.md §5's 0.04 m / 0.1 rad at 15 Hz when absent),
-/// re-planned every 15 steps as the reference evaluates.
+/// re-planned every `model.plan_duration_steps` (15, as the reference evaluates).
 pub fn action_spec(
     cfg: &TrainConfig,
     rate_hz: u32,
@@ -263,7 +263,7 @@ pub fn action_spec(
         rate_hz,
         pos_scale_m: param("rel_pos_scale_m", 0.04),
         rot_scale_rad: param("rel_rot_scale_rad", 0.1),
-        plan_duration_steps: 15,
+        plan_duration_steps: cfg.model.plan_duration_steps,
     }
 }
 
