@@ -718,12 +718,13 @@ pub fn markdown(methods: &[(String, BTreeMap<Protocol, ProtocolScore>)], seeds: 
         }
         md.push_str("| **Average over tasks** |");
         for a in &averages {
-            let v = if a.is_empty() {
-                0.0
+            // A method without a single rollout has no average: say so, never 0 %.
+            if a.is_empty() {
+                md.push_str(" no rollouts |");
             } else {
-                a.iter().sum::<f64>() / a.len() as f64
-            };
-            md.push_str(&format!(" **{}** |", pct(v)));
+                let v = a.iter().sum::<f64>() / a.len() as f64;
+                md.push_str(&format!(" **{}** |", pct(v)));
+            }
         }
         md.push_str("\n\n");
     }
@@ -752,6 +753,13 @@ pub fn markdown(methods: &[(String, BTreeMap<Protocol, ProtocolScore>)], seeds: 
         for (m, scores) in methods {
             if let Some(s) = scores.get(&p) {
                 md.push_str(&format!("| {m} |"));
+                if s.rollouts == 0 {
+                    // No goal set of this protocol was found in the held-out play: nothing
+                    // was measured, which a 0.00 would hide.
+                    md.push_str(&" – |".repeat(depth));
+                    md.push_str(" no rollouts | 0 |\n");
+                    continue;
+                }
                 for v in &s.in_a_row {
                     md.push_str(&format!(" {} |", pct(*v)));
                 }
@@ -769,9 +777,57 @@ pub fn score_json(s: &ProtocolScore) -> serde_json::Value {
     serde_json::json!({
         "protocol": s.protocol.name(),
         "rollouts": s.rollouts,
-        "in_a_row": s.in_a_row,
-        "avg_len": s.avg_len,
-        "mean_achieved": s.mean_achieved,
+        // Nothing measured is null, not 0.
+        "in_a_row": (s.rollouts > 0).then_some(&s.in_a_row),
+        "avg_len": (s.rollouts > 0).then_some(s.avg_len),
+        "mean_achieved": (s.rollouts > 0).then_some(s.mean_achieved),
         "per_task": s.per_task.iter().map(|(k, (ok, n))| (k.clone(), serde_json::json!({"success": ok, "rollouts": n, "rate": *ok as f64 / (*n).max(1) as f64}))).collect::<serde_json::Map<_, _>>(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_protocol_without_rollouts_says_so_instead_of_scoring_zero() {
+        let done = RolloutResult {
+            protocol: Protocol::Chain,
+            start: 0,
+            score: 2,
+            achieved: 3,
+            out_of: 5,
+            tasks: vec!["open_drawer".into(); 5],
+            steps: 10,
+            rejected_commands: 0,
+        };
+        let table = vec![
+            (
+                "measured".to_owned(),
+                BTreeMap::from([(Protocol::Chain, score(Protocol::Chain, &[done]))]),
+            ),
+            (
+                "empty".to_owned(),
+                BTreeMap::from([
+                    (Protocol::Chain, score(Protocol::Chain, &[])),
+                    (Protocol::Single, score(Protocol::Single, &[])),
+                ]),
+            ),
+        ];
+        let md = markdown(&table, "seed 1");
+        assert!(
+            md.contains("| measured | 100.0% | 100.0% | 0.0% | 0.0% | 0.0% | 2.00 | 1 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| empty | – | – | – | – | – | no rollouts | 0 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| **Average over tasks** | no rollouts |"),
+            "{md}"
+        );
+        let j = score_json(&score(Protocol::Chain, &[]));
+        assert!(j["avg_len"].is_null() && j["in_a_row"].is_null(), "{j}");
+    }
 }
