@@ -344,6 +344,33 @@ fn renewal(
         .then_some(Renewal::Expiring { not_after_unix_s })
 }
 
+/// Takes group and other permissions off a persisted file or folder that has them (someone
+/// copied or restored it): the key is readable by its owner only. A failure is logged; the
+/// pair still serves.
+fn keep_private(path: &Path, mode: u32) {
+    let Ok(meta) = std::fs::metadata(path) else {
+        return;
+    };
+    let had = meta.permissions().mode() & 0o777;
+    if had & 0o077 == 0 {
+        return;
+    }
+    match std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)) {
+        Ok(()) => tracing::warn!(
+            path = %path.display(),
+            had = format!("{had:o}"),
+            now = format!("{mode:o}"),
+            "TLS files were readable by others: permissions tightened"
+        ),
+        Err(e) => tracing::warn!(
+            path = %path.display(),
+            had = format!("{had:o}"),
+            error = %e,
+            "TLS files are readable by others and could not be tightened"
+        ),
+    }
+}
+
 /// [`load_or_generate`] for given machine names.
 pub fn load_or_generate_for(dir: &Path, names: &MachineNames) -> Result<TlsIdentity, TlsError> {
     let cert_path = dir.join(CERT_FILE);
@@ -356,6 +383,8 @@ pub fn load_or_generate_for(dir: &Path, names: &MachineNames) -> Result<TlsIdent
             Some(r) => r,
             None => match server_config(p.cert.clone(), p.key) {
                 Ok(config) => {
+                    keep_private(dir, 0o700);
+                    keep_private(&key_path, 0o600);
                     let info = info(&p.cert, &p.names, cert_path, false, names);
                     tracing::info!(
                         dir = %dir.display(),
@@ -697,9 +726,16 @@ mod tests {
         assert_eq!(mode(CERT_FILE), 0o644);
         let leftovers = std::fs::read_dir(&tls_dir).expect("read_dir").count();
         assert_eq!(leftovers, 2, "only cert.pem and key.pem");
-        // Reused as long as it covers the names; replaced when the machine moves.
+        // Reused as long as it covers the names (a key left readable by others is made
+        // private again); replaced when the machine moves.
+        std::fs::set_permissions(
+            tls_dir.join(KEY_FILE),
+            std::fs::Permissions::from_mode(0o644),
+        )
+        .expect("loosen");
         let again = load_or_generate_for(&tls_dir, &n).expect("reuse");
         assert!(!again.info.generated);
+        assert_eq!(mode(KEY_FILE), 0o600);
         assert_eq!(again.info.fingerprint_sha256, id.info.fingerprint_sha256);
         let moved = MachineNames::from_parts(Some("robot-pc"), [ip("10.1.2.3")]);
         let new = load_or_generate_for(&tls_dir, &moved).expect("regenerate");
