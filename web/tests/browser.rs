@@ -7,7 +7,7 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
@@ -44,18 +44,8 @@ fn write_run(dir: &Path) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_dashboard_works_in_chromium() {
-    let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
-    assert!(
-        Path::new(&chromium).exists(),
-        "{chromium} is missing: `make setup` installs Debian's chromium"
-    );
-    let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let (chromium, here) = common::browser_setup("playwright-core");
     let script = here.join("tests/browser/dashboard.mjs");
-    assert!(
-        here.join("tests/browser/node_modules/playwright-core")
-            .is_dir(),
-        "playwright-core is missing: `make setup` installs it"
-    );
     let data = common::scratch();
     let extra = tempfile::tempdir().unwrap();
     write_run(extra.path());

@@ -14,8 +14,9 @@
 //! Screenshots land in `target/browser-shots/xr-*.png`.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use std::io::{BufRead as _, BufReader, Read as _, Write as _};
-use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -317,18 +318,8 @@ impl Checks {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_headset_drives_the_sim_through_the_xr_page() {
     let started = Instant::now();
-    let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
-    assert!(
-        Path::new(&chromium).exists(),
-        "{chromium} is missing: `make setup` installs Debian's chromium"
-    );
-    let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let (chromium, here) = common::browser_setup("iwer/build/iwer.min.js");
     let script = here.join("tests/browser/xr.mjs");
-    assert!(
-        here.join("tests/browser/node_modules/iwer/build/iwer.min.js")
-            .is_file(),
-        "iwer is missing: `make setup` installs it"
-    );
 
     // Sim and the observer on one session; web and teleop on the other, so that commands,
     // robot states and teleop's status cross a real Zenoh link.

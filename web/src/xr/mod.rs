@@ -67,26 +67,25 @@ pub async fn ws(
     upgrade: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> Response {
     if !token_presented(&st.auth, &headers) {
-        return socket::refuse(ApiError::Unauthorized);
+        return ApiError::Unauthorized.into_response();
     }
     if !socket::same_origin(&headers) {
-        return socket::refuse(ApiError::Forbidden(
-            "the socket is only for this dashboard's own page".into(),
-        ));
+        return ApiError::Forbidden("the socket is only for this dashboard's own page".into())
+            .into_response();
     }
     let Query(q) = match q {
         Ok(q) => q,
-        Err(e) => return socket::refuse(ApiError::BadRequest(e.body_text())),
+        Err(e) => return ApiError::BadRequest(e.body_text()).into_response(),
     };
     if let Err(e) = taco_proto::keys::validate_id("robot", &q.robot) {
-        return socket::refuse(ApiError::BadRequest(e.to_string()));
+        return ApiError::BadRequest(e.to_string()).into_response();
     }
     let upgrade = match upgrade {
         Ok(u) => u,
         Err(e) => return e.into_response(),
     };
     let Some(bus) = st.bus.clone() else {
-        return socket::refuse(ApiError::Internal("this dashboard has no bus".into()));
+        return ApiError::Internal("this dashboard has no bus".into()).into_response();
     };
     let deps = socket::SessionDeps {
         bus,

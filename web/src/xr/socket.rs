@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
 use axum::http::{HeaderMap, header};
-use axum::response::{IntoResponse, Response};
+use axum::response::Response;
 use taco_bus::{Bus, Publisher};
 use taco_proto::{VrControllerState, now_ns};
 
@@ -18,7 +18,6 @@ use super::wire::{
     self, ClientMsg, Hello, InterventionHud, MAX_SOCKET_MESSAGE_BYTES, Refusal, Refused, ServerMsg,
     TeleopHud,
 };
-use crate::ApiError;
 use crate::live::Live;
 
 /// Close codes (the 4000–4999 range is the application's).
@@ -75,11 +74,6 @@ pub fn upgrade(ws: WebSocketUpgrade, robot: String, deps: SessionDeps) -> Respon
                 tracing::debug!(robot = s.robot, error = %e, "xr socket ended");
             }
         })
-}
-
-/// An answer for a refused handshake.
-pub fn refuse(e: ApiError) -> Response {
-    e.into_response()
 }
 
 /// What became of one message.

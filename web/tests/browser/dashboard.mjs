@@ -4,7 +4,7 @@
 //   [EXPECT_RUNS=1] [EXPECT_EVAL=1] [CHROMIUM=/usr/bin/chromium] node dashboard.mjs
 //
 // Prints each step as it passes; exits 1 naming the step that failed (0 when all pass).
-import { chromium } from 'playwright-core';
+import { openPage } from './launch.mjs';
 import { mkdirSync } from 'node:fs';
 import { join } from 'node:path';
 
@@ -64,29 +64,9 @@ const frameTimes = () => page.$$eval('[data-testid="camera"]', (els) => els.map(
 async function main() {
   assert(BASE, 'BASE_URL is not set');
   mkdirSync(SHOTS, { recursive: true });
-  browser = await chromium.launch({
-    executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
-    headless: true,
-    args: ['--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking', '--disable-component-update', '--disable-sync'],
-  });
-  const context = await browser.newContext({ viewport: { width: 1440, height: 900 } });
-  page = await context.newPage();
-  page.setDefaultTimeout(15_000);
-  page.on('pageerror', (e) => pageErrors.push(e && e.message ? e.message : String(e)));
-  page.on('console', (m) => {
-    if (m.type() !== 'error') return;
-    const text = m.text();
-    // intentional 404s (the missing episode, streams without a frame) are logged by the browser
-    if (/Failed to load resource/i.test(text)) return;
-    consoleErrors.push(text);
-  });
-  // no request may leave the server under test (the dashboard works offline)
-  const base = new URL(BASE);
+  // No request may leave the server under test (the page works offline).
   const external = [];
-  page.on('request', (r) => {
-    const u = new URL(r.url());
-    if ((u.protocol === 'http:' || u.protocol === 'https:') && u.host !== base.host) external.push(r.url());
-  });
+  ({ browser, page } = await openPage({ base: BASE, viewport: { width: 1440, height: 900 }, timeoutMs: 15_000, pageErrors, consoleErrors, external }));
 
   let rowCount = 0;
   let secondId = '';

@@ -9,7 +9,7 @@
 // frames on a fresh socket) and hands over to the Rust side at each checkpoint:
 //   stdout: `@@sync NAME {json}`   stdin: one JSON line back (`{"ok":true}` or `{"error":"…"}`).
 // Other stdout lines are the log. Exits 1 naming the step that failed.
-import { chromium } from 'playwright-core';
+import { openPage } from './launch.mjs';
 import { mkdirSync } from 'node:fs';
 import { join, dirname } from 'node:path';
 import { fileURLToPath } from 'node:url';
@@ -164,28 +164,9 @@ async function main() {
   assert(BASE, 'BASE_URL is not set');
   assert(TOKEN, 'TOKEN is not set');
   mkdirSync(SHOTS, { recursive: true });
-  browser = await chromium.launch({
-    executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
-    headless: true,
-    args: ['--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking', '--disable-component-update', '--disable-sync'],
-  });
-  const context = await browser.newContext({ viewport: { width: 960, height: 600 } });
-  page = await context.newPage();
-  page.setDefaultTimeout(10_000);
-  page.on('pageerror', (e) => pageErrors.push(e && e.message ? e.message : String(e)));
-  page.on('console', (m) => {
-    if (m.type() !== 'error') return;
-    const text = m.text();
-    // The wrong token's 401 and the camera's 404 before its first frame.
-    if (/Failed to load resource/i.test(text)) return;
-    consoleErrors.push(text);
-  });
-  const base = new URL(BASE);
+  // No request may leave the server under test (the page works offline).
   const external = [];
-  page.on('request', (r) => {
-    const u = new URL(r.url());
-    if (/^(https?|wss?):$/.test(u.protocol) && u.host !== base.host) external.push(r.url());
-  });
+  ({ browser, page } = await openPage({ base: BASE, viewport: { width: 960, height: 600 }, timeoutMs: 10_000, pageErrors, consoleErrors, external }));
   await page.addInitScript({ path: IWER_JS });
   await page.addInitScript(installHeadset);
   const P0 = [0.2, 1.1, -0.4];

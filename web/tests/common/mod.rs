@@ -157,3 +157,20 @@ pub fn episode_ids(root: &Path) -> Vec<String> {
     ids.sort();
     ids
 }
+
+/// What a browser test needs from `make setup`: Debian's chromium (its path: `$CHROMIUM` or
+/// /usr/bin/chromium) and `needs` under the scripts' node_modules. Returns the chromium path
+/// and the crate folder.
+pub fn browser_setup(needs: &str) -> (String, PathBuf) {
+    let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
+    assert!(
+        Path::new(&chromium).exists(),
+        "{chromium} is missing: `make setup` installs Debian's chromium"
+    );
+    let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    assert!(
+        here.join("tests/browser/node_modules").join(needs).exists(),
+        "{needs} is missing: `make setup` installs it"
+    );
+    (chromium, here)
+}
