@@ -449,13 +449,14 @@ async fn eval_stage(out: &std::path::Path) -> anyhow::Result<EvalStage> {
         });
         servers.push((stop, task));
     }
-    let eval_args = taco_sim::eval_node::EvalArgs {
+    let eval_args = taco_eval::node::EvalArgs {
         policy: Vec::new(),
         compare: vec!["demo-lmp".into(), "demo-tacorl".into()],
         oracle: true,
         protocols: vec!["single".into(), "two".into(), "chain".into()],
         seed: 1_000_003,
         minutes: 4.0,
+        max_minutes: Some(8.0),
         per_task: 2,
         two_tasks: 8,
         chains: 2,
@@ -466,7 +467,7 @@ async fn eval_stage(out: &std::path::Path) -> anyhow::Result<EvalStage> {
         bus: taco_bus::BusArgs::loopback(None, &[]),
     };
     let pb = bar(0, "eval");
-    let report = taco_sim::eval_node::run_on(Some(&client), &eval_args, |what, done, total| {
+    let report = taco_eval::node::run_on(Some(&client), &eval_args, |what, done, total| {
         pb.set_length(total);
         pb.set_position(done);
         pb.set_message(what.to_owned());
@@ -483,7 +484,7 @@ async fn eval_stage(out: &std::path::Path) -> anyhow::Result<EvalStage> {
         .scores
         .iter()
         .find(|(m, _)| m == "oracle")
-        .and_then(|(_, s)| s.get(&taco_sim::eval::Protocol::Single))
+        .and_then(|(_, s)| s.get(&taco_eval::Protocol::Single))
         .map_or(0.0, |s| s.in_a_row[0]);
     ensure!(
         oracle >= 0.8,

@@ -68,7 +68,7 @@ enum Command {
     #[cfg(not(feature = "torch"))]
     Serve(Pending),
     /// Evaluate served policies in the simulator with the paper's protocols.
-    Eval(Box<taco_sim::eval_node::EvalArgs>),
+    Eval(Box<taco_eval::node::EvalArgs>),
     /// Browser dashboard.
     Web(Box<taco_web::WebArgs>),
     /// Run the whole pipeline on this machine, with progress, and report what it measured.
@@ -457,9 +457,9 @@ async fn web(args: taco_web::WebArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-async fn eval(args: taco_sim::eval_node::EvalArgs) -> anyhow::Result<()> {
+async fn eval(args: taco_eval::node::EvalArgs) -> anyhow::Result<()> {
     let bar = progress_bar("eval", "{pos}/{len} {msg}");
-    let report = taco_sim::eval_node::run(args, |what, done, total| {
+    let report = taco_eval::node::run(args, |what, done, total| {
         bar.set_length(total);
         bar.set_position(done);
         bar.set_message(what.to_owned());

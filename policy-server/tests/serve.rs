@@ -188,7 +188,7 @@ async fn start(ck: &Checkpoint, name: &str, model: Option<&str>, cache: &Path) -
         .unwrap()
     });
     // Wait until the handshake answers.
-    taco_sim::eval_node::handshake(&client, name, Duration::from_secs(10))
+    taco_eval::node::handshake(&client, name, Duration::from_secs(10))
         .await
         .unwrap();
     Served {
@@ -623,7 +623,7 @@ async fn a_closed_loop_drives_the_simulator_and_stops_on_stale_sensors() {
 /// and the parallel rollouts share forward passes.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn eval_rollouts_run_against_the_served_policy() {
-    use taco_sim::eval::{GoalSetConfig, Protocol, goal_sets, record_play};
+    use taco_eval::{GoalSetConfig, Protocol, goal_sets, record_play};
     let dir = tempfile::tempdir().unwrap();
     let ck = image_checkpoint(dir.path(), Algorithm::Tacorl, "tacorl-00000001", 3);
     let s = start(&ck, "ev", None, dir.path()).await;
@@ -636,11 +636,11 @@ async fn eval_rollouts_run_against_the_served_policy() {
     let sets = goal_sets(&log, &cfg);
     let cases: Vec<_> = sets.get(Protocol::Single).iter().take(6).cloned().collect();
     assert!(cases.len() >= 4, "too few goal cases: {}", cases.len());
-    let info = taco_sim::eval_node::handshake(&s.client, "ev", Duration::from_secs(5))
+    let info = taco_eval::node::handshake(&s.client, "ev", Duration::from_secs(5))
         .await
         .unwrap();
-    let spec = taco_sim::eval_node::input_spec(&info).unwrap();
-    let results = taco_sim::eval_node::run_policy(
+    let spec = taco_eval::node::input_spec(&info).unwrap();
+    let results = taco_eval::node::run_policy(
         &s.client,
         "ev",
         &spec,

@@ -11,16 +11,14 @@
 //! - [`oracle`]: the 25 tasks of the paper's real-world table as predicates over two states.
 //! - [`fast`], [`generate`]: the same messages on a simulated clock, faster than real time, and
 //!   `taco sim generate`, which writes the operator's episodes as raw MCAP files.
-//! - [`eval`]: goal sets from held-out play, the paper's evaluation protocols and tables;
-//!   [`eval_node`]: `taco eval`, which drives them with policies served over Zenoh.
 //! - [`node`]: `taco sim`, the Zenoh node on the wall clock, a driver behind the robot seam;
-//!   [`operator_node`]: `taco sim operator`, the operator alone in front of any robot (with
-//!   `eval_node`, the only modules that know the bus).
+//!   [`operator_node`]: `taco sim operator`, the operator alone in front of any robot (the
+//!   only modules that know the bus).
+//!
+//! The evaluation harness, a client of this world, is the `taco-eval` crate.
 
 pub mod arm;
 pub mod cameras;
-pub mod eval;
-pub mod eval_node;
 pub mod fast;
 pub mod generate;
 pub mod ik;

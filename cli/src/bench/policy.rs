@@ -205,7 +205,7 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
         })
         .await
     });
-    taco_sim::eval_node::handshake(&client, "bench", Duration::from_secs(10))
+    taco_eval::node::handshake(&client, "bench", Duration::from_secs(10))
         .await
         .context("the policy server did not answer its handshake")?;
     let act1 = p50_p99_ms(served_clients(&client, &info, 1, n).await?);

@@ -1,5 +1,5 @@
 //! `taco eval`: the evaluation harness against policies served over Zenoh. It plays held-out
-//! play, picks the goal sets ([`crate::eval`]), and for every policy asks the server's
+//! play, picks the goal sets ([`crate::goals`], [`crate::rollout`]), and for every policy asks the server's
 //! `info` for what the model reads, then drives `--parallel` rollouts in lock step: each
 //! policy step renders their observations, sends one `act` query per rollout at once (so the
 //! server batches them), and applies the replies. The simulator waits for the policy, so the
@@ -13,11 +13,12 @@ use taco_bus::{Bus, BusArgs, BusError};
 use taco_proto::na::ActionFrame;
 use taco_proto::{ActReply, ActRequest, Observation, PolicyInfo, now_ns};
 
-use crate::cameras::Cameras;
-use crate::eval::{
-    GoalCase, GoalSetConfig, GoalSets, InputSpec, PlayLog, Protocol, ProtocolScore, Rollout,
-    RolloutResult, goal_observation, goal_sets, markdown, record_play, score, score_json,
-};
+use taco_sim::cameras::Cameras;
+
+use crate::goals::{GoalCase, GoalSetConfig, Protocol, play_goal_sets};
+use crate::play::{PlayLog, PlayRecorder};
+use crate::rollout::{InputSpec, Rollout, RolloutResult, goal_observation};
+use crate::score::{ProtocolScore, markdown, score, score_json};
 
 /// Flags of `taco eval`.
 #[derive(Debug, Clone, clap::Args)]
@@ -37,9 +38,13 @@ pub struct EvalArgs {
     /// Seed of the held-out play (never a training seed).
     #[arg(long, default_value_t = 1_000_003)]
     pub seed: u64,
-    /// Simulated minutes of held-out play the goals are chosen from.
+    /// Simulated minutes of held-out play the goals are chosen from, at least.
     #[arg(long, default_value_t = 30.0)]
     pub minutes: f64,
+    /// Play on, `--minutes` at a time, until every requested count is met or this many
+    /// minutes are played (what is still short is reported) [default: 4 × --minutes].
+    #[arg(long)]
+    pub max_minutes: Option<f64>,
     /// Single-task rollouts per task, at most (the paper: 50).
     #[arg(long, default_value_t = 50)]
     pub per_task: usize,
@@ -76,7 +81,7 @@ pub enum EvalError {
     #[error("{0}")]
     Usage(String),
     #[error("goal state does not restore: {0}")]
-    Restore(#[from] crate::scene::RestoreError),
+    Restore(#[from] taco_sim::scene::RestoreError),
     #[error("{path}: {source}")]
     Write {
         path: PathBuf,
@@ -345,23 +350,46 @@ pub async fn run_on(
             rate_hz, other.rate_hz
         )));
     }
-    let log = record_play(args.seed, args.minutes, rate_hz, |d, t| {
-        progress("held-out play", d, t);
-    });
     let cfg = GoalSetConfig {
         per_task: args.per_task,
         two_tasks: args.two_tasks,
         chains: args.chains,
         ..GoalSetConfig::default()
     };
-    let sets: GoalSets = goal_sets(&log, &cfg);
+    let max_minutes = args.max_minutes.unwrap_or(4.0 * args.minutes);
+    let mut recorder = PlayRecorder::new(args.seed, rate_hz);
+    let search = play_goal_sets(
+        &mut recorder,
+        &cfg,
+        &protocols,
+        args.minutes,
+        max_minutes,
+        |played, cap| {
+            progress(
+                "held-out play (minutes)",
+                played.round() as u64,
+                cap.round() as u64,
+            );
+        },
+    );
+    let log = recorder.into_log();
+    let sets = &search.sets;
     tracing::info!(
         single = sets.single.len(),
         two_tasks = sets.two_tasks.len(),
         chains = sets.chains.len(),
+        minutes = search.minutes,
         states = log.states.len(),
         "goal sets chosen"
     );
+    if !search.shortfall.is_empty() {
+        let short: Vec<String> = search.shortfall.iter().map(ToString::to_string).collect();
+        tracing::warn!(
+            minutes = search.minutes,
+            short = %short.join(", "),
+            "held-out play ended at --max-minutes with counts still short"
+        );
+    }
     let mut scores: Vec<(String, BTreeMap<Protocol, ProtocolScore>)> = Vec::new();
     let mut methods_json = serde_json::Map::new();
     if args.oracle {
@@ -414,12 +442,21 @@ pub async fn run_on(
     }
     let seeds = format!(
         "held-out play seed {} ({} simulated minutes, {} Hz)",
-        args.seed, args.minutes, rate_hz
+        args.seed, search.minutes, rate_hz
     );
-    let md = markdown(&scores, &seeds);
+    let mut md = markdown(&scores, &seeds);
+    if !search.shortfall.is_empty() {
+        let short: Vec<String> = search.shortfall.iter().map(ToString::to_string).collect();
+        md.push_str(&format!(
+            "\nFewer cases than requested in {} minutes of held-out play (--max-minutes): {}.\n",
+            search.minutes,
+            short.join(", ")
+        ));
+    }
     let json = serde_json::json!({
         "seed": args.seed,
-        "minutes": args.minutes,
+        "minutes": search.minutes,
+        "shortfall": search.shortfall.iter().map(|f| serde_json::json!({"what": f.what, "found": f.found, "wanted": f.wanted})).collect::<Vec<_>>(),
         "rate_hz": rate_hz,
         "goal_sets": {
             "single": sets.single.len(),
