@@ -7,8 +7,10 @@
 //! reset at each re-plan, as the reference's `clear_hidden_state`). A request whose goal
 //! differs from the session's resets it; a checkpoint swap resets every session at its next
 //! request (plans and hidden states of one network mean nothing to another). Each session
-//! draws its sampling noise from its own generator seeded by its id, so the actions of a
-//! session are the same whether it shares a forward pass or not.
+//! draws its sampling noise from its own generator seeded by its id and by how many goals it
+//! has had, so the actions of a session are the same whether it shares a forward pass or not,
+//! and each subgoal of a chain gets a stream of its own (a goal that comes back does not
+//! replay the noise of its first visit).
 //!
 //! Nothing here knows the bus: [`Engine::act`] takes decoded requests and returns replies.
 
@@ -53,6 +55,8 @@ struct Session {
     hidden: Option<Tensor>,
     steps_since_plan: u32,
     plan_id: u64,
+    /// Goals this session had before its current one.
+    goal_serial: u64,
     rng: Rng,
     last_used: Instant,
 }
@@ -122,13 +126,17 @@ pub struct Engine {
     pub stats: EngineStats,
 }
 
-fn seed_of(seed: u64, session_id: &str) -> u64 {
+/// The noise seed of a session's `goal_serial`-th goal (0 for its first).
+fn seed_of(seed: u64, session_id: &str, goal_serial: u64) -> u64 {
     // FNV-1a: stable across runs and platforms, unlike the std hasher.
-    session_id
+    let h = session_id
         .bytes()
         .fold(0xcbf2_9ce4_8422_2325 ^ seed, |h, b| {
             (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
-        })
+        });
+    // The first goal keeps the stream it always had; later ones are spread by the golden
+    // ratio (the generator mixes its seed further).
+    h ^ goal_serial.wrapping_mul(0x9e37_79b9_7f4a_7c15)
 }
 
 struct Row {
@@ -250,7 +258,8 @@ impl Engine {
             .preprocess(&goal_raw)
             .map_err(|e| ActError::new(ErrorCode::WrongShape, format!("goal: {e}")))?;
         let plan_id = existing.map_or(0, |s| s.plan_id);
-        let rng = Rng::new(seed_of(self.seed, &req.session_id));
+        let goal_serial = existing.map_or(0, |s| s.goal_serial + 1);
+        let rng = Rng::new(seed_of(self.seed, &req.session_id, goal_serial));
         if existing.is_none() && self.sessions.len() >= MAX_SESSIONS {
             let oldest = self
                 .sessions
@@ -271,6 +280,7 @@ impl Engine {
                 hidden: None,
                 steps_since_plan: 0,
                 plan_id,
+                goal_serial,
                 rng,
                 last_used: Instant::now(),
             },

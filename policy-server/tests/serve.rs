@@ -163,6 +163,50 @@ fn batched_and_unbatched_requests_return_the_same_actions() {
     }
 }
 
+/// A chain's subgoals each get their own noise stream: goal A, then B, then A again from the
+/// same observations draws new noise the second time (the same session's first visit to A
+/// is not replayed), while a fresh session with goal A replays its first visit exactly.
+#[test]
+fn each_goal_of_a_session_draws_its_own_noise() {
+    let dir = tempfile::tempdir().unwrap();
+    let ck = image_checkpoint(dir.path(), Algorithm::Lmp, "lmp-00000001", 4);
+    let info = LoadedPolicy::load(&ck, tch::Device::Cpu).unwrap().info("p");
+    let mut engine = Engine::new(LoadedPolicy::load(&ck, tch::Device::Cpu).unwrap(), 7);
+    let (goal_a, goal_b) = (
+        observation(&info, 200, 0.05),
+        observation(&info, 100, -0.05),
+    );
+    let mut seq = 0;
+    let mut visit = |engine: &mut Engine, session: &str, goal: &Observation| -> Vec<[f32; 7]> {
+        (0..5u64)
+            .map(|step| {
+                seq += 1;
+                let g = (step == 0).then(|| goal.clone());
+                let obs = observation(&info, step as u8, 0.001 * step as f32);
+                let r = request(session, seq, obs, g);
+                engine
+                    .act(vec![pending(r)], now_ns)
+                    .remove(0)
+                    .unwrap()
+                    .action
+            })
+            .collect()
+    };
+    let first = visit(&mut engine, "chain", &goal_a);
+    let _ = visit(&mut engine, "chain", &goal_b);
+    let again = visit(&mut engine, "chain", &goal_a);
+    assert_ne!(
+        first, again,
+        "goal A's noise was replayed on its second visit"
+    );
+    let mut fresh = Engine::new(LoadedPolicy::load(&ck, tch::Device::Cpu).unwrap(), 7);
+    assert_eq!(
+        first,
+        visit(&mut fresh, "chain", &goal_a),
+        "not reproducible"
+    );
+}
+
 struct Served {
     client: Bus,
     stop: tokio::sync::oneshot::Sender<()>,
