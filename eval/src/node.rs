@@ -10,14 +10,12 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use taco_bus::{Bus, BusArgs, BusError};
-use taco_proto::na::ActionFrame;
-use taco_proto::{ActReply, ActRequest, Observation, PolicyInfo, now_ns};
+use taco_proto::{ActReply, ActRequest, PolicyInfo, now_ns};
 
-use taco_sim::cameras::Cameras;
-
+use crate::batch::RolloutBatch;
 use crate::goals::{GoalCase, GoalSetConfig, Protocol, play_goal_sets};
 use crate::play::{PlayLog, PlayRecorder};
-use crate::rollout::{InputSpec, Rollout, RolloutResult, goal_observation};
+use crate::rollout::{InputSpec, Rollout, RolloutResult};
 use crate::score::{ProtocolScore, markdown, score, score_json};
 
 /// Flags of `taco eval`.
@@ -128,27 +126,6 @@ pub async fn handshake(
     }
 }
 
-/// What the model reads and how its actions are scaled, from its handshake.
-pub fn input_spec(info: &PolicyInfo) -> Result<InputSpec, String> {
-    Ok(InputSpec {
-        cameras: info.cameras.clone(),
-        scene_obs: info.scene_obs_dim > 0,
-        frame: ActionFrame::parse(&info.action.frame)
-            .ok_or_else(|| format!("unknown action frame {:?}", info.action.frame))?,
-        pos_scale_m: info.action.pos_scale_m,
-        rot_scale_rad: info.action.rot_scale_rad,
-    })
-}
-
-struct Active {
-    id: usize,
-    rollout: Rollout,
-    cams: Cameras,
-    goals: Vec<Observation>,
-    sent_goal: Option<usize>,
-    seq: u64,
-}
-
 /// Drives `cases` with served policy `policy`, `parallel` rollouts at a time.
 #[allow(clippy::too_many_arguments)]
 pub async fn run_policy(
@@ -163,52 +140,18 @@ pub async fn run_policy(
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Vec<RolloutResult>, EvalError> {
     let key = bus.keys().policy_act(policy)?;
-    let nonce = now_ns();
-    let mut next = 0;
-    let mut active: Vec<Active> = Vec::new();
-    let mut results = Vec::new();
+    let prefix = format!("eval-{}", now_ns());
+    let mut batch = RolloutBatch::new(log, cases, cfg, spec, parallel, prefix);
     let mut checkpoint: Option<String> = None;
     loop {
-        while active.len() < parallel.max(1) && next < cases.len() {
-            let case = &cases[next];
-            let mut cams = Cameras::new();
-            let goals = case
-                .goals
-                .iter()
-                .map(|&g| goal_observation(log, g, spec, &mut cams))
-                .collect::<Result<Vec<_>, _>>()?;
-            active.push(Active {
-                id: next,
-                rollout: Rollout::new(case, log, cfg)?,
-                cams,
-                goals,
-                sent_goal: None,
-                seq: 0,
-            });
-            next += 1;
-        }
-        if active.is_empty() {
-            break;
-        }
         // Every observation first, then all queries at once, so that they arrive together
         // and share the server's forward pass.
-        let requests: Vec<ActRequest> = active
-            .iter_mut()
-            .map(|a| {
-                let gi = a.rollout.goal_index();
-                let goal = (a.sent_goal != Some(gi)).then(|| a.goals[gi].clone());
-                a.sent_goal = Some(gi);
-                a.seq += 1;
-                ActRequest {
-                    session_id: format!("eval-{nonce}-{}-{}", a.rollout.case.protocol.name(), a.id),
-                    stamp_ns: now_ns(),
-                    seq: a.seq,
-                    observation: a.rollout.observe(&mut a.cams, spec),
-                    goal,
-                }
-            })
-            .collect();
+        let requests = batch.requests()?;
+        if requests.is_empty() {
+            break;
+        }
         let mut set = tokio::task::JoinSet::new();
+        let n = requests.len();
         for (slot, req) in requests.into_iter().enumerate() {
             let (bus, key) = (bus.clone(), key.clone());
             set.spawn(async move {
@@ -218,7 +161,7 @@ pub async fn run_policy(
                 (slot, r)
             });
         }
-        let mut actions = vec![None; active.len()];
+        let mut actions = vec![None; n];
         while let Some(joined) = set.join_next().await {
             let (slot, r) = joined.map_err(|e| policy_err(policy, e))?;
             let reply = r?.map_err(|e| policy_err(policy, e))?;
@@ -239,27 +182,11 @@ pub async fn run_policy(
             }
             actions[slot] = Some(reply.action);
         }
-        for (a, action) in active.iter_mut().zip(actions) {
-            if let Some(action) = action {
-                a.rollout.step_action(&action, spec);
-            }
-        }
-        let before = active.len();
-        let mut kept = Vec::with_capacity(before);
-        for a in active {
-            if a.rollout.is_done() {
-                results.push((a.id, a.rollout.result()));
-            } else {
-                kept.push(a);
-            }
-        }
-        active = kept;
-        if active.len() < before {
-            progress(results.len(), cases.len());
+        if batch.apply(actions) > 0 {
+            progress(batch.finished(), batch.total());
         }
     }
-    results.sort_by_key(|(id, _)| *id);
-    Ok(results.into_iter().map(|(_, r)| r).collect())
+    Ok(batch.into_results())
 }
 
 /// The oracle on `cases`: the recorded commands replayed from each start.
@@ -409,7 +336,7 @@ pub async fn run_on(
     }
     if let Some(bus) = bus {
         for (name, info) in names.iter().zip(&infos) {
-            let spec = input_spec(info).map_err(|e| policy_err(name, e))?;
+            let spec = InputSpec::from_info(info).map_err(|e| policy_err(name, e))?;
             let mut s = BTreeMap::new();
             let mut pj = serde_json::Map::new();
             for &p in &protocols {

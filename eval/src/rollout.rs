@@ -23,6 +23,11 @@ use taco_sim::scene::{RestoreError, Scene};
 use crate::goals::{GoalCase, GoalSetConfig, Protocol};
 use crate::play::PlayLog;
 
+/// A handshake this harness cannot drive.
+#[derive(Debug, thiserror::Error)]
+#[error("unknown action frame {0:?}")]
+pub struct UnknownFrame(pub String);
+
 /// What a policy reads (from its handshake).
 #[derive(Debug, Clone, PartialEq)]
 pub struct InputSpec {
@@ -31,6 +36,20 @@ pub struct InputSpec {
     pub frame: ActionFrame,
     pub pos_scale_m: f64,
     pub rot_scale_rad: f64,
+}
+
+impl InputSpec {
+    /// What the model reads and how its actions are scaled, from its handshake.
+    pub fn from_info(info: &taco_proto::PolicyInfo) -> Result<Self, UnknownFrame> {
+        Ok(Self {
+            cameras: info.cameras.clone(),
+            scene_obs: info.scene_obs_dim > 0,
+            frame: ActionFrame::parse(&info.action.frame)
+                .ok_or_else(|| UnknownFrame(info.action.frame.clone()))?,
+            pos_scale_m: info.action.pos_scale_m,
+            rot_scale_rad: info.action.rot_scale_rad,
+        })
+    }
 }
 
 fn camera_index(name: &str) -> usize {

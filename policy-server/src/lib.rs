@@ -8,6 +8,8 @@
 //!   checkpoint swaps ordered behind the queued requests.
 //! - [`control`]: relative actions → absolute targets through teleop's safety filter.
 //! - [`goals`]: closed-loop goals (a sim state, a recorded frame, an observation) as inputs.
+//! - [`select`]: checkpoints judged by rollouts in process (a fixed held-out single-task goal
+//!   set through the same engine), for the trainer's checkpoint selection.
 //! - [`node`]: `taco serve` on the bus — info/act queryables, status, liveliness, checkpoint
 //!   following, closed loops (the only module that knows the bus).
 
@@ -17,6 +19,7 @@ pub mod goals;
 pub mod handle;
 pub mod model;
 pub mod node;
+pub mod select;
 
 pub use engine::{ActError, Engine, Pending};
 pub use handle::EngineHandle;

@@ -683,7 +683,7 @@ async fn eval_rollouts_run_against_the_served_policy() {
     let info = taco_eval::node::handshake(&s.client, "ev", Duration::from_secs(5))
         .await
         .unwrap();
-    let spec = taco_eval::node::input_spec(&info).unwrap();
+    let spec = taco_eval::InputSpec::from_info(&info).unwrap();
     let results = taco_eval::node::run_policy(
         &s.client,
         "ev",
@@ -721,4 +721,30 @@ async fn eval_rollouts_run_against_the_served_policy() {
     );
     s.stop.send(()).unwrap();
     s.task.await.unwrap();
+}
+
+/// The in-process rollout check behind checkpoint selection: every case of its fixed goal set
+/// rolled out through the serving engine, the same score for the same checkpoint, per-task
+/// counts that add up, and a checkpoint of another rate refused.
+#[test]
+fn the_rollout_check_judges_a_checkpoint_through_the_serving_engine() {
+    use taco_policy_server::select::{CheckError, CheckSpec, RolloutCheck};
+    let dir = tempfile::tempdir().unwrap();
+    let ck = state_checkpoint(dir.path(), Algorithm::Lmp, "lmp-00000001");
+    let spec = CheckSpec {
+        seed: 2_000_003,
+        minutes: 3.0,
+        per_task: 1,
+        parallel: 8,
+        rate_hz: 15,
+    };
+    let check = RolloutCheck::new(spec.clone()).unwrap();
+    assert!(check.cases() >= 5, "cases: {}", check.cases());
+    let a = check.judge(&ck).unwrap();
+    assert_eq!(a.rollouts, check.cases());
+    assert_eq!(a.per_task.values().map(|(_, n)| n).sum::<usize>(), a.rollouts);
+    assert!((0.0..=1.0).contains(&a.success), "{a:?}");
+    assert_eq!(a, check.judge(&ck).unwrap(), "the same checkpoint judged twice");
+    let other = RolloutCheck::new(CheckSpec { rate_hz: 10, ..spec }).unwrap();
+    assert!(matches!(other.judge(&ck), Err(CheckError::Rate { .. })));
 }
