@@ -218,9 +218,33 @@ pub async fn run(args: TrainArgs) -> anyhow::Result<()> {
         checkpoints: tx,
         algorithm: args.algorithm,
     };
+    // Checkpoint selection by rollouts, when the config asks for it.
+    let sel = &opts.config.select;
+    let mut judge = if sel.every_steps > 0 {
+        let check =
+            taco_policy_server::select::RolloutCheck::new(taco_policy_server::select::CheckSpec {
+                seed: sel.seed,
+                minutes: sel.minutes,
+                per_task: sel.per_task,
+                parallel: 16,
+                rate_hz: args.rate_hz,
+            })
+            .context("preparing the checkpoint selection's goal set")?;
+        println!(
+            "checkpoints judged every {} steps by {}",
+            sel.every_steps,
+            taco_trainer::select::Judge::describe(&check)
+        );
+        Some(check)
+    } else {
+        None
+    };
     let report = tokio::task::spawn_blocking(move || {
         let mut bars = bars;
-        let r = train::train(&opts, &mut bars);
+        let judge = judge
+            .as_mut()
+            .map(|j| j as &mut dyn taco_trainer::select::Judge);
+        let r = train::train_judged(&opts, &mut bars, judge);
         bars.steps.finish_and_clear();
         bars.stage.finish_and_clear();
         r
@@ -255,6 +279,11 @@ pub async fn run(args: TrainArgs) -> anyhow::Result<()> {
         println!("validation: {}", serde_json::to_string(v)?);
     }
     println!("checkpoint {} ({})", ck.meta.id, ck.meta_path.display());
+    if let Some(best) = &report.selected {
+        println!(
+            "selected by rollouts: {best} (served for this run; see checkpoints/selection.json)"
+        );
+    }
     println!("metrics {}", run_dir.join("metrics.jsonl").display());
     Ok(())
 }

@@ -574,6 +574,7 @@ pub fn fresh_checkpoint(
         observation: Some(observation_spec_with(cfg, dim, |_| None)),
         action: Some(action_spec(cfg, 15, &serde_json::Value::Null)),
         init_from: None,
+        selection: None,
     };
     Checkpoint::save(dir, learner.var_store(), meta)
 }

@@ -160,3 +160,27 @@ impl RolloutCheck {
         })
     }
 }
+
+impl taco_trainer::select::Judge for RolloutCheck {
+    fn describe(&self) -> String {
+        format!(
+            "single-task rollout success (mean over tasks) on held-out play seed {} ({} min, {} cases, ≤ {} per task)",
+            self.spec.seed,
+            self.spec.minutes,
+            self.cases.len(),
+            self.spec.per_task
+        )
+    }
+
+    fn judge(
+        &mut self,
+        checkpoint: &Checkpoint,
+    ) -> Result<taco_trainer::select::Judgement, taco_trainer::select::JudgeError> {
+        let s = RolloutCheck::judge(self, checkpoint)?;
+        Ok(taco_trainer::select::Judgement {
+            score: s.success,
+            rollouts: s.rollouts,
+            details: s.json(),
+        })
+    }
+}

@@ -742,9 +742,20 @@ fn the_rollout_check_judges_a_checkpoint_through_the_serving_engine() {
     assert!(check.cases() >= 5, "cases: {}", check.cases());
     let a = check.judge(&ck).unwrap();
     assert_eq!(a.rollouts, check.cases());
-    assert_eq!(a.per_task.values().map(|(_, n)| n).sum::<usize>(), a.rollouts);
+    assert_eq!(
+        a.per_task.values().map(|(_, n)| n).sum::<usize>(),
+        a.rollouts
+    );
     assert!((0.0..=1.0).contains(&a.success), "{a:?}");
-    assert_eq!(a, check.judge(&ck).unwrap(), "the same checkpoint judged twice");
-    let other = RolloutCheck::new(CheckSpec { rate_hz: 10, ..spec }).unwrap();
+    assert_eq!(
+        a,
+        check.judge(&ck).unwrap(),
+        "the same checkpoint judged twice"
+    );
+    let other = RolloutCheck::new(CheckSpec {
+        rate_hz: 10,
+        ..spec
+    })
+    .unwrap();
     assert!(matches!(other.judge(&ck), Err(CheckError::Rate { .. })));
 }

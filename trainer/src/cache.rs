@@ -7,7 +7,8 @@
 //!                   <modality>.u8     rgb frames, [N, H, W, 3] uint8, resized to the config
 //!                   <modality>.i16    depth frames, [N, H, W] int16 millimetres
 //!                   robot_obs.f32     [N, 15]     scene_obs.f32 [N, S]   actions.f32 [N, 7]
-//!                   knn.i64           [N, k] hard-negative neighbours (built on first use)
+//!                   knn_<variant>_k<k>_m<margin>_<split>_<episodes hash>.i64
+//!                                     [N, k] hard negatives of one split (built on first use)
 //! ```
 //! The key hashes `stats.json` (which records every derived episode's source hash) with the
 //! image modalities, their sizes and the action frame: a re-derived dataset or another size
@@ -22,11 +23,15 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use taco_dataset::derived::{self, DerivedItem, DerivedStats, STATS_FILE};
-use taco_proto::{CompressedImage, RawImage, WireMessage};
 use tch::{Device, Kind, Tensor};
 
 use crate::config::{ModalityKind, TrainConfig};
+use crate::knn::KnnSpec;
 use crate::sampler::Spans;
+
+mod pixels;
+
+pub use pixels::{Pixels, decode_compressed, decode_frame, fit_pixels};
 
 const CACHE_VERSION: u32 = 1;
 
@@ -240,15 +245,33 @@ impl Cache {
             .unwrap_or(0)
     }
 
-    /// The hard-negative neighbours, computed on `device` and stored on first use.
+    /// The hard-negative neighbours of one split (`split` names it, `episodes` are its
+    /// episodes; see [`crate::knn::neighbours`]), computed on `device` and stored on first
+    /// use. The array's name carries the variant, `k`, the margin, the split's name and a
+    /// hash of its episodes' ids, so another variant or another split is another table.
     pub fn knn(
         &mut self,
-        k: usize,
-        margin: usize,
+        spec: &KnnSpec,
+        split: &str,
+        episodes: &[usize],
         device: Device,
         progress: impl FnMut(usize, usize),
     ) -> Result<Tensor, CacheError> {
-        let name = format!("knn_k{k}_m{margin}");
+        let mut h = Sha256::new();
+        for &e in episodes {
+            let id = self.meta.episodes.get(e).map_or("?", |ep| ep.id.as_str());
+            h.update(format!("{id}|").as_bytes());
+        }
+        let digest: String = h.finalize()[..4]
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        let name = format!(
+            "knn_{}_k{}_m{}_{split}_{digest}",
+            spec.variant.name(),
+            spec.k,
+            spec.margin
+        );
         if let Some(t) = self.arrays.get(&name) {
             return Ok(t.shallow_clone());
         }
@@ -259,7 +282,7 @@ impl Cache {
                 path: self.dir.clone(),
                 reason: "no robot_obs".into(),
             })?;
-        let table = crate::knn::neighbours(obs, &self.spans, k, margin, device, progress);
+        let table = crate::knn::neighbours(obs, &self.spans, episodes, *spec, device, progress);
         let file = format!("{name}.i64");
         let path = self.dir.join(&file);
         let tmp = self.dir.join(format!(".{file}.tmp"));
@@ -275,7 +298,7 @@ impl Cache {
         let array = CacheArray {
             file,
             dtype: "i64".into(),
-            shape: vec![k as i64],
+            shape: vec![spec.k as i64],
         };
         self.meta.arrays.insert(name.clone(), array);
         write_meta(&self.dir, &self.meta)?;
@@ -346,117 +369,6 @@ struct ImageSink {
     path: PathBuf,
     frame_bytes: u64,
     written: Vec<bool>,
-}
-
-/// A decoded image before it is brought to a modality's size.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Pixels {
-    pub width: u32,
-    pub height: u32,
-    /// `rgb8` or `16UC1` (little-endian millimetres).
-    pub encoding: String,
-    pub data: Vec<u8>,
-}
-
-/// A JPEG or PNG file as pixels: 16-bit greyscale for depth, rgb8 otherwise.
-pub fn decode_compressed(data: &[u8], depth: bool) -> Result<Pixels, String> {
-    let decoded = image::load_from_memory(data).map_err(|e| e.to_string())?;
-    Ok(if depth {
-        let d = decoded.to_luma16();
-        let (width, height) = d.dimensions();
-        Pixels {
-            width,
-            height,
-            encoding: "16UC1".into(),
-            data: d.as_raw().iter().flat_map(|v| v.to_le_bytes()).collect(),
-        }
-    } else {
-        let rgb = decoded.to_rgb8();
-        let (width, height) = rgb.dimensions();
-        Pixels {
-            width,
-            height,
-            encoding: "rgb8".into(),
-            data: rgb.into_raw(),
-        }
-    })
-}
-
-/// Decodes a frame to the modality's size: rgb → `H·W·3` bytes, depth → `H·W` i16 LE bytes.
-/// `encoding` is the wire type (`foxglove.RawImage` or `foxglove.CompressedImage`). The policy
-/// server feeds live frames through [`fit_pixels`], the second half of this, so a served model
-/// sees its inputs resized exactly as in training.
-pub fn decode_frame(
-    encoding: &str,
-    data: &[u8],
-    depth: bool,
-    width: u32,
-    height: u32,
-) -> Result<Vec<u8>, String> {
-    let pixels = if encoding == RawImage::ENCODING {
-        let img = taco_proto::decode::<RawImage>(encoding, data).map_err(|e| e.to_string())?;
-        Pixels {
-            width: img.width,
-            height: img.height,
-            encoding: img.encoding,
-            data: img.data.to_vec(),
-        }
-    } else if encoding == CompressedImage::ENCODING {
-        let img =
-            taco_proto::decode::<CompressedImage>(encoding, data).map_err(|e| e.to_string())?;
-        decode_compressed(&img.data, depth)?
-    } else {
-        return Err(format!("{encoding:?} is not an image"));
-    };
-    fit_pixels(pixels, depth, width, height)
-}
-
-/// Pixels at `width × height`: colour resized bilinearly (kept when already that size), depth
-/// by nearest neighbour and saturated to int16 millimetres, as the cache stores them.
-pub fn fit_pixels(p: Pixels, depth: bool, width: u32, height: u32) -> Result<Vec<u8>, String> {
-    let Pixels {
-        width: w,
-        height: h,
-        encoding: raw_encoding,
-        data: pixels,
-    } = p;
-    if depth {
-        if raw_encoding != "16UC1" || pixels.len() != (w * h * 2) as usize {
-            return Err(format!(
-                "depth frame is {raw_encoding} with {} bytes for {w}×{h}",
-                pixels.len()
-            ));
-        }
-        let mm: Vec<u16> = pixels
-            .chunks_exact(2)
-            .map(|c| u16::from_le_bytes([c[0], c[1]]))
-            .collect();
-        let mut out = Vec::with_capacity((width * height * 2) as usize);
-        for y in 0..height {
-            let sy = (u64::from(y) * u64::from(h) / u64::from(height)) as u32;
-            for x in 0..width {
-                let sx = (u64::from(x) * u64::from(w) / u64::from(width)) as u32;
-                let v = mm[(sy * w + sx) as usize].min(i16::MAX as u16) as i16;
-                out.extend_from_slice(&v.to_le_bytes());
-            }
-        }
-        Ok(out)
-    } else {
-        if raw_encoding != "rgb8" || pixels.len() != (w * h * 3) as usize {
-            return Err(format!(
-                "colour frame is {raw_encoding} with {} bytes for {w}×{h}",
-                pixels.len()
-            ));
-        }
-        if (w, h) == (width, height) {
-            return Ok(pixels);
-        }
-        let img = image::RgbImage::from_raw(w, h, pixels).ok_or("frame size mismatch")?;
-        Ok(
-            image::imageops::resize(&img, width, height, image::imageops::FilterType::Triangle)
-                .into_raw(),
-        )
-    }
 }
 
 fn build(

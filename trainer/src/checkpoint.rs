@@ -61,6 +61,9 @@ pub struct CheckpointMeta {
     /// For TACO-RL: the LMP checkpoint it started from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_from: Option<String>,
+    /// How it was chosen, when checkpoint selection picked it (see [`crate::select`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selection: Option<serde_json::Value>,
 }
 
 /// The dataset of a checkpoint: its name, the SHA-256 of its `stats.json` (which pins every

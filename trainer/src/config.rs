@@ -12,6 +12,8 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+mod presets;
+
 /// Which model a run trains.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -114,6 +116,18 @@ pub struct DataConfig {
     pub min_window: usize,
     pub max_window: usize,
     pub batch_size: usize,
+    /// Micro-batches per update (default 1): each update averages the gradients of this
+    /// many batches (of `batch_size`, or `cql_her.batch_size` for CQL+HER) before every
+    /// optimizer step, so that one device trains with the authors' effective batch. They ran
+    /// 8 GPUs × 64 windows (DDP averages the 8 gradients), 512 windows per update: `paper`
+    /// needs 8 here for that (CQL+HER: 8 × 32 = 256 transitions); the presets keep 1, and
+    /// `cpu` and `state` should, being sized to learn quickly on two cores rather than to
+    /// match that batch. Steps count updates, so with 8 a step takes 8× the samples and the
+    /// time (and epochs, e.g. `rl.bc_epochs`, pass in 8× fewer steps); all micro-batches of
+    /// an update are held on the device at once. [`crate::cql`] says what is averaged in
+    /// the CQL updates.
+    #[serde(default = "one")]
+    pub accumulate_batches: usize,
     /// Fraction of episodes held out for validation (at least one when there are two or more).
     pub val_fraction: f64,
     /// Colour jitter strengths (torchvision's ColorJitter arguments), drawn per frame.
@@ -182,8 +196,12 @@ pub struct ModelConfig {
     pub plan_duration_steps: u32,
 }
 
-fn default_plan_duration_steps() -> u32 {
+pub(crate) fn default_plan_duration_steps() -> u32 {
     15
+}
+
+fn one() -> usize {
+    1
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -226,6 +244,37 @@ pub struct RlConfig {
     pub knn_neighbours: usize,
     /// Neighbours within this many frames of the query (same episode) are excluded.
     pub knn_margin: usize,
+    /// How the margin and the neighbour count combine (see [`KnnVariant`]). Absent from the
+    /// configs saved before it existed, which were trained with `outside_window`.
+    #[serde(default = "KnnVariant::legacy")]
+    pub knn_variant: KnnVariant,
+}
+
+/// Which frames are a frame's hard negatives. Both search only the frames of the query's own
+/// split (training or validation) by exact L2 over the raw `robot_obs`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KnnVariant {
+    /// The authors' `set_nn_steps_from_step`: the `knn_neighbours` nearest frames (the query
+    /// itself among them), then those of its episode within ±`knn_margin` dropped, which on
+    /// slow motions often leaves few or none (the sampler then draws a random frame).
+    Reference,
+    /// The margin's frames excluded first, then the `knn_neighbours` nearest of the rest:
+    /// always full lists, at a larger average distance.
+    OutsideWindow,
+}
+
+impl KnnVariant {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Reference => "reference",
+            Self::OutsideWindow => "outside_window",
+        }
+    }
+
+    fn legacy() -> Self {
+        Self::OutsideWindow
+    }
 }
 
 /// What CQL+HER changes from [`RlConfig`].
@@ -237,6 +286,29 @@ pub struct CqlHerConfig {
     pub discount: f64,
     pub deterministic_backup: bool,
     pub gumbel_tau: f64,
+    /// What the critics' gradient does to the gripper head (see [`GripperGradient`]). Absent
+    /// from the configs saved before it existed, which were trained with `straight_through`.
+    #[serde(default = "GripperGradient::legacy")]
+    pub gripper: GripperGradient,
+}
+
+/// The CQL+HER actor's 2-way gripper head, sampled with a Gumbel-softmax (τ = `gumbel_tau`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GripperGradient {
+    /// The authors' actor: Q sees the argmax of the straight-through sample as ±1, which
+    /// carries no gradient, so only the entropy (log-probability) term trains the head; the
+    /// head starts U(±1e-3) (weights and bias) like the Gaussian heads.
+    Reference,
+    /// Q sees the straight-through one-hot, so its gradient reaches the gripper logits too
+    /// (a stronger baseline than the authors'); the head starts as PyTorch's `nn.Linear`.
+    StraightThrough,
+}
+
+impl GripperGradient {
+    fn legacy() -> Self {
+        Self::StraightThrough
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -250,6 +322,34 @@ pub struct RunConfig {
     pub keep_checkpoints: usize,
 }
 
+/// Checkpoint selection by rollouts ([`crate::select`]): every `every_steps` (0 = off) the
+/// new checkpoint is rolled out on a fixed single-task goal set from held-out play of operator
+/// seed `seed` (`minutes` long, ≤ `per_task` cases per task); the best `keep_best` are kept
+/// beside the newest, and the best is served. A judge is built by the caller (`taco train`,
+/// `taco experiment`); this crate runs none itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SelectConfig {
+    pub every_steps: u64,
+    /// Never a training seed, never the evaluation's (1000003).
+    pub seed: u64,
+    pub minutes: f64,
+    pub per_task: usize,
+    pub keep_best: usize,
+}
+
+impl Default for SelectConfig {
+    fn default() -> Self {
+        Self {
+            every_steps: 0,
+            seed: 2_000_003,
+            minutes: 20.0,
+            per_task: 2,
+            keep_best: 3,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
@@ -261,6 +361,9 @@ pub struct TrainConfig {
     pub rl: RlConfig,
     pub cql_her: CqlHerConfig,
     pub run: RunConfig,
+    /// Absent in configs from before selection existed.
+    #[serde(default)]
+    pub select: SelectConfig,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -277,169 +380,7 @@ pub enum ConfigError {
     Invalid(String),
 }
 
-fn image(side: u32, shift_pad: u32) -> ImageConfig {
-    ImageConfig {
-        height: side,
-        width: side,
-        shift_pad,
-    }
-}
-
 impl TrainConfig {
-    /// The paper's sizes (Appendix, and the authors' CALVIN configs).
-    pub fn paper() -> Self {
-        Self {
-            preset: "paper".into(),
-            seed: 0,
-            data: DataConfig {
-                modalities: vec!["rgb_static".into()],
-                images: BTreeMap::from([
-                    ("rgb_static".into(), image(128, 6)),
-                    ("rgb_gripper".into(), image(84, 4)),
-                    ("depth_static".into(), image(128, 6)),
-                    ("depth_gripper".into(), image(84, 4)),
-                ]),
-                action_frame: "world".into(),
-                min_window: 8,
-                max_window: 16,
-                batch_size: 64,
-                val_fraction: 0.2,
-                brightness: 0.1,
-                contrast: 0.1,
-                hue: 0.02,
-                depth_near_m: 0.0,
-                depth_far_m: 2.0,
-                prefetch: 4,
-            },
-            model: ModelConfig {
-                emb_dim: 32,
-                vision: VisionConfig {
-                    channels: [32, 64, 64],
-                    hidden: 256,
-                },
-                state_hidden: 256,
-                goal_hidden: 256,
-                goal_dim: 32,
-                plan_dim: 16,
-                transformer: TransformerConfig {
-                    layers: 2,
-                    heads: 8,
-                    ffn: 2048,
-                    fc_hidden: 4096,
-                    dropout: 0.1,
-                },
-                prior_layers: 3,
-                prior_hidden: 256,
-                decoder: DecoderConfig {
-                    rnn_layers: 2,
-                    rnn_hidden: 2048,
-                    mixtures: 10,
-                    classes: 10,
-                    log_scale_min: -5.0,
-                },
-                critic_layers: 3,
-                critic_hidden: 256,
-                plan_duration_steps: default_plan_duration_steps(),
-            },
-            lmp: LmpConfig {
-                steps: 100_000,
-                lr: 1e-4,
-                kl_alpha: 0.8,
-                kl_beta: 1e-3,
-                gripper_weight: 1.0,
-            },
-            rl: RlConfig {
-                steps: 100_000,
-                actor_lr: 1e-4,
-                critic_lr: 3e-4,
-                alpha_lr: 1e-4,
-                decoder_lr: 3e-4,
-                finetune_decoder: true,
-                discount: 0.95,
-                tau: 0.005,
-                reward_scale: 10.0,
-                n_action_samples: 4,
-                with_lagrange: true,
-                lagrange_threshold: 5.0,
-                conservative_weight: 1.0,
-                temp: 1.0,
-                deterministic_backup: true,
-                bc_epochs: 5.0,
-                clip_grad: 1.0,
-                target_entropy: -7.0,
-                geometric_p: 0.3,
-                knn_prob: 0.1,
-                knn_neighbours: 32,
-                knn_margin: 15,
-            },
-            cql_her: CqlHerConfig {
-                steps: 100_000,
-                batch_size: 32,
-                discount: 0.99,
-                deterministic_backup: false,
-                gumbel_tau: 0.5,
-            },
-            run: RunConfig {
-                checkpoint_every: 5000,
-                log_every: 50,
-                val_every: 1000,
-                val_batches: 8,
-                keep_checkpoints: 5,
-            },
-        }
-    }
-
-    /// The paper's structure at a size that learns on two CPU cores: 64² static camera,
-    /// narrower transformer FFN and RNN, batch 32.
-    pub fn cpu() -> Self {
-        let mut c = Self::paper();
-        c.preset = "cpu".into();
-        c.data.images.insert("rgb_static".into(), image(64, 3));
-        c.data.images.insert("rgb_gripper".into(), image(48, 2));
-        c.data.images.insert("depth_static".into(), image(64, 3));
-        c.data.images.insert("depth_gripper".into(), image(48, 2));
-        c.data.batch_size = 32;
-        c.model.vision = VisionConfig {
-            channels: [16, 32, 32],
-            hidden: 128,
-        };
-        c.model.transformer.ffn = 256;
-        c.model.transformer.fc_hidden = 256;
-        c.model.decoder.rnn_hidden = 256;
-        c.lmp.steps = 3000;
-        c.lmp.lr = 3e-4;
-        c.rl.steps = 2000;
-        c.rl.bc_epochs = 1.0;
-        c.cql_her.steps = 2000;
-        c.run.checkpoint_every = 500;
-        c.run.log_every = 25;
-        c.run.val_every = 250;
-        c.run.val_batches = 4;
-        c
-    }
-
-    /// Low-dimensional observations (robot_obs + scene_obs): fast CPU experiments.
-    pub fn state() -> Self {
-        let mut c = Self::cpu();
-        c.preset = "state".into();
-        c.data.modalities = vec!["robot_obs".into(), "scene_obs".into()];
-        c.data.batch_size = 64;
-        c.model.state_hidden = 128;
-        c.lmp.steps = 2000;
-        c.lmp.lr = 1e-3;
-        c.rl.steps = 2000;
-        c
-    }
-
-    pub fn preset(name: &str) -> Result<Self, ConfigError> {
-        match name {
-            "paper" => Ok(Self::paper()),
-            "cpu" => Ok(Self::cpu()),
-            "state" => Ok(Self::state()),
-            _ => Err(ConfigError::UnknownPreset(name.to_owned())),
-        }
-    }
-
     /// `preset`, then the TOML document `overrides` (any subset of the fields), then each
     /// `key=value` of `sets` (value in TOML syntax; a bare word is taken as a string).
     pub fn resolve(
@@ -515,6 +456,10 @@ impl TrainConfig {
 
     fn validate(&self) -> Result<(), ConfigError> {
         let bad = |s: String| Err(ConfigError::Invalid(s));
+        let sel = &self.select;
+        if !(sel.minutes.is_finite() && sel.minutes > 0.0) || sel.per_task == 0 {
+            return bad("select.minutes must be positive and select.per_task at least 1".into());
+        }
         if self.data.modalities.is_empty() {
             return bad("data.modalities is empty".into());
         }
@@ -550,6 +495,9 @@ impl TrainConfig {
         }
         if self.data.batch_size == 0 || self.cql_her.batch_size == 0 {
             return bad("batch sizes must be positive".into());
+        }
+        if self.data.accumulate_batches == 0 {
+            return bad("data.accumulate_batches must be at least 1".into());
         }
         if !(0.0..1.0).contains(&self.data.val_fraction) {
             return bad("data.val_fraction must be in [0, 1)".into());
@@ -696,5 +644,45 @@ mod tests {
             TrainConfig::resolve("state", None, &["model.plan_duration_steps=0".into()]),
             Err(ConfigError::Invalid(_))
         ));
+    }
+
+    #[test]
+    fn review_options_default_to_the_reference_and_old_configs_read_as_trained() {
+        let c = TrainConfig::resolve("paper", None, &[]).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c.rl.knn_variant, KnnVariant::Reference);
+        assert_eq!(c.cql_her.gripper, GripperGradient::Reference);
+        assert_eq!(c.data.accumulate_batches, 1);
+        let c = TrainConfig::resolve(
+            "cpu",
+            None,
+            &[
+                "rl.knn_variant=outside_window".into(),
+                "cql_her.gripper=straight_through".into(),
+                "data.accumulate_batches=8".into(),
+            ],
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c.rl.knn_variant, KnnVariant::OutsideWindow);
+        assert_eq!(c.cql_her.gripper, GripperGradient::StraightThrough);
+        assert_eq!(c.data.accumulate_batches, 8);
+        // A checkpoint's config from before these keys: what it was trained with.
+        let mut old = c.to_json();
+        for (section, key) in [
+            ("rl", "knn_variant"),
+            ("cql_her", "gripper"),
+            ("data", "accumulate_batches"),
+        ] {
+            old[section].as_object_mut().map(|o| o.remove(key));
+        }
+        let back = TrainConfig::from_json(&old).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(back.rl.knn_variant, KnnVariant::OutsideWindow);
+        assert_eq!(back.cql_her.gripper, GripperGradient::StraightThrough);
+        assert_eq!(back.data.accumulate_batches, 1);
+        for bad in ["data.accumulate_batches=0", "rl.knn_variant=faiss"] {
+            assert!(
+                TrainConfig::resolve("cpu", None, &[bad.into()]).is_err(),
+                "{bad}"
+            );
+        }
     }
 }

@@ -1,6 +1,24 @@
 //! What TACO-RL and CQL+HER share: goal-conditioned actors and critics on images, and the
 //! CQL(H) critic update with two critics, target networks, a Lagrange-tuned conservative
 //! weight and automatic entropy tuning (`tacorl-reference.md` §1.5, `compute_update`).
+//!
+//! An update may span several micro-batches (`data.accumulate_batches`), and is then the
+//! update of one batch of them all: every loss is a mean of per-sample terms over
+//! equal-sized micro-batches, so the mean of the micro-batch losses is the big batch's.
+//! In the reference's order:
+//! - **α** (entropy temperature): its loss on every micro-batch's fresh actor samples,
+//!   averaged, one step. The actor samples keep their graphs until the actor loss, which
+//!   uses the α after this step, as the reference's does.
+//! - **actor**: the mean of its micro-batch losses, gradient clipped once, one step. The
+//!   Bellman bootstraps and the conservative samples are drawn from the actor before it.
+//! - **critics**: Bellman + conservative losses per micro-batch, averaged, each critic's
+//!   gradient clipped once, one step each; the targets are soft-updated once per update.
+//! - **α′** (Lagrange): the conservative weight is α′ before its step (as with one batch);
+//!   its loss uses the conservative gaps averaged over the micro-batches, one step.
+//! - TACO-RL's decoder fine-tuning: the mean of its micro-batch losses, one step.
+//!
+//! The cost is memory: every micro-batch of an update and its actor graph are alive until
+//! the actor steps (the critics' graphs are freed one micro-batch at a time).
 
 use tch::nn::{self, VarStore};
 use tch::{Kind, Tensor};
@@ -10,8 +28,8 @@ use crate::dist::{self, TanhNormal};
 use crate::models::{
     CriticMlp, GoalEncoder, Obs, ObsDims, PerceptualEncoder, PlanProposal, state_goal_encoders,
 };
-use crate::optim::{Adam, soft_update};
-use crate::train::{Metrics, sorted_params};
+use crate::optim::{Adam, backward_mean, mean_of, soft_update};
+use crate::train::{Metrics, mean_metrics, sorted_params};
 
 /// `[embedding(s), goal_encoder(embedding(g))]`: what every actor and critic conditions on.
 pub fn state_goal_features(
@@ -126,6 +144,25 @@ pub struct Critics {
     pub alpha_prime_opt: Adam,
 }
 
+/// One micro-batch as the critics see it.
+#[derive(Debug)]
+pub struct CriticBatch<'a> {
+    pub s: &'a Obs,
+    pub g: &'a Obs,
+    pub a_data: &'a Tensor,
+    /// `[B]`, 1 where the goal is reached; `done` = reward.
+    pub reward: &'a Tensor,
+    /// The bootstrapped value of s' before reward and discount, no gradient.
+    pub target_next: Tensor,
+    pub discount: f64,
+    pub samples: &'a ConservativeSamples,
+}
+
+/// The mean of a list of values (0 for none).
+pub fn mean(values: &[f64]) -> f64 {
+    values.iter().sum::<f64>() / values.len().max(1) as f64
+}
+
 /// The samples the conservative term needs, drawn by the algorithm's actor (no gradient).
 #[derive(Debug)]
 pub struct ConservativeSamples {
@@ -181,12 +218,18 @@ impl Critics {
         soft_update(&mut self.target_params, &self.source_params, 1.0);
     }
 
-    /// The entropy temperature step on `logp` of fresh policy samples; returns α after it.
-    pub fn alpha_step(&mut self, logp: &Tensor, rl: &RlConfig, m: &mut Metrics) -> Tensor {
-        let alpha_loss = -(&self.log_alpha * (logp.detach() + rl.target_entropy)).mean(Kind::Float);
-        self.alpha_opt.minimize(&alpha_loss, None);
+    /// The entropy temperature step on `logps`, the log-densities of fresh policy samples of
+    /// each micro-batch (their mean loss); returns α after it.
+    pub fn alpha_step(&mut self, logps: &[&Tensor], rl: &RlConfig, m: &mut Metrics) -> Tensor {
+        let log_alpha = &self.log_alpha;
+        let mut losses = Vec::with_capacity(logps.len());
+        self.alpha_opt.minimize_mean(logps.len(), None, |i| {
+            let loss = -(log_alpha * (logps[i].detach() + rl.target_entropy)).mean(Kind::Float);
+            losses.push(loss.double_value(&[]));
+            loss
+        });
         let alpha = self.log_alpha.exp().detach();
-        m.insert("alpha_loss".into(), alpha_loss.double_value(&[]));
+        m.insert("alpha_loss".into(), mean(&losses));
         m.insert("alpha".into(), alpha.double_value(&[0]));
         alpha
     }
@@ -198,71 +241,78 @@ impl Critics {
             .minimum(&self.q2.q(&self.q2.features(s, g), a))
     }
 
-    /// Bellman + conservative losses and steps of both critics, then the soft target update.
-    /// `target_q` is the bootstrapped value of s' (no gradient) before reward and discount.
-    #[allow(clippy::too_many_arguments)]
-    pub fn update(
-        &mut self,
-        s: &Obs,
-        g: &Obs,
-        a_data: &Tensor,
-        reward: &Tensor,
-        target_next: &Tensor,
-        samples: &ConservativeSamples,
-        rl: &RlConfig,
-        discount: f64,
-        m: &mut Metrics,
-    ) {
-        let done = reward;
-        let y = (reward * rl.reward_scale + (-done + 1.0) * discount * target_next).detach();
-        let mut losses = Vec::new();
-        let mut conservative = Vec::new();
-        for (name, critic) in [("q1", &self.q1), ("q2", &self.q2)] {
-            let f = critic.features(s, g);
-            let q_data = critic.q(&f, a_data);
-            let bellman = q_data.mse_loss(&y, tch::Reduction::Mean);
-            let lse = dist::cql_logsumexp(
-                &critic.q(&f, &samples.random),
-                samples.random_log_density,
-                &critic.q(&f, &samples.current.0),
-                &samples.current.1,
-                &critic.q(&f, &samples.next.0),
-                &samples.next.1,
-                rl.temp,
-            );
-            let cons = (&lse - q_data.mean(Kind::Float)) * rl.conservative_weight;
-            m.insert(
-                format!("{name}_data"),
-                q_data.mean(Kind::Float).double_value(&[]),
-            );
-            m.insert(format!("{name}_bellman"), bellman.double_value(&[]));
-            m.insert(format!("{name}_cql"), cons.double_value(&[]));
-            losses.push(bellman);
-            conservative.push(cons);
+    /// Bellman + conservative losses of both critics on every micro-batch, one step each on
+    /// their mean, then the soft target update.
+    pub fn update(&mut self, micro: &[CriticBatch<'_>], rl: &RlConfig, m: &mut Metrics) {
+        let n = micro.len();
+        // The Lagrange weight of this update: α′ before its step.
+        let alpha_prime = rl
+            .with_lagrange
+            .then(|| self.log_alpha_prime.exp().clamp(0.0, 1e6));
+        let weight = alpha_prime.as_ref().map(Tensor::detach);
+        self.q1_opt.zero_grad();
+        self.q2_opt.zero_grad();
+        let mut gaps: [Option<Tensor>; 2] = [None, None];
+        let mut list = Vec::with_capacity(n);
+        for b in micro {
+            let mut mm = Metrics::new();
+            let done = b.reward;
+            let y =
+                (b.reward * rl.reward_scale + (-done + 1.0) * b.discount * &b.target_next).detach();
+            let mut total = Vec::with_capacity(2);
+            for (j, (name, critic)) in [("q1", &self.q1), ("q2", &self.q2)].into_iter().enumerate()
+            {
+                let f = critic.features(b.s, b.g);
+                let q_data = critic.q(&f, b.a_data);
+                let bellman = q_data.mse_loss(&y, tch::Reduction::Mean);
+                let samples = b.samples;
+                let lse = dist::cql_logsumexp(
+                    &critic.q(&f, &samples.random),
+                    samples.random_log_density,
+                    &critic.q(&f, &samples.current.0),
+                    &samples.current.1,
+                    &critic.q(&f, &samples.next.0),
+                    &samples.next.1,
+                    rl.temp,
+                );
+                let cons = (&lse - q_data.mean(Kind::Float)) * rl.conservative_weight;
+                mm.insert(
+                    format!("{name}_data"),
+                    q_data.mean(Kind::Float).double_value(&[]),
+                );
+                mm.insert(format!("{name}_bellman"), bellman.double_value(&[]));
+                mm.insert(format!("{name}_cql"), cons.double_value(&[]));
+                let cons = match &weight {
+                    Some(w) => {
+                        let c = cons.detach();
+                        gaps[j] = Some(match gaps[j].take() {
+                            Some(sum) => sum + c,
+                            None => c,
+                        });
+                        ((cons - rl.lagrange_threshold) * w).sum(Kind::Float)
+                    }
+                    None => cons,
+                };
+                let loss = bellman + cons;
+                mm.insert(format!("{name}_loss"), loss.double_value(&[]));
+                total.push(loss);
+            }
+            mm.insert("q_target".into(), y.mean(Kind::Float).double_value(&[]));
+            // The critics share nothing: one backward of the sum fills each one's gradient.
+            backward_mean(&(&total[0] + &total[1]), n);
+            list.push(mm);
         }
-        m.insert("q_target".into(), y.mean(Kind::Float).double_value(&[]));
-        if rl.with_lagrange {
-            let alpha_prime = self.log_alpha_prime.exp().clamp(0.0, 1e6);
-            let gaps: Vec<Tensor> = conservative
-                .iter()
-                .map(|c| c.detach() - rl.lagrange_threshold)
-                .collect();
-            let alpha_prime_loss = -(&alpha_prime * (&gaps[0] + &gaps[1])).sum(Kind::Float) * 0.5;
+        m.extend(mean_metrics(&list));
+        if let (Some(alpha_prime), [Some(g1), Some(g2)]) = (alpha_prime, gaps) {
+            let gap1 = mean_of(g1, n) - rl.lagrange_threshold;
+            let gap2 = mean_of(g2, n) - rl.lagrange_threshold;
+            let alpha_prime_loss = -(&alpha_prime * (gap1 + gap2)).sum(Kind::Float) * 0.5;
             self.alpha_prime_opt.minimize(&alpha_prime_loss, None);
-            let weight = alpha_prime.detach();
-            m.insert("alpha_prime".into(), weight.double_value(&[0]));
-            conservative = conservative
-                .into_iter()
-                .map(|c| ((c - rl.lagrange_threshold) * &weight).sum(Kind::Float))
-                .collect();
+            m.insert("alpha_prime".into(), alpha_prime.double_value(&[0]));
         }
         let clip = Some(rl.clip_grad);
-        let q1_loss = &losses[0] + &conservative[0];
-        let q2_loss = &losses[1] + &conservative[1];
-        m.insert("q1_loss".into(), q1_loss.double_value(&[]));
-        m.insert("q2_loss".into(), q2_loss.double_value(&[]));
-        self.q1_opt.minimize(&q1_loss, clip);
-        self.q2_opt.minimize(&q2_loss, clip);
+        self.q1_opt.step_clipped(clip);
+        self.q2_opt.step_clipped(clip);
         soft_update(&mut self.target_params, &self.source_params, rl.tau);
     }
 

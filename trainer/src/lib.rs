@@ -26,6 +26,7 @@ pub mod node;
 pub mod optim;
 pub mod rng;
 pub mod sampler;
+pub mod select;
 pub mod smoke;
 pub mod tacorl;
 pub mod train;
@@ -33,3 +34,5 @@ pub mod train;
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointMeta};
 pub use config::{Algorithm, TrainConfig};
 pub use device::{DevicePreference, select_device};
+/// The device type of [`select_device`], for callers that do not link `tch` themselves.
+pub use tch::Device;

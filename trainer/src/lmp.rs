@@ -1,6 +1,6 @@
 //! The Play-LMP update: posterior over the window, prior from its first and last frame,
 //! balanced KL, decoder likelihood of the window's actions (the goal frame's action dropped),
-//! one Adam over everything.
+//! one Adam over everything, on the mean loss of the update's micro-batches.
 
 use std::collections::BTreeMap;
 
@@ -11,7 +11,7 @@ use crate::config::{Algorithm, TrainConfig};
 use crate::loader::{Batch, BatchKind};
 use crate::models::{Lmp, ObsDims};
 use crate::optim::Adam;
-use crate::train::{Learner, Metrics, sorted_params};
+use crate::train::{Learner, Metrics, mean_metrics, sorted_params};
 
 #[derive(Debug)]
 pub struct LmpLearner {
@@ -33,19 +33,18 @@ impl LmpLearner {
             cfg: cfg.clone(),
         }
     }
+}
 
-    fn metrics(&self, batch: &Batch, train: bool) -> (tch::Tensor, Metrics) {
-        let l = self
-            .model
-            .losses(&batch.obs, &batch.actions, &self.cfg, train);
-        let m = BTreeMap::from([
-            ("loss".to_owned(), l.total.double_value(&[])),
-            ("kl".to_owned(), l.kl.double_value(&[])),
-            ("action_nll".to_owned(), l.action_nll.double_value(&[])),
-            ("gripper_ce".to_owned(), l.gripper_ce.double_value(&[])),
-        ]);
-        (l.total, m)
-    }
+/// The loss of `batch` and its parts as metrics.
+fn losses(model: &Lmp, cfg: &TrainConfig, batch: &Batch, train: bool) -> (tch::Tensor, Metrics) {
+    let l = model.losses(&batch.obs, &batch.actions, cfg, train);
+    let m = BTreeMap::from([
+        ("loss".to_owned(), l.total.double_value(&[])),
+        ("kl".to_owned(), l.kl.double_value(&[])),
+        ("action_nll".to_owned(), l.action_nll.double_value(&[])),
+        ("gripper_ce".to_owned(), l.gripper_ce.double_value(&[])),
+    ]);
+    (l.total, m)
 }
 
 impl Learner for LmpLearner {
@@ -57,15 +56,21 @@ impl Learner for LmpLearner {
         BatchKind::Windows
     }
 
-    fn step(&mut self, batch: &Batch, _epoch: f64) -> Metrics {
-        let (loss, mut m) = self.metrics(batch, true);
-        self.opt.minimize(&loss, None);
+    fn step(&mut self, batches: &[Batch], _epoch: f64) -> Metrics {
+        let (model, cfg) = (&self.model, &self.cfg);
+        let mut list = Vec::with_capacity(batches.len());
+        self.opt.minimize_mean(batches.len(), None, |i| {
+            let (loss, m) = losses(model, cfg, &batches[i], true);
+            list.push(m);
+            loss
+        });
+        let mut m = mean_metrics(&list);
         m.insert("lr".into(), self.opt.lr);
         m
     }
 
     fn validate(&self, batch: &Batch) -> Metrics {
-        tch::no_grad(|| self.metrics(batch, false).1)
+        tch::no_grad(|| losses(&self.model, &self.cfg, batch, false).1)
     }
 
     fn var_store(&self) -> &VarStore {

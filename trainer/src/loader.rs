@@ -9,7 +9,7 @@ use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Tensor};
 
 use crate::augment;
 use crate::cache::Cache;
@@ -17,6 +17,10 @@ use crate::config::{ModalityKind, TrainConfig};
 use crate::models::Obs;
 use crate::rng::Rng;
 use crate::sampler::{Goal, GoalSampler, Spans, Window};
+
+mod parts;
+
+use parts::{RawPart, Source, finish_parts};
 
 /// What a batch holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -48,118 +52,35 @@ pub struct Batch {
     pub goal_frames: Vec<i64>,
 }
 
-#[derive(Debug)]
-enum Source {
-    Rgb {
-        frames: Tensor,
-        pad: i64,
-    },
-    Depth {
-        frames: Tensor,
-        pad: i64,
-        near_m: f64,
-        far_m: f64,
-    },
-    State {
-        values: Tensor,
-        mean: Tensor,
-        std: Tensor,
-    },
-}
-
-/// One modality of a [`RawBatch`]: gathered frames and the augmentation drawn for them.
-#[derive(Debug)]
-enum RawPart {
-    /// `[N, H, W, 3]` uint8.
-    Rgb {
-        pixels: Tensor,
-        pad: i64,
-        shifts: Option<(Vec<i64>, Vec<i64>)>,
-        jitter: Option<Vec<[f32; 3]>>,
-    },
-    /// `[N, H, W]` int16 millimetres.
-    Depth {
-        mm: Tensor,
-        pad: i64,
-        shifts: Option<(Vec<i64>, Vec<i64>)>,
-        near_m: f64,
-        far_m: f64,
-    },
-    /// `[N, D]` normalised.
-    State(Tensor),
-}
-
-impl RawPart {
-    /// Converts and augments on `device`, then reshapes to `lead` leading dims.
-    fn finish(self, device: Device, lead: &[i64]) -> Tensor {
-        let shape = |t: &Tensor| -> Vec<i64> {
-            lead.iter()
-                .copied()
-                .chain(t.size()[1..].iter().copied())
-                .collect()
-        };
-        match self {
-            Self::Rgb {
-                pixels,
-                pad,
-                shifts,
-                jitter,
-            } => {
-                let x = pixels.to_device(device);
-                // NCHW, contiguous: the layout the convolutions are fastest on.
-                let x = match &shifts {
-                    Some((dy, dx)) => augment::shift_nhwc(&x, pad, dy, dx),
-                    None => x.permute([0, 3, 1, 2]).contiguous(),
-                }
-                .to_kind(Kind::Float);
-                let (n, c, h, w) = x.size4().unwrap_or((0, 0, 0, 0));
-                let out = match &jitter {
-                    Some(f) => {
-                        // [0, 255] → jitter → [0, 1] clamp → [−1, 1], in one affine map.
-                        let (a, d) = augment::jitter_affine(&x, f);
-                        let d = d * (2.0 / 255.0) - 1.0;
-                        let mut y = d.unsqueeze(-1).baddbmm(
-                            &(a * (2.0 / 255.0)),
-                            &x.view([n, c, h * w]),
-                            1.0,
-                            1.0,
-                        );
-                        let _ = y.clamp_(-1.0, 1.0);
-                        y.view([n, c, h, w])
-                    }
-                    None => x * (2.0 / 255.0) - 1.0,
-                };
-                out.view(shape(&out).as_slice())
-            }
-            Self::Depth {
-                mm,
-                pad,
-                shifts,
-                near_m,
-                far_m,
-            } => {
-                let x = mm.to_device(device).unsqueeze(-1);
-                let x = match &shifts {
-                    Some((dy, dx)) => augment::shift_nhwc(&x, pad, dy, dx),
-                    None => x.permute([0, 3, 1, 2]),
-                };
-                let m = x.to_kind(Kind::Float) / 1000.0;
-                let out = (m.clamp(near_m, far_m) - near_m) / ((far_m - near_m) / 2.0) - 1.0;
-                out.view(shape(&out).as_slice())
-            }
-            Self::State(t) => {
-                let t = t.to_device(device);
-                t.view(shape(&t).as_slice())
-            }
-        }
-    }
-}
-
-fn finish_parts(parts: Vec<RawPart>, device: Device, lead: &[i64]) -> Obs {
-    parts.into_iter().map(|p| p.finish(device, lead)).collect()
-}
-
 impl Batch {
+    /// `n` micro-batches of `size / n` samples each, in order (a trailing remainder is
+    /// dropped): one batch spread over an accumulated update, for tests and benchmarks.
+    pub fn chunks(&self, n: usize) -> Vec<Batch> {
+        let n = n.max(1);
+        let len = self.size / n;
+        (0..n)
+            .map(|i| {
+                let start = i * len;
+                let cut = |t: &Tensor| t.narrow(0, start as i64, len as i64);
+                // `frames` holds T per sample, `goal_frames` one (or none).
+                let slice = |v: &[i64]| {
+                    let per = v.len() / self.size.max(1);
+                    v[start * per..(start + len) * per].to_vec()
+                };
+                Batch {
+                    obs: self.obs.iter().map(cut).collect(),
+                    actions: cut(&self.actions),
+                    goal: self.goal.as_ref().map(|g| g.iter().map(cut).collect()),
+                    reward: self.reward.as_ref().map(cut),
+                    size: len,
+                    frames: slice(&self.frames),
+                    lens: self.lens[start..start + len].to_vec(),
+                    goal_frames: slice(&self.goal_frames),
+                }
+            })
+            .collect()
+    }
+
     /// The relabeled goal and reward of a batch with goals (TACO-RL, CQL+HER).
     ///
     /// # Panics
@@ -214,7 +135,9 @@ pub struct BatchBuilder {
     starts: Vec<usize>,
     neighbours: Vec<i64>,
     knn_k: usize,
-    frames: usize,
+    /// Every frame of this builder's episodes: where a kNN goal comes from when its list is
+    /// empty (the training split's builder never draws a validation frame).
+    fallback: Vec<usize>,
     goals: GoalSampler,
     min_window: usize,
     max_window: usize,
@@ -233,7 +156,9 @@ pub enum LoaderError {
 }
 
 impl BatchBuilder {
-    /// `neighbours`: the `[N, k]` kNN table when goals are relabeled.
+    /// `neighbours`: the `[N, k]` kNN table of the split `episodes` belong to when goals are
+    /// relabeled (see [`crate::knn`]). Windows look up their last frame's neighbours (the
+    /// reference's `seq_start + ws − 1`), transitions their first frame's (s, not s').
     pub fn new(
         cache: &Cache,
         cfg: &TrainConfig,
@@ -313,7 +238,7 @@ impl BatchBuilder {
             starts,
             neighbours,
             knn_k,
-            frames: cache.meta.frames,
+            fallback: cache.spans.frames(episodes),
             goals: GoalSampler {
                 geometric_p: cfg.rl.geometric_p,
                 knn_prob: if knn_k > 0 { cfg.rl.knn_prob } else { 0.0 },
@@ -438,7 +363,7 @@ impl BatchBuilder {
                             start,
                             w.last(),
                             &nb,
-                            self.frames,
+                            &self.fallback,
                         ));
                     }
                 }
@@ -480,10 +405,17 @@ impl BatchBuilder {
                     let s = self.starts[self.rng.below(self.starts.len())];
                     frames.extend([s as i64, s as i64 + 1]);
                     step.push(s as i64);
-                    let nb: Vec<i64> = self.neighbours_of(s + 1).to_vec();
-                    let g =
-                        self.goals
-                            .sample(&mut self.rng, &self.spans, s, s + 1, &nb, self.frames);
+                    // Keyed on s, the transition's first frame: a goal that looks like where
+                    // the step starts.
+                    let nb: Vec<i64> = self.neighbours_of(s).to_vec();
+                    let g = self.goals.sample(
+                        &mut self.rng,
+                        &self.spans,
+                        s,
+                        s + 1,
+                        &nb,
+                        &self.fallback,
+                    );
                     gf.push(g.frame as i64);
                     // The reference's rule: r = done = [goal == t + 1].
                     r.push(if g.offset.is_some() && g.frame == s + 1 {

@@ -75,7 +75,9 @@ fn mlp(p: &nn::Path<'_>, dims: &[i64], prefix: &str) -> Vec<nn::Linear> {
         .collect()
 }
 
-fn small_uniform() -> nn::LinearConfig {
+/// The reference's init of its actors' output heads and the critics' scalar: U(±1e-3)
+/// weights and bias.
+pub fn small_uniform() -> nn::LinearConfig {
     nn::LinearConfig {
         ws_init: nn::Init::Uniform {
             lo: -1e-3,

@@ -109,8 +109,29 @@ impl Adam {
 
     /// `backward` of `loss`, optional clipping, `step`; gradients zeroed first.
     pub fn minimize(&mut self, loss: &Tensor, clip: Option<f64>) {
+        self.minimize_mean(1, clip, |_| loss.shallow_clone());
+    }
+
+    /// One step on the mean of `n` micro-batch losses: `loss(i)` builds the i-th, which is
+    /// backpropagated (scaled by 1/n) before the next is built, so that one graph is alive
+    /// at a time. The summed gradients are the mean's, which for per-sample means over
+    /// equal micro-batches is the gradient of one batch of them all; clipping then bounds
+    /// that gradient, as it would the big batch's. Gradients are zeroed first.
+    pub fn minimize_mean(
+        &mut self,
+        n: usize,
+        clip: Option<f64>,
+        mut loss: impl FnMut(usize) -> Tensor,
+    ) {
         self.zero_grad();
-        loss.backward();
+        for i in 0..n {
+            backward_mean(&loss(i), n);
+        }
+        self.step_clipped(clip);
+    }
+
+    /// Optional clipping and `step` on the gradients already accumulated.
+    pub fn step_clipped(&mut self, clip: Option<f64>) {
         if let Some(c) = clip {
             self.clip_grad_norm(c);
         }
@@ -166,6 +187,21 @@ impl Adam {
         self.steps = u64::try_from(steps).unwrap_or(0);
         Ok(())
     }
+}
+
+/// Backpropagates one of `n` micro-batch losses scaled by 1/n (unscaled when `n` is 1, so
+/// that a single batch runs exactly the operations it did before accumulation existed).
+pub fn backward_mean(loss: &Tensor, n: usize) {
+    if n == 1 {
+        loss.backward();
+    } else {
+        (loss / n as f64).backward();
+    }
+}
+
+/// `sum / n` for the mean of `n` detached micro-batch values (`sum` itself when `n` is 1).
+pub fn mean_of(sum: Tensor, n: usize) -> Tensor {
+    if n == 1 { sum } else { sum / n as f64 }
 }
 
 /// θ̄ ← (1 − τ) θ̄ + τ θ for matching lists.

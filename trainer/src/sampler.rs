@@ -36,6 +36,16 @@ impl Spans {
         out
     }
 
+    /// Every frame of `episodes`, in cache order.
+    pub fn frames(&self, episodes: &[usize]) -> Vec<usize> {
+        let mut out = Vec::new();
+        for &e in episodes {
+            let (s, n) = self.spans[e];
+            out.extend(s..s + n);
+        }
+        out
+    }
+
     /// Every frame that has a successor in its episode (one-step transitions).
     pub fn transition_starts(&self, episodes: &[usize]) -> Vec<usize> {
         let mut out = Vec::new();
@@ -93,9 +103,11 @@ pub struct GoalSampler {
 
 impl GoalSampler {
     /// A goal for a segment that starts at `start` and ends at `last` (`stride` = last −
-    /// start): with `knn_prob` a neighbour of `last` from `neighbours` (a random frame of
-    /// `all_frames` when there is none), else `start + stride·k`, `k ~ Geom(p)`, clipped to
-    /// the episode's end. Reward 1 iff the goal frame is `last` by offset 1.
+    /// start): with `knn_prob` one of `neighbours` (the caller's key frame's list; −1 marks
+    /// no neighbour), or a random frame of `fallback` (the sampling split's own frames, so
+    /// that training never sees a validation frame) when the list is empty; else `start +
+    /// stride·k`, `k ~ Geom(p)`, clipped to the episode's end. Reward 1 iff the goal frame is
+    /// `last` by offset 1.
     pub fn sample(
         &self,
         rng: &mut Rng,
@@ -103,7 +115,7 @@ impl GoalSampler {
         start: usize,
         last: usize,
         neighbours: &[i64],
-        all_frames: usize,
+        fallback: &[usize],
     ) -> Goal {
         if rng.chance(self.knn_prob) {
             let valid: Vec<usize> = neighbours
@@ -111,7 +123,7 @@ impl GoalSampler {
                 .filter_map(|&n| usize::try_from(n).ok())
                 .collect();
             let frame = if valid.is_empty() {
-                rng.below(all_frames)
+                fallback[rng.below(fallback.len())]
             } else {
                 valid[rng.below(valid.len())]
             };
@@ -167,10 +179,11 @@ mod tests {
             knn_prob: 0.0,
         };
         let mut rng = Rng::new(5);
+        let all = s.frames(&[0, 1, 2]);
         let (mut positives, n) = (0, 20_000);
         for _ in 0..n {
             // Window 30..=40 (length 11, stride 10) in episode 2 (ends at 69).
-            let goal = g.sample(&mut rng, &s, 30, 40, &[], 70);
+            let goal = g.sample(&mut rng, &s, 30, 40, &[], &all);
             let k = goal.offset.unwrap_or(0);
             assert!(k >= 1);
             assert_eq!(goal.frame, (30 + 10 * k).min(69));
@@ -192,14 +205,30 @@ mod tests {
             knn_prob: 1.0,
         };
         let mut rng = Rng::new(6);
+        let train = s.frames(&[0, 2]);
         for _ in 0..100 {
-            let goal = g.sample(&mut rng, &s, 0, 10, &[50, 60, -1], 70);
+            let goal = g.sample(&mut rng, &s, 0, 10, &[50, 60, -1], &train);
             assert!(goal.frame == 50 || goal.frame == 60);
             assert_eq!((goal.reward, goal.offset), (0.0, None));
         }
-        // No neighbour: a random frame, still a negative.
-        let goal = g.sample(&mut rng, &s, 0, 10, &[-1, -1], 70);
-        assert!(goal.frame < 70 && goal.reward == 0.0);
+        // No neighbour: a random frame of the sampling split (episodes 0 and 2 here, never
+        // episode 1's 20..30), still a negative.
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..2000 {
+            let goal = g.sample(&mut rng, &s, 0, 10, &[-1, -1], &train);
+            assert!(
+                !(20..30).contains(&goal.frame),
+                "fallback {} is not in the split",
+                goal.frame
+            );
+            assert_eq!((goal.reward, goal.offset), (0.0, None));
+            seen.insert(goal.frame);
+        }
+        assert_eq!(
+            seen.len(),
+            train.len(),
+            "every frame of the split can be drawn"
+        );
         // The overall mix at the paper's settings: 0.9·0.3 = 27 % positives.
         let g = GoalSampler {
             geometric_p: 0.3,
@@ -207,7 +236,7 @@ mod tests {
         };
         let n = 20_000;
         let pos = (0..n)
-            .filter(|_| g.sample(&mut rng, &s, 30, 40, &[5], 70).reward == 1.0)
+            .filter(|_| g.sample(&mut rng, &s, 30, 40, &[5], &train).reward == 1.0)
             .count();
         assert!((pos as f64 / n as f64 - 0.27).abs() < 0.015);
     }

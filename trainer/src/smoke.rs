@@ -72,6 +72,7 @@ pub fn run(
         observation: None,
         action: None,
         init_from: None,
+        selection: None,
     };
     let checkpoint = Checkpoint::save(dir, &vs, meta)?;
 

@@ -7,11 +7,14 @@ use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
 use crate::config::{Algorithm, TrainConfig};
-use crate::cql::{ConservativeSamples, Critics, VisualActor, copy_prefix, uniform_actions};
+use crate::cql::{
+    ConservativeSamples, CriticBatch, Critics, VisualActor, copy_prefix, uniform_actions,
+};
+use crate::dist::TanhNormal;
 use crate::loader::{Batch, BatchKind};
 use crate::models::{ActionDecoder, Obs, ObsDims, PerceptualEncoder, PlanRecognition, obs_frame};
 use crate::optim::Adam;
-use crate::train::{Learner, Metrics, sorted_params};
+use crate::train::{Learner, Metrics, mean_metrics, sorted_params};
 
 #[derive(Debug)]
 pub struct TacoRlLearner {
@@ -102,19 +105,77 @@ impl TacoRlLearner {
         })
     }
 
-    fn decoder_loss(
-        &self,
-        emb: &Tensor,
-        actions: &Tensor,
-        z: &Tensor,
-        train: bool,
-    ) -> (Tensor, Tensor) {
-        let t = emb.size()[1];
-        let out = self
-            .action_decoder
-            .forward(z, &emb.narrow(1, 0, t - 1), None, train);
-        self.action_decoder.loss(&out, &actions.narrow(1, 0, t - 1))
+    /// One micro-batch before any step: its states, the frozen LMP's embeddings and
+    /// posterior plans, a reparameterised actor sample (with its graph, for the actor loss
+    /// after the α step) and, without gradient, the Bellman bootstrap and the conservative
+    /// samples from the actor as it is now.
+    fn prepare<'a>(&self, batch: &'a Batch) -> Micro<'a> {
+        let (g, reward) = batch.goal_and_reward();
+        let t = batch.obs[0].size()[1];
+        let s = obs_frame(&batch.obs, 0);
+        let s_next = obs_frame(&batch.obs, t - 1);
+        let (emb, z_data) = self.posterior_plans(&batch.obs);
+        let pi = self.actor.dist(&s, g);
+        let (z_pi, logp_pi) = pi.rsample();
+        let n = self.cfg.rl.n_action_samples;
+        let b = batch.size as i64;
+        let (next_value, next_logp, samples) = tch::no_grad(|| {
+            let pi_next = self.actor.dist(&s_next, g);
+            let (z_next, logp_next) = pi_next.rsample();
+            let value = self.critics.target_min(&s_next, g, &z_next);
+            let (random, random_log_density) =
+                uniform_actions(b, n, self.cfg.model.plan_dim, z_data.device());
+            let samples = ConservativeSamples {
+                random,
+                random_log_density,
+                current: pi.detach().sample_n(n),
+                next: pi_next.sample_n(n),
+            };
+            (value, logp_next, samples)
+        });
+        Micro {
+            s,
+            g,
+            reward,
+            emb,
+            z_data,
+            pi,
+            z_pi,
+            logp_pi,
+            next_value,
+            next_logp,
+            samples,
+        }
     }
+}
+
+/// What one micro-batch contributes to an update (see [`TacoRlLearner::prepare`]).
+struct Micro<'a> {
+    s: Obs,
+    g: &'a Obs,
+    reward: &'a Tensor,
+    emb: Tensor,
+    z_data: Tensor,
+    pi: TanhNormal,
+    z_pi: Tensor,
+    logp_pi: Tensor,
+    /// min(Q̄1, Q̄2)(s', z′) and log π(z′|s′) of z′ ~ π(·|s′), no gradient.
+    next_value: Tensor,
+    next_logp: Tensor,
+    samples: ConservativeSamples,
+}
+
+/// The decoder's losses on the posterior plans, the goal frame's action dropped.
+fn decoder_loss(
+    decoder: &ActionDecoder,
+    emb: &Tensor,
+    actions: &Tensor,
+    z: &Tensor,
+    train: bool,
+) -> (Tensor, Tensor) {
+    let t = emb.size()[1];
+    let out = decoder.forward(z, &emb.narrow(1, 0, t - 1), None, train);
+    decoder.loss(&out, &actions.narrow(1, 0, t - 1))
 }
 
 impl Learner for TacoRlLearner {
@@ -126,78 +187,79 @@ impl Learner for TacoRlLearner {
         BatchKind::WindowsWithGoals
     }
 
-    fn step(&mut self, batch: &Batch, epoch: f64) -> Metrics {
+    fn step(&mut self, batches: &[Batch], epoch: f64) -> Metrics {
         let rl = self.cfg.rl.clone();
+        let n = batches.len();
         let mut m = Metrics::new();
-        let (g, reward) = batch.goal_and_reward();
-        let t = batch.obs[0].size()[1];
-        let s = obs_frame(&batch.obs, 0);
-        let s_next = obs_frame(&batch.obs, t - 1);
-        let (emb, z_data) = self.posterior_plans(&batch.obs);
+        let micro: Vec<Micro<'_>> = batches.iter().map(|b| self.prepare(b)).collect();
 
         // 1. Entropy temperature, then the actor: behaviour cloning of the posterior plans
         //    for the first epochs, Q-maximisation after.
-        let pi = self.actor.dist(&s, g);
-        let (z_pi, logp_pi) = pi.rsample();
-        let alpha = self.critics.alpha_step(&logp_pi, &rl, &mut m);
+        let logps: Vec<&Tensor> = micro.iter().map(|u| &u.logp_pi).collect();
+        let alpha = self.critics.alpha_step(&logps, &rl, &mut m);
         let bc = epoch < rl.bc_epochs;
-        let actor_loss = if bc {
-            (&alpha * &logp_pi - pi.log_prob(&z_data)).mean(Kind::Float)
-        } else {
-            (&alpha * &logp_pi - self.critics.min_q(&s, g, &z_pi)).mean(Kind::Float)
-        };
-        m.insert("actor_loss".into(), actor_loss.double_value(&[]));
-        m.insert(
-            "policy_logp".into(),
-            logp_pi.mean(Kind::Float).double_value(&[]),
-        );
+        let critics = &self.critics;
+        let mut actor = Vec::with_capacity(n);
+        self.actor_opt.minimize_mean(n, Some(rl.clip_grad), |i| {
+            let u = &micro[i];
+            let loss = if bc {
+                (&alpha * &u.logp_pi - u.pi.log_prob(&u.z_data)).mean(Kind::Float)
+            } else {
+                (&alpha * &u.logp_pi - critics.min_q(&u.s, u.g, &u.z_pi)).mean(Kind::Float)
+            };
+            actor.push(Metrics::from([
+                ("actor_loss".to_owned(), loss.double_value(&[])),
+                (
+                    "policy_logp".to_owned(),
+                    u.logp_pi.mean(Kind::Float).double_value(&[]),
+                ),
+                (
+                    "positives".to_owned(),
+                    u.reward.mean(Kind::Float).double_value(&[]),
+                ),
+            ]));
+            loss
+        });
+        m.extend(mean_metrics(&actor));
         m.insert("bc".into(), f64::from(u8::from(bc)));
 
-        // 2.–3. Critics: Bellman targets from π(·|s') and CQL(H) samples.
-        let n = rl.n_action_samples;
-        let b = batch.size as i64;
-        let (target_next, samples) = tch::no_grad(|| {
-            let pi_next = self.actor.dist(&s_next, g);
-            let (z_next, logp_next) = pi_next.rsample();
-            let mut target = self.critics.target_min(&s_next, g, &z_next);
-            if !rl.deterministic_backup {
-                target -= &alpha * logp_next;
-            }
-            let (random, random_log_density) =
-                uniform_actions(b, n, self.cfg.model.plan_dim, z_data.device());
-            let samples = ConservativeSamples {
-                random,
-                random_log_density,
-                current: pi.detach().sample_n(n),
-                next: pi_next.sample_n(n),
-            };
-            (target, samples)
-        });
-        self.actor_opt.minimize(&actor_loss, Some(rl.clip_grad));
-        self.critics.update(
-            &s,
-            g,
-            &z_data,
-            reward,
-            &target_next,
-            &samples,
-            &rl,
-            rl.discount,
-            &mut m,
-        );
+        // 2.–3. Critics: Bellman targets from π(·|s') and CQL(H) samples, drawn above.
+        let critic_batches: Vec<CriticBatch<'_>> = micro
+            .iter()
+            .map(|u| {
+                let target_next = if rl.deterministic_backup {
+                    u.next_value.shallow_clone()
+                } else {
+                    &u.next_value - &alpha * &u.next_logp
+                };
+                CriticBatch {
+                    s: &u.s,
+                    g: u.g,
+                    a_data: &u.z_data,
+                    reward: u.reward,
+                    target_next,
+                    discount: rl.discount,
+                    samples: &u.samples,
+                }
+            })
+            .collect();
+        self.critics.update(&critic_batches, &rl, &mut m);
 
         // 4. Decoder fine-tuning on the posterior plans.
         if rl.finetune_decoder {
-            let (nll, ce) = self.decoder_loss(&emb, &batch.actions, &z_data, true);
-            let loss = &nll + &ce * self.cfg.lmp.gripper_weight;
-            self.decoder_opt.minimize(&loss, None);
-            m.insert("decoder_nll".into(), nll.double_value(&[]));
-            m.insert("decoder_gripper_ce".into(), ce.double_value(&[]));
+            let (decoder, gripper_weight) = (&self.action_decoder, self.cfg.lmp.gripper_weight);
+            let mut parts = Vec::with_capacity(n);
+            self.decoder_opt.minimize_mean(n, None, |i| {
+                let u = &micro[i];
+                let (nll, ce) = decoder_loss(decoder, &u.emb, &batches[i].actions, &u.z_data, true);
+                parts.push(Metrics::from([
+                    ("decoder_nll".to_owned(), nll.double_value(&[])),
+                    ("decoder_gripper_ce".to_owned(), ce.double_value(&[])),
+                ]));
+                &nll + &ce * gripper_weight
+            });
+            m.extend(mean_metrics(&parts));
         }
-        m.insert(
-            "positives".into(),
-            reward.mean(Kind::Float).double_value(&[]),
-        );
         m.insert("lr_actor".into(), self.actor_opt.lr);
         m.insert("lr_critic".into(), self.critics.q1_opt.lr);
         m.insert("lr_decoder".into(), self.decoder_opt.lr);
@@ -217,7 +279,8 @@ impl Learner for TacoRlLearner {
             let y = reward * rl.reward_scale + (-reward + 1.0) * rl.discount * target;
             let q1 = self.critics.q1.q(&self.critics.q1.features(&s, g), &z_data);
             let pi = self.actor.dist(&s, g);
-            let (nll, ce) = self.decoder_loss(&emb, &batch.actions, &z_data, false);
+            let (nll, ce) =
+                decoder_loss(&self.action_decoder, &emb, &batch.actions, &z_data, false);
             Metrics::from([
                 ("q1_data".to_owned(), q1.mean(Kind::Float).double_value(&[])),
                 (

@@ -19,18 +19,21 @@ use tch::nn::VarStore;
 use tch::{Device, Tensor};
 
 use crate::cache::{Cache, CacheError};
-use crate::checkpoint::{
-    ActionSpecMeta, Checkpoint, CheckpointError, CheckpointMeta, DatasetRef, ModalitySpec,
-    ObservationSpec,
-};
-use crate::config::{Algorithm, ModalityKind, TrainConfig};
+use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointMeta, DatasetRef};
+use crate::config::{Algorithm, TrainConfig};
 use crate::cql_her::CqlHerLearner;
+use crate::knn::KnnSpec;
 use crate::lmp::LmpLearner;
 use crate::loader::{Batch, BatchBuilder, BatchKind, Loader, LoaderError, split_episodes};
 use crate::models::ObsDims;
 use crate::optim::Adam;
 use crate::rng::Rng;
 use crate::tacorl::TacoRlLearner;
+
+mod spec;
+
+pub use spec::{action_spec, latest_checkpoint, observation_spec_with, resolve_checkpoint};
+use spec::{derive_params, observation_spec};
 
 /// Named scalars of one step or validation pass.
 pub type Metrics = BTreeMap<String, f64>;
@@ -39,8 +42,10 @@ pub type Metrics = BTreeMap<String, f64>;
 pub trait Learner {
     fn algorithm(&self) -> Algorithm;
     fn batch_kind(&self) -> BatchKind;
-    /// One update; `epoch` = samples seen / samples per pass (for the BC warm start).
-    fn step(&mut self, batch: &Batch, epoch: f64) -> Metrics;
+    /// One update from `batches` (`data.accumulate_batches` micro-batches of equal size):
+    /// the gradient of their mean, one step per optimizer, metrics averaged over them.
+    /// `epoch` = samples seen / samples per pass (for the BC warm start).
+    fn step(&mut self, batches: &[Batch], epoch: f64) -> Metrics;
     /// Losses on a held-out batch, no update, no dropout.
     fn validate(&self, batch: &Batch) -> Metrics;
     fn var_store(&self) -> &VarStore;
@@ -88,6 +93,8 @@ pub enum TrainError {
     Lmp(String),
     #[error("the loader thread stopped")]
     LoaderStopped,
+    #[error("judging checkpoint {checkpoint} by rollouts failed: {message}")]
+    Judge { checkpoint: String, message: String },
     #[error("training diverged at step {step}: {metric} is {value}")]
     Diverged {
         step: u64,
@@ -148,6 +155,8 @@ pub struct TrainReport {
     /// Fraction of wall time the update waited for the loader.
     pub data_wait_fraction: f64,
     pub config: TrainConfig,
+    /// The best-judged checkpoint, when checkpoints were judged ([`crate::select`]).
+    pub selected: Option<String>,
 }
 
 /// The metric that stands for "the loss" of each algorithm in reports.
@@ -155,115 +164,6 @@ pub fn main_loss(algorithm: Algorithm) -> &'static str {
     match algorithm {
         Algorithm::Lmp => "loss",
         Algorithm::Tacorl | Algorithm::CqlHer => "q1_bellman",
-    }
-}
-
-/// Resolves an LMP reference (run dir, checkpoints dir, or checkpoint JSON) to a checkpoint.
-pub fn resolve_checkpoint(path: &Path) -> Result<Checkpoint, CheckpointError> {
-    let read_latest = |dir: &Path| -> Result<Checkpoint, CheckpointError> {
-        let latest = dir.join("latest");
-        let id = std::fs::read_to_string(&latest).map_err(|source| CheckpointError::Read {
-            path: latest.clone(),
-            source,
-        })?;
-        Checkpoint::open(dir, id.trim())
-    };
-    if path.is_dir() {
-        if path.join("checkpoints").is_dir() {
-            return read_latest(&path.join("checkpoints"));
-        }
-        return read_latest(path);
-    }
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let id = path
-        .file_name()
-        .map(|f| f.to_string_lossy().trim_end_matches(".json").to_owned())
-        .unwrap_or_default();
-    Checkpoint::open(dir, &id)
-}
-
-fn observation_spec(cfg: &TrainConfig, cache: &Cache) -> ObservationSpec {
-    observation_spec_with(
-        cfg,
-        |name| cache.dim(name),
-        |name| cache.meta.normalisation.get(name),
-    )
-}
-
-/// The observation spec a checkpoint records: per modality its kind, camera, image size or
-/// width, and normalisation; `dim` and `norm` answer for the low-dimensional modalities.
-pub fn observation_spec_with<'a>(
-    cfg: &TrainConfig,
-    dim: impl Fn(&str) -> i64,
-    norm: impl Fn(&str) -> Option<&'a crate::cache::Normalisation>,
-) -> ObservationSpec {
-    let modalities = cfg
-        .modality_kinds()
-        .into_iter()
-        .map(|(name, kind)| {
-            let (h, w) = cfg.image(&name).map_or((0, 0), |i| (i.height, i.width));
-            let norm = norm(&name);
-            let (kind_name, camera) = match kind {
-                ModalityKind::Rgb(c) => ("rgb", Some(c.to_owned())),
-                ModalityKind::Depth(c) => ("depth", Some(c.to_owned())),
-                _ => ("state", None),
-            };
-            ModalitySpec {
-                kind: kind_name.into(),
-                camera,
-                height: if kind.is_image() { h } else { 0 },
-                width: if kind.is_image() { w } else { 0 },
-                dim: if kind.is_image() { 0 } else { dim(&name) },
-                mean: if kind.is_image() {
-                    Vec::new()
-                } else {
-                    norm.map(|n| n.mean.clone()).unwrap_or_default()
-                },
-                std: if kind.is_image() {
-                    Vec::new()
-                } else {
-                    norm.map(|n| n.std.clone()).unwrap_or_default()
-                },
-                name,
-            }
-        })
-        .collect();
-    ObservationSpec {
-        modalities,
-        depth_near_m: cfg.data.depth_near_m,
-        depth_far_m: cfg.data.depth_far_m,
-    }
-}
-
-fn derive_params(cache: &Cache) -> serde_json::Value {
-    let path = cache.meta.source.join(taco_dataset::derived::STATS_FILE);
-    taco_dataset::derived::DerivedStats::read(&path)
-        .ok()
-        .flatten()
-        .map_or(serde_json::Value::Null, |s| s.params)
-}
-
-/// The action spec a checkpoint records: relative actions in the config's frame, scaled as
-/// the derivation's parameters say (DESIGN.md §5's 0.04 m / 0.1 rad at 15 Hz when absent),
-/// re-planned every `model.plan_duration_steps` (15, as the reference evaluates).
-pub fn action_spec(
-    cfg: &TrainConfig,
-    rate_hz: u32,
-    derive_params: &serde_json::Value,
-) -> ActionSpecMeta {
-    let param = |k: &str, default: f64| {
-        derive_params
-            .get(k)
-            .and_then(serde_json::Value::as_f64)
-            .unwrap_or(default)
-    };
-    ActionSpecMeta {
-        dim: 7,
-        frame: cfg.data.action_frame.clone(),
-        rate_hz,
-        pos_scale_m: param("rel_pos_scale_m", 0.04),
-        rot_scale_rad: param("rel_rot_scale_rad", 0.1),
-        plan_duration_steps: cfg.model.plan_duration_steps,
     }
 }
 
@@ -305,7 +205,8 @@ fn truncate_metrics(path: &Path, step: u64) -> Result<(), TrainError> {
     write_atomic(path, kept.as_bytes())
 }
 
-fn mean_metrics(list: &[Metrics]) -> Metrics {
+/// The mean of each metric over `list` (micro-batches, log intervals, validation batches).
+pub fn mean_metrics(list: &[Metrics]) -> Metrics {
     let mut sum: Metrics = BTreeMap::new();
     for m in list {
         for (k, v) in m {
@@ -318,6 +219,18 @@ fn mean_metrics(list: &[Metrics]) -> Metrics {
 
 /// Trains to the algorithm's step count, resuming from the run's latest checkpoint.
 pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainReport, TrainError> {
+    train_judged(opts, observer, None)
+}
+
+/// [`train`] with checkpoint selection: with `select.every_steps` > 0 and a `judge`, every
+/// checkpoint at a multiple of it (and the last) is judged; the best `select.keep_best` are
+/// kept from pruning and the best is named in `checkpoints/selected`. A judge that fails is an
+/// error of the run (a score silently missing would select on the others).
+pub fn train_judged(
+    opts: &RunOptions,
+    observer: &mut dyn Observer,
+    mut judge: Option<&mut dyn crate::select::Judge>,
+) -> Result<TrainReport, TrainError> {
     let mut cfg = opts.config.clone();
     let algorithm = opts.algorithm;
 
@@ -362,7 +275,7 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
     let latest = ck_dir
         .join("latest")
         .is_file()
-        .then(|| resolve_checkpoint(&ck_dir))
+        .then(|| latest_checkpoint(&ck_dir))
         .transpose()?;
     if let Some(ck) = &latest {
         let saved =
@@ -394,17 +307,25 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
         observer.stage("cache", d, t);
     })?;
     let (train_eps, val_eps) = split_episodes(cache.meta.episodes.len(), cfg.data.val_fraction);
-    let knn = match algorithm {
-        Algorithm::Lmp => None,
-        _ => Some(cache.knn(
-            cfg.rl.knn_neighbours,
-            cfg.rl.knn_margin,
+    // One neighbour table per split: training goals come from training frames only.
+    let spec = KnnSpec::of(&cfg.rl);
+    let mut knn_of = |split: &str, episodes: &[usize]| -> Result<Option<Tensor>, TrainError> {
+        if algorithm == Algorithm::Lmp || episodes.is_empty() {
+            return Ok(None);
+        }
+        let stage = format!("knn {split}");
+        Ok(Some(cache.knn(
+            &spec,
+            split,
+            episodes,
             opts.device,
             |d, t| {
-                observer.stage("knn", d as u64, t as u64);
+                observer.stage(&stage, d as u64, t as u64);
             },
-        )?),
+        )?))
     };
+    let knn_train = knn_of("train", &train_eps)?;
+    let knn_val = knn_of("validation", &val_eps)?;
     if let Some(ck) = &latest {
         let trained_on = ck.meta.dataset.as_ref().map(|d| d.stats_sha256.as_str());
         if trained_on != Some(cache.meta.stats_sha256.as_str()) {
@@ -468,16 +389,18 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
         &cfg,
         kind,
         &train_eps,
-        knn.as_ref(),
+        knn_train.as_ref(),
         seed_for(1_000_000 + start_step) as u64,
     )?;
     let samples_per_pass = builder.samples().max(1) as f64;
-    let batch_size = builder.batch_size();
+    let accumulate = cfg.data.accumulate_batches;
+    // Samples per update: every micro-batch of it.
+    let batch_size = builder.batch_size() * accumulate;
     // Built once (it copies the kNN table) and reseeded before each pass, so that every
     // validation sees the same batches.
     let val_seed = seed_for(7) as u64;
     let mut val_builder = (!val_eps.is_empty())
-        .then(|| BatchBuilder::new(&cache, &cfg, kind, &val_eps, knn.as_ref(), val_seed).ok())
+        .then(|| BatchBuilder::new(&cache, &cfg, kind, &val_eps, knn_val.as_ref(), val_seed).ok())
         .flatten();
     if let Some(b) = &mut val_builder {
         b.augment = false;
@@ -542,11 +465,20 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
             init_from: lmp_checkpoint
                 .as_ref()
                 .map(|c| c.meta_path.display().to_string()),
+            selection: None,
         };
         let ck = Checkpoint::save_with_state(&ck_dir, learner.var_store(), &state, meta)?;
         write_atomic(&ck_dir.join("latest"), id.as_bytes())?;
-        prune(&ck_dir, cfg.run.keep_checkpoints, &id);
         Ok(ck)
+    };
+    let select_every = cfg.select.every_steps;
+    let mut selection = match (&judge, select_every) {
+        (Some(j), n) if n > 0 => {
+            Some(crate::select::Selection::read(&ck_dir)?.unwrap_or_else(|| {
+                crate::select::Selection::new(j.describe(), n, cfg.select.keep_best)
+            }))
+        }
+        _ => None,
     };
 
     let mut step = start_step;
@@ -559,12 +491,12 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
     let mut last_ck = latest;
     let main = main_loss(algorithm);
     while step < total_steps {
-        let batch = loader
-            .recv()
-            .ok_or(TrainError::LoaderStopped)?
-            .finish(opts.device);
+        let batches = (0..accumulate)
+            .map(|_| Some(loader.recv()?.finish(opts.device)))
+            .collect::<Option<Vec<Batch>>>()
+            .ok_or(TrainError::LoaderStopped)?;
         let epoch = step as f64 * batch_size as f64 / samples_per_pass;
-        let m = learner.step(&batch, epoch);
+        let m = learner.step(&batches, epoch);
         step += 1;
         if let Some((k, v)) = m.iter().find(|(_, v)| !v.is_finite()) {
             return Err(TrainError::Diverged {
@@ -606,6 +538,35 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
                 figures.insert(format!("train_{main}"), l);
             }
             let ck = save(learner.as_mut(), step, &figures)?;
+            if let (Some(sel), Some(j)) = (selection.as_mut(), judge.as_deref_mut())
+                && (step % select_every == 0 || step == total_steps)
+            {
+                observer.stage("rollouts", 0, 1);
+                let t0 = Instant::now();
+                let verdict = j.judge(&ck).map_err(|e| TrainError::Judge {
+                    checkpoint: ck.meta.id.clone(),
+                    message: e.to_string(),
+                })?;
+                let mut m = Metrics::new();
+                m.insert("success".into(), verdict.score);
+                m.insert("rollouts".into(), verdict.rollouts as f64);
+                m.insert("wall_s".into(), t0.elapsed().as_secs_f64());
+                write_line(&mut metrics_file, "select", step, &m);
+                observer.stage("rollouts", 1, 1);
+                sel.record(crate::select::Judged {
+                    id: ck.meta.id.clone(),
+                    step,
+                    score: verdict.score,
+                    rollouts: verdict.rollouts,
+                    details: verdict.details,
+                });
+                sel.write(&ck_dir)?;
+            }
+            let keep: Vec<String> = selection
+                .as_ref()
+                .map(|s| s.protected())
+                .unwrap_or_default();
+            prune(&ck_dir, cfg.run.keep_checkpoints, &ck.meta.id, &keep);
             observer.checkpoint(&ck);
             last_ck = Some(ck);
         }
@@ -631,11 +592,13 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
         samples_per_s: done as f64 * batch_size as f64 / wall,
         data_wait_fraction: (loader.waited - run_wait).as_secs_f64() / wall,
         config: cfg,
+        selected: selection.and_then(|s| s.selected.map(|j| j.id)),
     })
 }
 
-/// Deletes all but the newest `keep` checkpoints (0 keeps all); never `current`.
-fn prune(dir: &Path, keep: usize, current: &str) {
+/// Deletes all but the newest `keep` checkpoints (0 keeps all); never `current` nor the
+/// best-judged ones in `protected`.
+fn prune(dir: &Path, keep: usize, current: &str, protected: &[String]) {
     if keep == 0 {
         return;
     }
@@ -650,10 +613,16 @@ fn prune(dir: &Path, keep: usize, current: &str) {
                 .strip_suffix(".json")
                 .map(str::to_owned)
         })
+        // Checkpoints only, not `selection.json`.
+        .filter(|id| dir.join(format!("{id}.safetensors")).exists())
         .collect();
     ids.sort();
     let excess = ids.len().saturating_sub(keep);
-    for id in ids.into_iter().take(excess).filter(|i| i != current) {
+    for id in ids
+        .into_iter()
+        .take(excess)
+        .filter(|i| i != current && !protected.contains(i))
+    {
         for ext in ["json", "safetensors", "optim.safetensors"] {
             let _ = std::fs::remove_file(dir.join(format!("{id}.{ext}")));
         }

@@ -42,6 +42,7 @@ async fn announce_fetch_and_refuse() {
         observation: None,
         action: None,
         init_from: None,
+        selection: None,
     };
     let ck = Checkpoint::save(dir.path(), &vs, meta).unwrap();
 

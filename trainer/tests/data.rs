@@ -10,7 +10,9 @@ mod common;
 use taco_dataset::derived::{self, DerivedItem};
 use taco_proto::RawImage;
 use taco_trainer::cache::Cache;
-use taco_trainer::loader::{BatchBuilder, BatchKind, Loader};
+use taco_trainer::config::KnnVariant;
+use taco_trainer::knn::{self, KnnSpec};
+use taco_trainer::loader::{BatchBuilder, BatchKind, Loader, split_episodes};
 use tch::{Kind, Tensor};
 
 fn rows(t: &Tensor) -> Vec<f32> {
@@ -125,8 +127,11 @@ fn windows_pad_goals_reward_and_validation_repeats() {
         ],
     );
     let mut cache = Cache::build_or_open(&common::derived(), dir.path(), &cfg, |_, _| {}).unwrap();
-    let knn = cache.knn(32, 15, tch::Device::Cpu, |_, _| {}).unwrap();
     let episodes: Vec<usize> = (0..cache.meta.episodes.len()).collect();
+    let spec = KnnSpec::of(&cfg.rl);
+    let knn = cache
+        .knn(&spec, "all", &episodes, tch::Device::Cpu, |_, _| {})
+        .unwrap();
     let mut b = BatchBuilder::new(
         &cache,
         &cfg,
@@ -259,4 +264,137 @@ fn windows_pad_goals_reward_and_validation_repeats() {
         assert_eq!(loader.recv().unwrap().finish(tch::Device::Cpu).size, 48);
     }
     drop(loader);
+}
+
+/// The cache frames of `episodes`.
+fn frames_of(cache: &Cache, episodes: &[usize]) -> std::collections::BTreeSet<usize> {
+    cache.spans.frames(episodes).into_iter().collect()
+}
+
+#[test]
+fn knn_tables_are_per_split_and_variant() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = common::config("state", &[]);
+    let mut cache = Cache::build_or_open(&common::derived(), dir.path(), &cfg, |_, _| {}).unwrap();
+    let (train, val) = split_episodes(cache.meta.episodes.len(), cfg.data.val_fraction);
+    assert!(!val.is_empty());
+    let (train_frames, val_frames) = (frames_of(&cache, &train), frames_of(&cache, &val));
+    let mut names = std::collections::BTreeSet::new();
+    for variant in [KnnVariant::Reference, KnnVariant::OutsideWindow] {
+        let spec = KnnSpec {
+            variant,
+            ..KnnSpec::of(&cfg.rl)
+        };
+        let cpu = tch::Device::Cpu;
+        let t = knn::rows(&cache.knn(&spec, "train", &train, cpu, |_, _| {}).unwrap());
+        let v = knn::rows(
+            &cache
+                .knn(&spec, "validation", &val, cpu, |_, _| {})
+                .unwrap(),
+        );
+        for f in 0..cache.meta.frames {
+            let (own, other, frames) = if train_frames.contains(&f) {
+                (&t[f], &v[f], &train_frames)
+            } else {
+                (&v[f], &t[f], &val_frames)
+            };
+            assert!(
+                other.is_empty(),
+                "{variant:?}: frame {f} is listed by the other split"
+            );
+            assert!(
+                own.iter().all(|j| frames.contains(j)),
+                "{variant:?}: {f} → {own:?}"
+            );
+            // The reference's 32 nearest less the ±15 window (31 frames) never come out empty.
+            assert!(!own.is_empty(), "{variant:?}: frame {f} has no neighbours");
+            if variant == KnnVariant::OutsideWindow {
+                assert_eq!(own.len(), spec.k);
+            }
+        }
+        // Stored under names that tell the variant and the split apart.
+        for name in cache.meta.arrays.keys().filter(|n| n.starts_with("knn_")) {
+            names.insert(name.clone());
+        }
+    }
+    assert_eq!(names.len(), 4, "{names:?}");
+    assert!(
+        names
+            .iter()
+            .any(|n| n.contains("reference") && n.contains("_train_"))
+    );
+    assert!(
+        names
+            .iter()
+            .any(|n| n.contains("outside_window") && n.contains("_validation_"))
+    );
+    // Reopened, the tables are read back rather than rebuilt.
+    let mut again = Cache::open(&cache.dir).unwrap();
+    let spec = KnnSpec::of(&cfg.rl);
+    let table = again
+        .knn(&spec, "train", &train, tch::Device::Cpu, |_, _| {
+            panic!("rebuilt")
+        })
+        .unwrap();
+    assert_eq!(table.size(), [cache.meta.frames as i64, spec.k as i64]);
+}
+
+#[test]
+fn knn_goals_key_on_the_right_frame_and_fall_back_within_the_split() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = common::config("state", &["rl.knn_prob=1.0", "data.batch_size=64"]);
+    let cache = Cache::build_or_open(&common::derived(), dir.path(), &cfg, |_, _| {}).unwrap();
+    let (train, val) = split_episodes(cache.meta.episodes.len(), cfg.data.val_fraction);
+    let n = cache.meta.frames as i64;
+    // Every frame's only neighbour is itself: the goal names the key frame.
+    let own = Tensor::cat(
+        &[
+            Tensor::arange(n, (Kind::Int64, tch::Device::Cpu)).view([n, 1]),
+            Tensor::full([n, 1], -1, (Kind::Int64, tch::Device::Cpu)),
+        ],
+        1,
+    );
+    let mut w = BatchBuilder::new(
+        &cache,
+        &cfg,
+        BatchKind::WindowsWithGoals,
+        &train,
+        Some(&own),
+        1,
+    )
+    .unwrap();
+    let batch = w.next_batch();
+    let t = cfg.data.max_window;
+    for i in 0..batch.size {
+        // TACO-RL: the window's last real frame (the reference's seq_start + ws − 1).
+        let last = batch.frames[i * t + batch.lens[i] - 1];
+        assert_eq!(batch.goal_frames[i], last, "window {i}");
+    }
+    let mut tr =
+        BatchBuilder::new(&cache, &cfg, BatchKind::Transitions, &train, Some(&own), 2).unwrap();
+    let batch = tr.next_batch();
+    for i in 0..batch.size {
+        // CQL+HER: s, the transition's first frame, not s'.
+        assert_eq!(batch.goal_frames[i], batch.frames[2 * i], "transition {i}");
+        assert_eq!(rows(batch.reward.as_ref().unwrap())[i], 0.0);
+    }
+
+    // No neighbour anywhere: the random fallback stays within the builder's split.
+    let none = Tensor::full([n, 4], -1, (Kind::Int64, tch::Device::Cpu));
+    for (episodes, other) in [(&train, &val), (&val, &train)] {
+        let (own_frames, other_frames) = (frames_of(&cache, episodes), frames_of(&cache, other));
+        for kind in [BatchKind::WindowsWithGoals, BatchKind::Transitions] {
+            let mut b = BatchBuilder::new(&cache, &cfg, kind, episodes, Some(&none), 3).unwrap();
+            for _ in 0..8 {
+                for g in b.next_batch().goal_frames {
+                    let g = g as usize;
+                    assert!(
+                        own_frames.contains(&g),
+                        "{kind:?}: fallback {g} outside the split"
+                    );
+                    assert!(!other_frames.contains(&g));
+                }
+            }
+        }
+    }
 }

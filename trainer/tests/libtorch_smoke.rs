@@ -60,6 +60,7 @@ fn load_refuses_a_network_of_another_shape() {
         observation: None,
         action: None,
         init_from: None,
+        selection: None,
     };
     let ckpt = Checkpoint::save(dir.path(), &vs, meta).unwrap();
     let mut other = nn::VarStore::new(Device::Cpu);

@@ -254,3 +254,122 @@ fn runs_are_deterministic_and_resume() {
     .unwrap_err();
     assert!(err.to_string().contains("--lmp"), "{err}");
 }
+
+#[test]
+fn accumulated_updates_take_every_micro_batch() {
+    let _serial = common::serial();
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, accumulate: usize| {
+        let cfg = common::config(
+            "state",
+            &[
+                "run.log_every=10",
+                "run.val_every=10",
+                &format!("data.accumulate_batches={accumulate}"),
+            ],
+        );
+        let mut o = common::options(Algorithm::Lmp, cfg, dir.path(), name);
+        o.steps = Some(10);
+        let report = train::train(&o, &mut Quiet).unwrap();
+        let state = tch::Tensor::read_safetensors(report.checkpoint.optim_path()).unwrap();
+        let adam_steps = state
+            .iter()
+            .find(|(n, _)| n == "lmp.steps")
+            .unwrap()
+            .1
+            .int64_value(&[0]);
+        (curve(&dir.path().join(name), "epoch").1, adam_steps)
+    };
+    let (epoch1, steps1) = run("one", 1);
+    let (epoch3, steps3) = run("three", 3);
+    // One optimizer step per update either way; three micro-batches' samples per update.
+    assert_eq!((steps1, steps3), (10, 10));
+    assert!(
+        epoch1 > 0.0 && (epoch3 / epoch1 - 3.0).abs() < 1e-9,
+        "{epoch1} vs {epoch3}"
+    );
+}
+
+/// A judge whose verdict is fixed per step: it favours step 40 of 120.
+struct Favour40(Vec<u64>);
+
+impl taco_trainer::select::Judge for Favour40 {
+    fn describe(&self) -> String {
+        "test judge favouring step 40".into()
+    }
+    fn judge(
+        &mut self,
+        ck: &Checkpoint,
+    ) -> Result<taco_trainer::select::Judgement, taco_trainer::select::JudgeError> {
+        self.0.push(ck.meta.step);
+        Ok(taco_trainer::select::Judgement {
+            score: if ck.meta.step == 40 { 0.9 } else { 0.1 },
+            rollouts: 7,
+            details: serde_json::json!({"step": ck.meta.step}),
+        })
+    }
+}
+
+/// Checkpoint selection: every `select.every_steps` the checkpoint is judged and its score
+/// logged; the best survives pruning, is named `selected`, says so in its JSON and is what a
+/// run folder resolves to; a resumed run continues from `latest`, not from the selected one.
+#[test]
+fn the_best_judged_checkpoint_is_kept_selected_and_served() {
+    let _serial = common::serial();
+    let dir = tempfile::tempdir().unwrap();
+    let sets = [
+        "lmp.steps=120",
+        "run.log_every=20",
+        "run.val_every=40",
+        "run.checkpoint_every=20",
+        "run.keep_checkpoints=1",
+        "select.every_steps=40",
+        "select.keep_best=1",
+    ];
+    let cfg = common::config("state", &sets);
+    let opts = common::options(Algorithm::Lmp, cfg, dir.path(), "lmp");
+    let mut judge = Favour40(Vec::new());
+    let report = train::train_judged(&opts, &mut Quiet, Some(&mut judge)).unwrap();
+    assert_eq!(judge.0, vec![40, 80, 120]);
+    assert_eq!(report.selected.as_deref(), Some("lmp-00000040"));
+    let ck_dir = dir.path().join("lmp/checkpoints");
+    // Pruning kept the newest and the best only.
+    let mut ids: Vec<String> = std::fs::read_dir(&ck_dir)
+        .unwrap()
+        .filter_map(|e| e.unwrap().file_name().into_string().ok())
+        .filter_map(|n| n.strip_suffix(".safetensors").map(str::to_owned))
+        .filter(|n| !n.ends_with(".optim"))
+        .collect();
+    ids.sort();
+    assert_eq!(
+        ids,
+        vec!["lmp-00000040".to_owned(), "lmp-00000120".to_owned()]
+    );
+    let served = resolve_checkpoint(&dir.path().join("lmp")).unwrap();
+    assert_eq!(served.meta.id, "lmp-00000040");
+    let how = served.meta.selection.as_ref().unwrap();
+    assert_eq!(how["by"], "test judge favouring step 40");
+    assert_eq!(how["of_judged"], 3);
+    assert_eq!(train::latest_checkpoint(&ck_dir).unwrap().meta.step, 120);
+    let sel = taco_trainer::select::Selection::read(&ck_dir)
+        .unwrap()
+        .unwrap();
+    assert_eq!(sel.selected.as_ref().unwrap().score, 0.9);
+    let logged = std::fs::read_to_string(dir.path().join("lmp/metrics.jsonl")).unwrap();
+    let scores: Vec<f64> = logged
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|l| l["split"] == "select")
+        .map(|l| l["success"].as_f64().unwrap())
+        .collect();
+    assert_eq!(scores, vec![0.9, 0.1, 0.1]);
+
+    // Longer: resumes from step 120 (latest), judges on, keeps the selection.
+    let mut more = opts.clone();
+    more.steps = Some(160);
+    let mut judge = Favour40(Vec::new());
+    let report = train::train_judged(&more, &mut Quiet, Some(&mut judge)).unwrap();
+    assert_eq!(report.resumed_from, Some(120));
+    assert_eq!(judge.0, vec![160]);
+    assert_eq!(report.selected.as_deref(), Some("lmp-00000040"));
+}
