@@ -460,6 +460,7 @@ async fn eval_stage(out: &std::path::Path) -> anyhow::Result<EvalStage> {
         per_task: 2,
         two_tasks: 8,
         chains: 2,
+        keep_idle_solvable: false,
         parallel: 8,
         rate_hz: 15,
         out: Some(out.join("eval")),

@@ -7,6 +7,8 @@
 mod bench;
 mod demo;
 mod demo_franka;
+#[cfg(feature = "torch")]
+mod experiment;
 mod franka_sim;
 mod http;
 mod machine;
@@ -69,6 +71,13 @@ enum Command {
     Serve(Pending),
     /// Evaluate served policies in the simulator with the paper's protocols.
     Eval(Box<taco_eval::node::EvalArgs>),
+    /// The paper's comparison on this machine: play → derive → train LMP, TACO-RL, CQL+HER
+    /// (checkpoints selected by rollouts) → serve → evaluate → report (resumable).
+    #[cfg(feature = "torch")]
+    Experiment(Box<experiment::ExperimentArgs>),
+    /// The paper's comparison (this build has no libtorch).
+    #[cfg(not(feature = "torch"))]
+    Experiment(Pending),
     /// Browser dashboard.
     Web(Box<taco_web::WebArgs>),
     /// Run the whole pipeline on this machine, with progress, and report what it measured.
@@ -195,6 +204,13 @@ fn main() -> ExitCode {
             return ExitCode::from(EXIT_NOT_BUILT);
         }
         Command::Eval(args) => run_async(|| eval(*args)),
+        #[cfg(feature = "torch")]
+        Command::Experiment(args) => run_async(|| experiment::run(*args)),
+        #[cfg(not(feature = "torch"))]
+        Command::Experiment(_) => {
+            eprintln!("taco experiment needs libtorch: build with the default `torch` feature");
+            return ExitCode::from(EXIT_NOT_BUILT);
+        }
         Command::Web(args) => run_async(|| web(*args)),
         Command::Demo(args) => run_async(|| demo::run(args)),
         Command::Bench(args) => run_async(|| bench::run(args)),

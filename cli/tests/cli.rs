@@ -14,7 +14,17 @@ fn help_lists_every_subcommand() {
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
     for sub in [
-        "sim", "robot", "teleop", "collect", "derive", "train", "serve", "eval", "web", "demo",
+        "sim",
+        "robot",
+        "teleop",
+        "collect",
+        "derive",
+        "train",
+        "serve",
+        "eval",
+        "experiment",
+        "web",
+        "demo",
         "bench",
     ] {
         assert!(

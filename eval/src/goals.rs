@@ -13,6 +13,12 @@
 //!   protocol (for single tasks, within a task) no two kept cases overlap in recorded time:
 //!   shortest first, as the reference sorts them, a case is kept only if its span
 //!   `[start, last goal]` is disjoint from every case kept before it.
+//! - **No free successes.** A case the robot solves by standing still with its gripper open or
+//!   closed — a block already falling into the container, or over it waiting to be released —
+//!   measures nothing (on the default held-out seed the first minutes' `place_block_*` and
+//!   `stack_blocks` cases were all such; every policy, trained 100 steps or not, "solved"
+//!   them), so it is dropped and the instance's next-shortest start is tried (`keep_idle_solvable` restores the
+//!   reference's sets).
 //! - [`play_goal_sets`] plays on until each requested count is met or a cap is reached, and
 //!   says what is short.
 
@@ -90,6 +96,8 @@ pub struct GoalSetConfig {
     pub single_s: f64,
     pub two_tasks_s: f64,
     pub subgoal_s: f64,
+    /// Keep cases an idle robot solves (the reference's sets); by default they are dropped.
+    pub keep_idle_solvable: bool,
 }
 
 impl Default for GoalSetConfig {
@@ -106,6 +114,7 @@ impl Default for GoalSetConfig {
             // The paper allows 6 s (180 steps at 30 Hz); the scripted operator moves slower
             // between tasks than CALVIN's, and 6 s leaves no recorded chain of five.
             subgoal_s: 10.0,
+            keep_idle_solvable: false,
         }
     }
 }
@@ -128,6 +137,8 @@ pub struct GoalSets {
     pub single: Vec<GoalCase>,
     pub two_tasks: Vec<GoalCase>,
     pub chains: Vec<GoalCase>,
+    /// Candidates dropped because an idle robot solves them.
+    pub idle_solvable: usize,
 }
 
 impl GoalSets {
@@ -204,8 +215,17 @@ impl std::fmt::Display for Shortfall {
     }
 }
 
+/// Idle checks already made, by (start, goals): a log that plays on keeps its earlier states,
+/// so their answers hold.
+pub type IdleMemo = std::collections::HashMap<(usize, Vec<usize>), bool>;
+
 /// Chooses the goal sets of `log` (see the module docs).
 pub fn goal_sets(log: &PlayLog, cfg: &GoalSetConfig) -> GoalSets {
+    goal_sets_memo(log, cfg, &mut IdleMemo::new())
+}
+
+/// [`goal_sets`] reusing (and extending) `memo`.
+pub fn goal_sets_memo(log: &PlayLog, cfg: &GoalSetConfig, memo: &mut IdleMemo) -> GoalSets {
     let n = log.facts.len();
     let single_max = cfg.limit_steps(Protocol::Single, log.rate_hz);
     let two_max = cfg.limit_steps(Protocol::TwoTasks, log.rate_hz);
@@ -251,18 +271,57 @@ pub fn goal_sets(log: &PlayLog, cfg: &GoalSetConfig) -> GoalSets {
         }
     }
     let mut out = GoalSets::default();
+    let mut idle = 0;
+    let mut keep = |c: &GoalCase| {
+        let ok = cfg.keep_idle_solvable
+            || !*memo
+                .entry((c.start, c.goals.clone()))
+                .or_insert_with(|| solved_idle(log, c, cfg));
+        idle += usize::from(!ok);
+        ok
+    };
     for task in Task::all() {
         if let Some(v) = single.remove(&task) {
-            out.single.extend(one_per_instance(v, cfg.per_task));
+            out.single
+                .extend(one_per_instance(v, cfg.per_task, &mut keep));
         }
     }
-    out.two_tasks = one_per_instance(two, cfg.two_tasks);
-    out.chains = one_per_instance(chains, cfg.chains);
+    out.two_tasks = one_per_instance(two, cfg.two_tasks, &mut keep);
+    out.chains = one_per_instance(chains, cfg.chains, &mut keep);
+    out.idle_solvable = idle;
     out
 }
 
-/// Shortest first, the cases whose recorded spans overlap none kept before, at most `limit`.
-fn one_per_instance(mut cases: Vec<GoalCase>, limit: usize) -> Vec<GoalCase> {
+/// Whether a robot that does nothing but hold or switch its gripper — no motion, the gripper
+/// kept open or kept closed — scores on `case` (for a chain: reaches its first subgoal). The
+/// second covers the release of a block already over its target: a policy that always
+/// opens would get it free.
+pub fn solved_idle(log: &PlayLog, case: &GoalCase, cfg: &GoalSetConfig) -> bool {
+    let spec = crate::rollout::InputSpec {
+        cameras: Vec::new(),
+        scene_obs: false,
+        frame: taco_proto::na::ActionFrame::World,
+        pos_scale_m: 0.02,
+        rot_scale_rad: 0.05,
+    };
+    [1.0f32, -1.0].into_iter().any(|gripper| {
+        let Ok(mut r) = crate::rollout::Rollout::new(case, log, cfg) else {
+            return false;
+        };
+        while !r.is_done() && r.goal_index() == 0 {
+            r.step_action(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gripper], &spec);
+        }
+        r.result().achieved > 0
+    })
+}
+
+/// Shortest first, the cases whose recorded spans overlap none kept before and that `keep`
+/// accepts (a refused case does not block its instance's longer starts), at most `limit`.
+fn one_per_instance(
+    mut cases: Vec<GoalCase>,
+    limit: usize,
+    keep: &mut impl FnMut(&GoalCase) -> bool,
+) -> Vec<GoalCase> {
     cases.sort_by_key(|c| (c.recorded_steps(), c.start));
     // Kept spans, disjoint, by start: a new span overlaps one iff the last kept span starting
     // at or before its end reaches its start.
@@ -274,7 +333,7 @@ fn one_per_instance(mut cases: Vec<GoalCase>, limit: usize) -> Vec<GoalCase> {
         }
         let (s, e) = (c.start, c.end());
         let overlaps = kept.range(..=e).next_back().is_some_and(|(_, &ke)| ke >= s);
-        if !overlaps {
+        if !overlaps && keep(&c) {
             kept.insert(s, e);
             out.push(c);
         }
@@ -342,10 +401,11 @@ pub fn play_goal_sets(
     let max_minutes = max_minutes.max(min_minutes);
     let step = min_minutes.max(1.0);
     let mut minutes = min_minutes.min(max_minutes);
+    let mut memo = IdleMemo::new();
     loop {
         recorder.play_until(minutes, |_, _| {});
         progress(minutes, max_minutes);
-        let sets = goal_sets(recorder.log(), cfg);
+        let sets = goal_sets_memo(recorder.log(), cfg, &mut memo);
         let shortfall = sets.shortfall(cfg, protocols);
         if shortfall.is_empty() || minutes >= max_minutes {
             return GoalSearch {

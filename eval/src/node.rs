@@ -52,6 +52,10 @@ pub struct EvalArgs {
     /// Chains of five goals, at most (the paper: 500).
     #[arg(long, default_value_t = 500)]
     pub chains: usize,
+    /// Keep goal cases an idle robot solves (a block already falling into place), as the
+    /// reference does; by default they are dropped.
+    #[arg(long)]
+    pub keep_idle_solvable: bool,
     /// Rollouts driven at once (the server batches their requests).
     #[arg(long, default_value_t = 8)]
     pub parallel: usize,
@@ -281,6 +285,7 @@ pub async fn run_on(
         per_task: args.per_task,
         two_tasks: args.two_tasks,
         chains: args.chains,
+        keep_idle_solvable: args.keep_idle_solvable,
         ..GoalSetConfig::default()
     };
     let max_minutes = args.max_minutes.unwrap_or(4.0 * args.minutes);
@@ -389,6 +394,7 @@ pub async fn run_on(
             "single": sets.single.len(),
             "two_tasks": sets.two_tasks.len(),
             "chains": sets.chains.len(),
+            "idle_solvable_dropped": sets.idle_solvable,
         },
         "limits_s": {"single": cfg.single_s, "two_tasks": cfg.two_tasks_s, "subgoal": cfg.subgoal_s},
         "methods": methods_json,

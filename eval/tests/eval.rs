@@ -129,6 +129,7 @@ fn a_policy_that_does_nothing_scores_nothing() {
         let mut r = Rollout::new(c, &log, &cfg).unwrap();
         // Zero motion, gripper as at the start: a task cannot happen by itself.
         let gripper = f32::from(log.states[c.start].gripper_action);
+        assert!(!taco_eval::goals::solved_idle(&log, c, &cfg));
         while !r.is_done() {
             r.step_action(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gripper], &spec);
         }
@@ -138,7 +139,24 @@ fn a_policy_that_does_nothing_scores_nothing() {
     }
     assert!(!results.is_empty());
     let s = score(Protocol::Single, &results);
-    assert!(s.avg_len < 0.2, "an idle policy scored {:?}", s.in_a_row);
+    // Cases an idle robot solves are not in the sets at all.
+    assert_eq!(s.avg_len, 0.0, "an idle policy scored {:?}", s.in_a_row);
+    assert!(sets.idle_solvable > 0, "no free case was found to drop");
+    let reference = goal_sets(
+        &log,
+        &GoalSetConfig {
+            keep_idle_solvable: true,
+            ..cfg.clone()
+        },
+    );
+    assert_eq!(reference.idle_solvable, 0);
+    assert!(
+        reference
+            .single
+            .iter()
+            .any(|c| taco_eval::goals::solved_idle(&log, c, &cfg)),
+        "the reference's sets keep free cases"
+    );
 
     // A chain goes on to the next subgoal when one times out (as the paper): an idle policy
     // sits through all five limits and reaches none in a row.

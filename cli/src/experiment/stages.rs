@@ -1,0 +1,323 @@
+//! The experiment's stages, each the library call behind a `taco` command (and that command,
+//! for the record): play and derive, training with checkpoint selection, serving and
+//! evaluating.
+
+use anyhow::{Context as _, ensure};
+use taco_trainer::config::{Algorithm, TrainConfig};
+use taco_trainer::train::{self, Observer, RunOptions};
+
+use super::plan::{Plan, PresetPlan};
+use super::{DATASET, Layout, shown};
+
+/// In training order: TACO-RL starts from its seed's LMP.
+pub const ALGORITHMS: [Algorithm; 3] = [Algorithm::Lmp, Algorithm::Tacorl, Algorithm::CqlHer];
+
+/// Served names, as the tables show them.
+pub fn served_name(a: Algorithm) -> &'static str {
+    match a {
+        Algorithm::Lmp => "lmp",
+        Algorithm::Tacorl => "tacorl",
+        Algorithm::CqlHer => "cql-her",
+    }
+}
+
+/// Derived sizes: what the `cpu` and `paper` presets read (the cache resizes further).
+fn derive_config() -> taco_collector::derive::DeriveConfig {
+    taco_collector::derive::DeriveConfig {
+        resize: [
+            ("static".to_owned(), (128, 128)),
+            ("gripper".to_owned(), (84, 84)),
+        ]
+        .into(),
+        ..taco_collector::derive::DeriveConfig::default()
+    }
+}
+
+/// A fixed start, so that the same plan writes the same files.
+const START_UNIX_S: u64 = 1_767_225_600;
+
+fn generate_args(layout: &Layout, plan: &Plan) -> taco_sim::generate::GenerateArgs {
+    taco_sim::generate::GenerateArgs {
+        minutes: plan.play_minutes,
+        seed: plan.play_seed,
+        out: layout.data_root(),
+        dataset: DATASET.to_owned(),
+        robot: "r1".into(),
+        start_unix_s: Some(START_UNIX_S),
+        episode_s: vec![60.0, 180.0],
+    }
+}
+
+pub fn play_command(layout: &Layout, plan: &Plan) -> String {
+    let g = generate_args(layout, plan);
+    format!(
+        "taco sim generate --minutes {} --seed {} --out {} --dataset {DATASET} --start-unix-s {START_UNIX_S} && \
+         taco derive {} --resize static=128x128 --resize gripper=84x84",
+        g.minutes,
+        g.seed,
+        shown(&g.out),
+        shown(&layout.dataset()),
+    )
+}
+
+/// Generates the training play (afresh: a half-written play from an interrupted run is
+/// removed first) and derives it at 15 Hz.
+pub fn play(layout: &Layout, plan: &Plan) -> anyhow::Result<()> {
+    let dataset = layout.dataset();
+    if dataset.exists() {
+        std::fs::remove_dir_all(&dataset)
+            .with_context(|| format!("removing the unfinished {}", dataset.display()))?;
+    }
+    let pb = crate::progress_bar("play", "{percent}% of simulated time, eta {eta}");
+    let report = taco_sim::generate::generate(&generate_args(layout, plan), |done, total| {
+        pb.set_length(total);
+        pb.set_position(done);
+    })?;
+    pb.finish_and_clear();
+    ensure!(
+        !report.episodes.is_empty(),
+        "the operator recorded no episode"
+    );
+    let layout_ds = taco_dataset::DatasetLayout::new(&layout.data_root(), DATASET)?;
+    let pb = crate::progress_bar("derive", "{pos}/{len} {msg}");
+    let derived =
+        taco_collector::derive::derive_dataset(&layout_ds, &derive_config(), |d, t, id| {
+            pb.set_length(t as u64);
+            pb.set_position(d as u64);
+            pb.set_message(id.to_owned());
+        })?;
+    pb.finish_and_clear();
+    println!(
+        "play: {} episodes, {:.0} simulated minutes, {} derived",
+        report.episodes.len(),
+        report.sim_s / 60.0,
+        derived.stats.episodes.len()
+    );
+    Ok(())
+}
+
+fn sets(plan: &Plan, preset: &PresetPlan, seed: u64) -> Vec<String> {
+    let s = &plan.select;
+    let mut v = preset.sets.clone();
+    v.extend([
+        format!("seed={seed}"),
+        format!("select.every_steps={}", s.every_steps),
+        format!("select.seed={}", s.seed),
+        format!("select.minutes={}", s.minutes),
+        format!("select.per_task={}", s.per_task),
+        format!("select.keep_best={}", s.keep_best),
+    ]);
+    v
+}
+
+fn steps_of(preset: &PresetPlan, a: Algorithm) -> u64 {
+    match a {
+        Algorithm::Lmp => preset.steps.lmp,
+        Algorithm::Tacorl => preset.steps.tacorl,
+        Algorithm::CqlHer => preset.steps.cql_her,
+    }
+}
+
+pub fn train_command(
+    layout: &Layout,
+    plan: &Plan,
+    preset: &PresetPlan,
+    seed: u64,
+    a: Algorithm,
+) -> String {
+    let run = layout.run(&preset.preset, seed, served_name(a));
+    let mut c = format!(
+        "taco train {} --data {} --cache {} --preset {} --steps {} --runs {} --name {} --no-announce",
+        served_name(a),
+        shown(&layout.dataset()),
+        shown(&layout.cache()),
+        preset.preset,
+        steps_of(preset, a),
+        shown(run.parent().unwrap_or(&run)),
+        served_name(a),
+    );
+    if a == Algorithm::Tacorl {
+        c.push_str(&format!(
+            " --lmp {}",
+            shown(&layout.run(&preset.preset, seed, "lmp"))
+        ));
+    }
+    for s in sets(plan, preset, seed) {
+        c.push_str(&format!(" --set {s}"));
+    }
+    c
+}
+
+/// Steps as a progress bar, and the rollout success of each judged checkpoint.
+struct Bar(indicatif::ProgressBar);
+
+impl Observer for Bar {
+    fn step(&mut self, step: u64, total: u64, m: &train::Metrics) {
+        self.0.set_length(total);
+        self.0.set_position(step);
+        if let Some((k, v)) = m
+            .get_key_value("loss")
+            .or_else(|| m.get_key_value("q1_bellman"))
+        {
+            self.0.set_message(format!("{k} {v:.3}"));
+        }
+    }
+}
+
+/// One training run (resumed from its latest checkpoint when interrupted), its checkpoints
+/// judged by rollouts on the selection seed.
+pub fn train(
+    layout: &Layout,
+    plan: &Plan,
+    preset: &PresetPlan,
+    seed: u64,
+    a: Algorithm,
+    device: taco_trainer::Device,
+) -> anyhow::Result<()> {
+    let config = TrainConfig::resolve(&preset.preset, None, &sets(plan, preset, seed))?;
+    let run_dir = layout.run(&preset.preset, seed, served_name(a));
+    let opts = RunOptions {
+        algorithm: a,
+        config,
+        data: layout.dataset(),
+        cache_root: Some(layout.cache()),
+        run_dir,
+        device,
+        lmp: (a == Algorithm::Tacorl).then(|| layout.run(&preset.preset, seed, "lmp")),
+        steps: Some(steps_of(preset, a)),
+        rate_hz: 15,
+    };
+    let s = &plan.select;
+    let mut judge =
+        taco_policy_server::select::RolloutCheck::new(taco_policy_server::select::CheckSpec {
+            seed: s.seed,
+            minutes: s.minutes,
+            per_task: s.per_task,
+            parallel: 16,
+            rate_hz: 15,
+        })?;
+    let what = format!("{} s{seed} {}", preset.preset, served_name(a));
+    let mut bar = Bar(crate::progress_bar(
+        "train",
+        &format!("{{pos}}/{{len}} {what} {{msg}}"),
+    ));
+    let report = train::train_judged(&opts, &mut bar, Some(&mut judge))
+        .with_context(|| format!("training {what}"))?;
+    bar.0.finish_and_clear();
+    println!(
+        "{what}: {} steps, {:.0} samples/s, checkpoint {} ({})",
+        report.steps,
+        report.samples_per_s,
+        report.checkpoint.meta.id,
+        report
+            .selected
+            .as_ref()
+            .map_or_else(|| "latest".to_owned(), |s| format!("selected: {s}"))
+    );
+    Ok(())
+}
+
+fn eval_args(
+    plan: &Plan,
+    preset: &PresetPlan,
+    seed: u64,
+    layout: &Layout,
+    parallel: usize,
+) -> taco_eval::node::EvalArgs {
+    let e = &plan.eval;
+    taco_eval::node::EvalArgs {
+        policy: Vec::new(),
+        compare: ALGORITHMS
+            .iter()
+            .map(|&a| served_name(a).to_owned())
+            .collect(),
+        oracle: true,
+        protocols: vec!["single".into(), "two".into(), "chain".into()],
+        seed: e.seed,
+        minutes: e.minutes,
+        max_minutes: Some(e.max_minutes),
+        per_task: e.per_task,
+        two_tasks: e.two_tasks,
+        chains: e.chains,
+        keep_idle_solvable: false,
+        parallel,
+        rate_hz: 15,
+        out: Some(layout.eval(&preset.preset, seed)),
+        timeout_s: 30.0,
+        bus: taco_bus::BusArgs::loopback(None, &[]),
+    }
+}
+
+pub fn eval_command(layout: &Layout, plan: &Plan, preset: &PresetPlan, seed: u64) -> String {
+    let e = &plan.eval;
+    let serve: Vec<String> = ALGORITHMS
+        .iter()
+        .map(|&a| {
+            format!(
+                "taco serve --model {} --name {} --no-follow &",
+                shown(&layout.run(&preset.preset, seed, served_name(a))),
+                served_name(a)
+            )
+        })
+        .collect();
+    format!(
+        "{} taco eval --compare lmp,tacorl,cql-her --oracle --seed {} --minutes {} --max-minutes {} \
+         --per-task {} --two-tasks {} --chains {} --out {}",
+        serve.join(" "),
+        e.seed,
+        e.minutes,
+        e.max_minutes,
+        e.per_task,
+        e.two_tasks,
+        e.chains,
+        shown(&layout.eval(&preset.preset, seed))
+    )
+}
+
+/// Serves the seed's three selected checkpoints over Zenoh on loopback and evaluates them
+/// side by side with the oracle.
+pub async fn eval(
+    layout: &Layout,
+    plan: &Plan,
+    preset: &PresetPlan,
+    seed: u64,
+    device: taco_trainer::Device,
+    parallel: usize,
+) -> anyhow::Result<()> {
+    use taco_policy_server::{LoadedPolicy, ServeArgs};
+    let (server_bus, client) = taco_bus::Bus::loopback_pair().await?;
+    let mut servers = Vec::new();
+    for a in ALGORITHMS {
+        let name = served_name(a);
+        let ck = train::resolve_checkpoint(&layout.run(&preset.preset, seed, name))?;
+        let policy = LoadedPolicy::load(&ck, device)
+            .with_context(|| format!("loading {}", ck.meta_path.display()))?;
+        let args = ServeArgs::in_process(layout.out.join("checkpoint-cache"));
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let sb = server_bus.clone();
+        let task = tokio::spawn(async move {
+            taco_policy_server::node::serve_policy(&sb, policy, name, &args, async {
+                let _ = stopped.await;
+            })
+            .await
+        });
+        servers.push((stop, task));
+    }
+    let args = eval_args(plan, preset, seed, layout, parallel);
+    let pb = crate::progress_bar("eval", "{pos}/{len} {msg}");
+    let result = taco_eval::node::run_on(Some(&client), &args, |what, done, total| {
+        pb.set_length(total);
+        pb.set_position(done);
+        pb.set_message(what.to_owned());
+    })
+    .await;
+    pb.finish_and_clear();
+    for (stop, task) in servers {
+        let _ = stop.send(());
+        let _ = task.await;
+    }
+    client.close().await?;
+    let report = result?;
+    print!("{}", report.markdown);
+    Ok(())
+}
