@@ -1985,11 +1985,13 @@ function pageTraining(root, scope) {
   const runsEl = h('div', { class: 'runs' }, h('div', { class: 'muted' }, 'Loading runs…'));
   const polEl = h('div', null, h('div', { class: 'muted' }, 'Loading…'));
   const evalsEl = h('div', { class: 'evals' }, h('div', { class: 'muted' }, 'Loading evaluations…'));
+  const reportsEl = h('div', { class: 'reports' }, h('div', { class: 'muted' }, 'Loading reports…'));
   const page = h('div', { class: 'page training', 'data-testid': 'training-page' },
     h('div', { class: 'page-head' }, h('h1', null, 'Training')),
     section('Runs', { 'data-testid': 'runs' }, runsEl),
     section('Served policies', { 'data-testid': 'policies' }, polEl),
-    section('Evaluations', { 'data-testid': 'evals' }, evalsEl));
+    section('Evaluations', { 'data-testid': 'evals' }, evalsEl),
+    section('Experiment reports', { 'data-testid': 'reports' }, reportsEl));
   root.append(page);
   const loaded = { runs: false, evals: false };
   const markLoaded = (k) => { loaded[k] = true; if (loaded.runs && loaded.evals) page.setAttribute('data-loaded', 'true'); };
@@ -2014,6 +2016,15 @@ function pageTraining(root, scope) {
     if (isAbort(e) || !scope.alive || e.status === 401) return;
     fill(evalsEl, errorCard('Could not load evaluations', e));
     markLoaded('evals');
+  });
+
+  scope.api('/api/reports').then((d) => {
+    if (!scope.alive) return;
+    const reports = Array.isArray(d && d.reports) ? d.reports : [];
+    fill(reportsEl, ...(reports.length ? reports.map(reportCard) : [h('div', { class: 'muted' }, 'No experiment report found (taco experiment writes report.md; pass its folder with --evals).')]));
+  }).catch((e) => {
+    if (isAbort(e) || !scope.alive || e.status === 401) return;
+    fill(reportsEl, errorCard('Could not load experiment reports', e));
   });
 
   async function pollPolicies() {
@@ -2084,6 +2095,19 @@ function evalCard(ev) {
     ev.json ? h('details', null, h('summary', null, 'eval.json'), h('pre', { class: 'json' }, JSON.stringify(ev.json, null, 1))) : null);
 }
 
+function reportCard(r) {
+  const plots = new Set(Array.isArray(r.plots) ? r.plots : []);
+  // Only the plots the server listed; anything else in the markdown is not fetched.
+  const imageUrl = (rel) => {
+    const file = String(rel).replace(/^plots\//, '');
+    return plots.has(file) ? `/api/reports/${encodeURIComponent(r.name)}/plots/${encodeURIComponent(file)}` : null;
+  };
+  return h('div', { class: 'report card', 'data-testid': 'report', 'data-name': r.name },
+    h('div', { class: 'run-head' }, h('h3', null, r.name || 'report'), h('span', { class: 'muted mono small' }, r.path || '')),
+    ...(Array.isArray(r.verdicts) ? r.verdicts.map((v) => h('div', { class: 'verdict', 'data-testid': 'verdict' }, v)) : []),
+    h('details', { open: '' }, h('summary', null, 'report.md'), markdownToDom(String(r.markdown || ''), imageUrl)));
+}
+
 /* ---- a small markdown renderer: headings, pipe tables, paragraphs, **bold**, `code` ---- */
 
 function inlineMd(text) {
@@ -2134,7 +2158,7 @@ function markdownTable(lines) {
     h('tbody', null, body.map((r) => h('tr', null, head.map((_, i) => cell('td', r[i] ?? '', i))))));
 }
 
-function markdownToDom(md) {
+function markdownToDom(md, imageUrl) {
   const out = h('div', { class: 'md' });
   const lines = md.split(/\r?\n/);
   let para = [];
@@ -2144,6 +2168,14 @@ function markdownToDom(md) {
     if (!t) { flush(); i++; continue; }
     const hm = t.match(/^(#{1,6})\s+(.*)$/);
     if (hm) { flush(); out.append(h(`h${Math.min(6, hm[1].length + 1)}`, { class: 'md-h' }, ...inlineMd(hm[2]))); i++; continue; }
+    const im = imageUrl && t.match(/^!\[([^\]]*)\]\(([^)]+)\)$/);
+    if (im) {
+      flush();
+      const src = imageUrl(im[2]);
+      if (src) out.append(h('img', { class: 'md-img', src, alt: im[1], loading: 'lazy', 'data-testid': 'report-plot' }));
+      i++;
+      continue;
+    }
     if (t.startsWith('|')) {
       flush();
       const block = [];

@@ -80,6 +80,8 @@ pub fn router(state: AppState) -> Router {
         .route("/api/runs", get(runs))
         .route("/api/runs/{name}/metrics", get(metrics))
         .route("/api/evals", get(evals))
+        .route("/api/reports", get(reports))
+        .route("/api/reports/{name}/plots/{file}", get(report_plot))
         .route("/api/xr", get(crate::xr::status))
         .route("/api/xr/auth", get(crate::xr::auth))
         .route("/api/xr/ws", get(crate::xr::ws))
@@ -439,6 +441,28 @@ async fn evals(State(st): State<AppState>) -> Result<Response, ApiError> {
         Json(blocking(move || Ok(serde_json::json!({ "evals": r.evals() }))).await?)
             .into_response(),
     )
+}
+
+async fn reports(State(st): State<AppState>) -> Result<Response, ApiError> {
+    let r = Arc::clone(&st.runs);
+    let list = blocking(move || Ok(crate::reports::list(&r))).await?;
+    Ok(Json(serde_json::json!({ "reports": list })).into_response())
+}
+
+async fn report_plot(
+    State(st): State<AppState>,
+    Path((name, file)): Path<(String, String)>,
+) -> Result<Response, ApiError> {
+    let r = Arc::clone(&st.runs);
+    let png = blocking(move || crate::reports::plot(&r, &name, &file)).await?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/png"),
+            (header::CACHE_CONTROL, "private, max-age=60"),
+        ],
+        Body::from(png),
+    )
+        .into_response())
 }
 
 #[cfg(test)]

@@ -7,7 +7,8 @@
 //! - [`episodes`]: the browser's rows, an episode's detail, series, frames and curation.
 //! - [`frames`]: recorded frames (RGB, depth colour-mapped) as JPEGs.
 //! - [`live`]: the newest status and frame of every robot and policy, for the live view.
-//! - [`runs`]: training runs (metrics, checkpoints) and evaluation results.
+//! - [`runs`]: training runs (metrics, checkpoints) and evaluation results; [`reports`]:
+//!   `taco experiment` reports and their plots.
 //! - [`xr`]: the WebXR teleop link: a headset's browser streams its controller to the bus.
 //! - [`app`]: the routes and the guard (loopback by default, tokens, host check).
 //! - [`node`]: `taco web`'s flags, the server and its subscriptions.
@@ -20,6 +21,7 @@ pub mod frames;
 pub mod live;
 pub mod mcap_index;
 pub mod node;
+pub mod reports;
 pub mod runs;
 pub mod store;
 pub mod tls;

@@ -711,6 +711,43 @@ async fn runs_metrics_and_evaluations_are_read_from_their_folders() {
     );
 }
 
+/// `taco experiment` reports in an evaluation folder: listed with their verdicts and plots;
+/// a listed plot is served as PNG, anything else is not found.
+#[tokio::test]
+async fn experiment_reports_and_their_plots_are_served() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = dir.path().join("evals/exp-a");
+    std::fs::create_dir_all(exp.join("plots")).unwrap();
+    std::fs::write(
+        exp.join("report.md"),
+        "# Report\n\n![loss](plots/state-loss-lmp.png)\n",
+    )
+    .unwrap();
+    std::fs::write(
+        exp.join("report.json"),
+        r#"{"presets": {"state": {"verdict": "state: goal NOT met"}}}"#,
+    )
+    .unwrap();
+    let png = b"\x89PNG\r\n\x1a\nfake";
+    std::fs::write(exp.join("plots/state-loss-lmp.png"), png).unwrap();
+    std::fs::write(exp.join("secret.txt"), "no").unwrap();
+    let a = api(recorded(), vec![], vec![dir.path().join("evals")]).await;
+    let r = a.get("/api/reports").await.json();
+    assert_eq!(r["reports"][0]["name"], json!("exp-a"));
+    assert_eq!(r["reports"][0]["verdicts"], json!(["state: goal NOT met"]));
+    assert_eq!(r["reports"][0]["plots"], json!(["state-loss-lmp.png"]));
+    let got = a.get("/api/reports/exp-a/plots/state-loss-lmp.png").await;
+    assert_eq!(got.status, StatusCode::OK);
+    assert_eq!(got.body, png.to_vec());
+    for bad in [
+        "/api/reports/exp-a/plots/..%2Fsecret.txt",
+        "/api/reports/exp-a/plots/secret.txt",
+        "/api/reports/nope/plots/state-loss-lmp.png",
+    ] {
+        assert_eq!(a.get(bad).await.status, StatusCode::NOT_FOUND, "{bad}");
+    }
+}
+
 #[tokio::test]
 async fn the_token_guards_reads_edits_and_hosts() {
     let root = recorded();

@@ -40,6 +40,22 @@ fn write_run(dir: &Path) {
         "### Single task, one goal image\n\n| Task \\ Method | oracle | demo-lmp |\n|---|---|---|\n| open_drawer | 100.0% (2) | 50.0% (2) |\n| **Average over tasks** | **100.0%** | **50.0%** |\n",
     )
     .unwrap();
+    // A `taco experiment` report with one plot.
+    let exp = eval.join("experiment");
+    std::fs::create_dir_all(exp.join("plots")).unwrap();
+    std::fs::write(
+        exp.join("report.md"),
+        "# TACO-RL vs LMP vs CQL+HER\n\n| Method | Avg. Len. |\n|---|---|\n| tacorl | 0.50 ± 0.10 |\n\n![loss](plots/state-loss-lmp.png)\n",
+    )
+    .unwrap();
+    std::fs::write(
+        exp.join("report.json"),
+        r#"{"presets": {"state": {"verdict": "state: goal NOT met"}}}"#,
+    )
+    .unwrap();
+    image::RgbImage::from_pixel(32, 16, image::Rgb([31, 119, 180]))
+        .save(exp.join("plots/state-loss-lmp.png"))
+        .unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -42,6 +42,9 @@ pub struct ExperimentArgs {
     /// Evaluation rollouts driven at once (the server batches them).
     #[arg(long, default_value_t = 16)]
     pub parallel: usize,
+    /// Only write the report from the stages finished so far (while another run goes on).
+    #[arg(long)]
+    pub report_only: bool,
 }
 
 /// A finished stage, as `experiment.json` keeps it.
@@ -193,6 +196,14 @@ pub async fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         .with_context(|| format!("creating {}", layout.out.display()))?;
     let plan_json = serde_json::to_value(&plan)?;
     let mut state = read_state(&layout, &plan_json)?;
+    if args.report_only {
+        let written = report::write(&layout, &plan, &state)?;
+        println!("report: {}", written.markdown.display());
+        for line in &written.verdict {
+            println!("{line}");
+        }
+        return Ok(());
+    }
     write_state(&layout, &state)?;
     let device = taco_trainer::select_device(args.device).map_err(anyhow::Error::msg)?;
 
@@ -200,6 +211,7 @@ pub async fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     stage(&layout, &mut state, "play", play, || {
         stages::play(&layout, &plan)
     })?;
+    // Seed by seed, so that an experiment stopped early has complete seeds to report.
     for preset in &plan.presets {
         for &seed in &plan.seeds {
             for algorithm in stages::ALGORITHMS {
@@ -209,10 +221,6 @@ pub async fn run(args: ExperimentArgs) -> anyhow::Result<()> {
                     stages::train(&layout, &plan, preset, seed, algorithm, device)
                 })?;
             }
-        }
-    }
-    for preset in &plan.presets {
-        for &seed in &plan.seeds {
             let name = format!("eval {} seed{seed}", preset.preset);
             let command = stages::eval_command(&layout, &plan, preset, seed);
             if state.done(&name) {
@@ -232,6 +240,8 @@ pub async fn run(args: ExperimentArgs) -> anyhow::Result<()> {
                 finished_unix_s: taco_proto::wall_clock_ns() / 1_000_000_000,
             });
             write_state(&layout, &state)?;
+            // The report so far, after every seed.
+            report::write(&layout, &plan, &state)?;
         }
     }
     let written = report::write(&layout, &plan, &state)?;

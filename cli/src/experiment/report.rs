@@ -282,6 +282,15 @@ pub fn write(layout: &Layout, plan: &Plan, state: &State) -> anyhow::Result<Writ
         plan.eval.chains,
         env!("CARGO_PKG_VERSION"),
     );
+    let expected = 1 + plan.presets.len() * plan.seeds.len() * (ALGORITHMS.len() + 1);
+    if state.stages.len() < expected {
+        let _ = writeln!(
+            md,
+            "**Partial report: {} of {expected} stages finished** (the tables cover the seeds \
+             evaluated so far).\n",
+            state.stages.len()
+        );
+    }
     let mut verdicts = Vec::new();
     let mut presets_json = serde_json::Map::new();
     for preset in &plan.presets {

@@ -241,6 +241,12 @@ async function main() {
     }
     if (EXPECT_EVAL) {
       await page.waitForSelector('[data-testid="eval-table"]', { timeout: 10_000 }).catch(() => { throw new Error('no evaluation table shown (EXPECT_EVAL=1)'); });
+      // The experiment report beside it: its verdict, its tables and its plot, decoded.
+      await page.waitForSelector('[data-testid="report"] [data-testid="verdict"]', { timeout: 10_000 }).catch(() => { throw new Error('no experiment report shown (EXPECT_EVAL=1)'); });
+      await page.waitForFunction(() => {
+        const img = document.querySelector('[data-testid="report"] img[data-testid="report-plot"]');
+        return img && img.complete && img.naturalWidth > 0;
+      }, null, { timeout: 10_000 }).catch(() => { throw new Error('the report\'s plot did not load'); });
     }
     await page.waitForTimeout(300);
     await shot('04-training.png');
