@@ -27,18 +27,16 @@ use std::sync::{Mutex, PoisonError};
 use std::time::{Instant, UNIX_EPOCH};
 
 use crate::checksum::{Hashing, sha256_file};
-use fast_image_resize as fir;
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 use taco_dataset::derived::{
     self, AlignmentStats, DERIVED_RECORD, DerivedEntry, DerivedStats, FieldStats, STATS_FILE,
     STATS_VERSION, STEP_TOPIC,
 };
 use taco_dataset::episode::{EpisodeError, EpisodeWriter, ZENOH_ENCODING_KEY};
+use taco_dataset::frames;
 use taco_dataset::{DatasetLayout, EpisodeId, Sidecar};
 use taco_proto::conventions::{euler_xyz_from_quat, robot_obs};
-use taco_proto::{
-    CompressedImage, DerivedStep, EeCommand, RawImage, RobotState, SceneState, WireMessage,
-};
+use taco_proto::{DerivedStep, EeCommand, RawImage, RobotState, SceneState, WireMessage};
 
 /// Relative-action scale per 30 Hz step (DESIGN.md §5), metres and radians.
 pub const POS_SCALE_30HZ_M: f64 = 0.02;
@@ -515,93 +513,24 @@ struct Frame {
     payload: Vec<u8>,
 }
 
-/// Resizes an image message to `(w, h)`; returns a `foxglove.RawImage`. Colour is filtered
-/// (bilinear, anti-aliased when shrinking); depth and other non-colour encodings take the
+/// Resizes an image message to `(w, h)`; returns a `foxglove.RawImage` (rgb8, or 16UC1 for
+/// depth) by the one frame pipeline (`taco_dataset::frames`): colour filtered, depth the
 /// nearest pixel, so no depth is invented between an edge and the background.
-fn resize_image(
-    encoding: &str,
-    payload: &[u8],
-    (w, h): (u32, u32),
-    resizer: &mut fir::Resizer,
-) -> Result<Vec<u8>, String> {
-    let (timestamp, frame_id, src_w, src_h, pixel_encoding, pixels) =
-        if encoding == RawImage::ENCODING {
-            let img = RawImage::decode(payload).map_err(|e| e.to_string())?;
-            let bpp = taco_proto::camera::bytes_per_pixel(&img.encoding)
-                .ok_or_else(|| format!("unsupported encoding {:?}", img.encoding))?;
-            // Rows without their padding.
-            let row = (img.width * bpp) as usize;
-            let mut tight = Vec::with_capacity(row * img.height as usize);
-            for r in 0..img.height as usize {
-                let start = r * img.step as usize;
-                tight.extend_from_slice(&img.data[start..start + row]);
-            }
-            (
-                img.timestamp,
-                img.frame_id,
-                img.width,
-                img.height,
-                img.encoding,
-                tight,
-            )
-        } else if encoding == CompressedImage::ENCODING {
-            let img = CompressedImage::decode(payload).map_err(|e| e.to_string())?;
-            let decoded = image::load_from_memory(&img.data)
-                .map_err(|e| format!("{} image: {e}", img.format))?
-                .to_rgb8();
-            let (dw, dh) = decoded.dimensions();
-            (
-                img.timestamp,
-                img.frame_id,
-                dw,
-                dh,
-                "rgb8".to_owned(),
-                decoded.into_raw(),
-            )
-        } else {
-            return Err(format!("{encoding:?} is not an image"));
-        };
-    let colour = match pixel_encoding.as_str() {
-        "rgb8" | "bgr8" => Some(fir::PixelType::U8x3),
-        "rgba8" | "bgra8" => Some(fir::PixelType::U8x4),
-        "mono8" | "8UC1" => Some(fir::PixelType::U8),
-        _ => None,
-    };
-    let bpp = taco_proto::camera::bytes_per_pixel(&pixel_encoding).unwrap_or(1) as usize;
-    let data = match colour {
-        Some(pixel) => {
-            let src = fir::images::Image::from_vec_u8(src_w, src_h, pixels, pixel)
-                .map_err(|e| e.to_string())?;
-            let mut dst = fir::images::Image::new(w, h, pixel);
-            let options = fir::ResizeOptions::new()
-                .resize_alg(fir::ResizeAlg::Convolution(fir::FilterType::Bilinear));
-            resizer
-                .resize(&src, &mut dst, &options)
-                .map_err(|e| e.to_string())?;
-            dst.into_vec()
-        }
-        None => {
-            let mut out = Vec::with_capacity(w as usize * h as usize * bpp);
-            for y in 0..h as usize {
-                // Centre of the destination pixel, mapped back.
-                let sy = ((y * 2 + 1) * src_h as usize / (h as usize * 2)).min(src_h as usize - 1);
-                for x in 0..w as usize {
-                    let sx =
-                        ((x * 2 + 1) * src_w as usize / (w as usize * 2)).min(src_w as usize - 1);
-                    let i = (sy * src_w as usize + sx) * bpp;
-                    out.extend_from_slice(&pixels[i..i + bpp]);
-                }
-            }
-            out
-        }
-    };
+pub fn resize_image(encoding: &str, payload: &[u8], (w, h): (u32, u32)) -> Result<Vec<u8>, String> {
+    // A compressed frame of a depth stream would be a 16-bit PNG; colour otherwise.
+    let (pixels, timestamp, frame_id) =
+        frames::decode_wire(encoding, payload, false).map_err(|e| e.to_string())?;
+    let (pixel_encoding, data) = frames::resize(pixels, w, h)
+        .map_err(|e| e.to_string())?
+        .into_raw();
+    let bpp = if pixel_encoding == "16UC1" { 2 } else { 3 };
     RawImage {
         timestamp,
         frame_id,
         width: w,
         height: h,
-        encoding: pixel_encoding,
-        step: w * bpp as u32,
+        encoding: pixel_encoding.to_owned(),
+        step: w * bpp,
         data: data.into(),
     }
     .encode()
@@ -637,7 +566,6 @@ pub fn derive_episode(
     }
     let streams: BTreeSet<String> = wanted.keys().cloned().collect();
     let mut writer = EpisodeWriter::create_replacing(out)?;
-    let mut resizer = fir::Resizer::new();
     let mut pending: BTreeMap<u64, BTreeMap<String, Frame>> = BTreeMap::new();
     let mut next_step = 0u64;
     let mut ordinals: BTreeMap<String, u64> = BTreeMap::new();
@@ -686,12 +614,12 @@ pub fn derive_episode(
             Some(size) => Frame {
                 encoding: RawImage::ENCODING.to_owned(),
                 publish_ns: m.publish_time,
-                payload: resize_image(encoding, &m.data, *size, &mut resizer).map_err(
-                    |reason| DeriveError::Image {
+                payload: resize_image(encoding, &m.data, *size).map_err(|reason| {
+                    DeriveError::Image {
                         stream: stream.to_owned(),
                         reason,
-                    },
-                )?,
+                    }
+                })?,
             },
             None => Frame {
                 encoding: encoding.to_owned(),

@@ -18,6 +18,7 @@ pub mod compression;
 pub mod derived;
 pub mod episode;
 pub mod episode_id;
+pub mod frames;
 pub mod layout;
 pub mod reader;
 pub mod recording;

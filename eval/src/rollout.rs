@@ -1,5 +1,5 @@
 //! Rollouts: the start state restored exactly (the robot at rest), the policy's observations
-//! rendered as the training cache resizes them, relative actions applied as the reference's
+//! rendered at the cameras' own size (the server resizes them as its training data), relative actions applied as the reference's
 //! environment applies them, and the protocol's success checks at every 30 Hz tick.
 //!
 //! Single task: success when the task holds (6 s); two tasks with one goal: 10 s, 1 and 2
@@ -56,8 +56,8 @@ fn camera_index(name: &str) -> usize {
     usize::from(name == taco_sim::cameras::GRIPPER)
 }
 
-/// The observation of `scene` as `spec` reads it: images rendered and resized as the training
-/// cache resizes (bilinear colour, nearest depth).
+/// The observation of `scene` as `spec` reads it: the cameras' frames rendered at their own
+/// size (the server resizes them as their training data was).
 pub fn observe(
     scene: &mut Scene,
     cams: &mut Cameras,
@@ -85,37 +85,24 @@ pub fn observe(
     }
 }
 
+/// The rendered frame as the camera sends it — rgb8, or 16UC1 millimetres — at the camera's
+/// own size: the policy server resizes it by the steps its training data took (the one frame
+/// pipeline, `taco_dataset::frames`), so the closed loop sees what training saw.
 fn fit(frame: &taco_sim::render::RgbdFrame, c: &CameraSpec) -> ImageFrame {
-    let (w, h) = (frame.width, frame.height);
     let data = if c.encoding == "16UC1" {
-        let mut out = Vec::with_capacity((c.width * c.height * 2) as usize);
-        for y in 0..c.height {
-            let sy = (u64::from(y) * u64::from(h) / u64::from(c.height)) as u32;
-            for x in 0..c.width {
-                let sx = (u64::from(x) * u64::from(w) / u64::from(c.width)) as u32;
-                let v = frame.depth_mm[(sy * w + sx) as usize].min(i16::MAX as u16);
-                out.extend_from_slice(&v.to_le_bytes());
-            }
-        }
-        out
-    } else if (w, h) == (c.width, c.height) {
-        frame.rgb.clone()
+        frame
+            .depth_mm
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect()
     } else {
-        image::RgbImage::from_raw(w, h, frame.rgb.clone()).map_or_else(Vec::new, |img| {
-            image::imageops::resize(
-                &img,
-                c.width,
-                c.height,
-                image::imageops::FilterType::Triangle,
-            )
-            .into_raw()
-        })
+        frame.rgb.clone()
     };
     ImageFrame {
         camera: c.camera.clone(),
         encoding: c.encoding.clone(),
-        width: c.width,
-        height: c.height,
+        width: frame.width,
+        height: frame.height,
         data: Blob(data),
     }
 }

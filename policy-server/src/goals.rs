@@ -1,6 +1,7 @@
 //! Goals of a closed loop as model inputs: a simulator state (state models), a frame of a
 //! recorded episode (its derived step and camera frames), or an observation sent as it is.
-//! Camera frames are brought to the model's sizes by the training cache's own decoder.
+//! Camera frames are decoded here and resized by the model's preprocessing, by the one frame
+//! pipeline (`taco_dataset::frames`) the training data took.
 
 use std::path::Path;
 
@@ -14,37 +15,46 @@ use taco_proto::{Blob, CameraSpec, Goal, ImageFrame, Observation};
 #[error("goal: {0}")]
 pub struct GoalError(pub String);
 
+/// Decoded pixels as a raw frame of `spec`'s camera, at the size they have: the model's
+/// preprocessing resizes them by the training data's own steps (`taco_dataset::frames`),
+/// which only it knows (the dataset's size comes from the checkpoint).
+fn raw_frame(pixels: taco_dataset::frames::Pixels, spec: &CameraSpec) -> ImageFrame {
+    let (width, height) = pixels.size();
+    let (encoding, data) = pixels.into_raw();
+    ImageFrame {
+        camera: spec.camera.clone(),
+        encoding: encoding.to_owned(),
+        width,
+        height,
+        data: Blob(data),
+    }
+}
+
 /// A wire camera message (`foxglove.RawImage` / `foxglove.CompressedImage` bytes) as a raw
-/// frame of `spec`'s size and encoding.
+/// frame of `spec`'s camera and kind.
 pub fn fit_wire_image(
     encoding: &str,
     bytes: &[u8],
     spec: &CameraSpec,
 ) -> Result<ImageFrame, String> {
     let depth = spec.encoding == "16UC1";
-    let data = taco_trainer::cache::decode_frame(encoding, bytes, depth, spec.width, spec.height)?;
-    Ok(ImageFrame {
-        camera: spec.camera.clone(),
-        encoding: spec.encoding.clone(),
-        width: spec.width,
-        height: spec.height,
-        data: Blob(data),
-    })
+    let (pixels, _, _) =
+        taco_dataset::frames::decode_wire(encoding, bytes, depth).map_err(|e| e.to_string())?;
+    if pixels.is_depth() != depth {
+        return Err(format!(
+            "a {} frame where {} was expected",
+            if depth { "colour" } else { "depth" },
+            spec.encoding
+        ));
+    }
+    Ok(raw_frame(pixels, spec))
 }
 
-/// An image of an observation brought to `spec` (raw frames resized like every other frame;
-/// compressed ones decoded first).
+/// An image of an observation as a raw frame of `spec`'s camera (compressed ones decoded).
 fn fit_frame(img: &ImageFrame, spec: &CameraSpec) -> Result<ImageFrame, String> {
     let depth = spec.encoding == "16UC1";
-    let data =
-        taco_trainer::cache::fit_pixels(frame_pixels(img, depth)?, depth, spec.width, spec.height)?;
-    Ok(ImageFrame {
-        camera: spec.camera.clone(),
-        encoding: spec.encoding.clone(),
-        width: spec.width,
-        height: spec.height,
-        data: Blob(data),
-    })
+    let pixels = frame_pixels(img, depth).map_err(|e| e.to_string())?;
+    Ok(raw_frame(pixels, spec))
 }
 
 /// `obs` with its images at the model's sizes.

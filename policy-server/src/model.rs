@@ -14,8 +14,8 @@
 
 use std::path::Path;
 
+use taco_dataset::frames::{self, FrameError, FramePath, Pixels};
 use taco_proto::{ActionSpec, CameraSpec, ImageFrame, Observation, PolicyInfo};
-use taco_trainer::cache::{Pixels, decode_compressed, fit_pixels};
 use taco_trainer::checkpoint::{ActionSpecMeta, Checkpoint, CheckpointError};
 use taco_trainer::config::{Algorithm, ModalityKind, TrainConfig};
 use taco_trainer::cql::VisualActor;
@@ -52,11 +52,14 @@ enum Input {
         camera: String,
         height: u32,
         width: u32,
+        /// The training data's frame size (`taco derive --resize`), if it was resized.
+        derived: Option<(u32, u32)>,
     },
     Depth {
         camera: String,
         height: u32,
         width: u32,
+        derived: Option<(u32, u32)>,
     },
     State {
         field: StateField,
@@ -160,11 +163,13 @@ impl LoadedPolicy {
                     camera: c.to_owned(),
                     height: m.height,
                     width: m.width,
+                    derived: derived_size(ckpt, c),
                 },
                 ModalityKind::Depth(c) => Input::Depth {
                     camera: c.to_owned(),
                     height: m.height,
                     width: m.width,
+                    derived: derived_size(ckpt, c),
                 },
                 ModalityKind::RobotObs => {
                     dims.robot_obs = m.dim;
@@ -236,6 +241,7 @@ impl LoadedPolicy {
                     camera,
                     height,
                     width,
+                    ..
                 } => Some(CameraSpec {
                     camera: camera.clone(),
                     encoding: "rgb8".into(),
@@ -246,6 +252,7 @@ impl LoadedPolicy {
                     camera,
                     height,
                     width,
+                    ..
                 } => Some(CameraSpec {
                     camera: camera.clone(),
                     encoding: "16UC1".into(),
@@ -304,9 +311,14 @@ impl LoadedPolicy {
                     camera,
                     height,
                     width,
+                    derived,
                 } => {
                     let img = find_image(obs, camera, false)?;
-                    let pixels = cache_bytes(img, false, *width, *height)?;
+                    let path = FramePath {
+                        derived: *derived,
+                        model: (*width, *height),
+                    };
+                    let pixels = model_bytes(img, false, &path)?;
                     Ok(Tensor::from_slice(&pixels)
                         .view([i64::from(*height), i64::from(*width), 3])
                         .permute([2, 0, 1])
@@ -318,9 +330,14 @@ impl LoadedPolicy {
                     camera,
                     height,
                     width,
+                    derived,
                 } => {
                     let img = find_image(obs, camera, true)?;
-                    let mm: Vec<i16> = cache_bytes(img, true, *width, *height)?
+                    let path = FramePath {
+                        derived: *derived,
+                        model: (*width, *height),
+                    };
+                    let mm: Vec<i16> = model_bytes(img, true, &path)?
                         .chunks_exact(2)
                         .map(|c| i16::from_le_bytes([c[0], c[1]]))
                         .collect();
@@ -494,43 +511,36 @@ fn find_image<'a>(
         })
 }
 
-fn check_size(img: &ImageFrame, w: u32, h: u32) -> Result<(), ShapeError> {
-    if (img.width, img.height) == (w, h) {
-        Ok(())
-    } else {
-        Err(ShapeError(format!(
-            "{} image is {}×{}, the model reads {w}×{h} (see the info handshake)",
-            img.camera, img.width, img.height
-        )))
-    }
-}
-
 /// An image frame's pixels as it came (raw, or a JPEG / PNG decoded), before any resizing.
-pub fn frame_pixels(img: &ImageFrame, depth: bool) -> Result<Pixels, String> {
+pub fn frame_pixels(img: &ImageFrame, depth: bool) -> Result<Pixels, FrameError> {
     match img.encoding.as_str() {
-        "jpeg" | "png" => decode_compressed(&img.data.0, depth),
-        raw => Ok(Pixels {
-            width: img.width,
-            height: img.height,
-            encoding: raw.to_owned(),
-            data: img.data.0.clone(),
-        }),
+        "jpeg" | "png" => frames::decode_compressed(&img.encoding, &img.data.0, depth),
+        raw => frames::decode_raw(raw, img.width, img.height, 0, &img.data.0),
     }
 }
 
-/// The frame as the training cache stores it (rgb8 bytes, or int16 LE millimetres), which it
-/// must already be the model's size for.
-fn cache_bytes(img: &ImageFrame, depth: bool, w: u32, h: u32) -> Result<Vec<u8>, ShapeError> {
-    check_size(img, w, h)?;
+/// The size `taco derive` resized `camera`'s frames to for the checkpoint's dataset.
+fn derived_size(ckpt: &Checkpoint, camera: &str) -> Option<(u32, u32)> {
+    let wh = ckpt
+        .meta
+        .dataset
+        .as_ref()?
+        .derive_params
+        .get("resize")?
+        .get(camera)?;
+    Some((
+        u32::try_from(wh.get(0)?.as_u64()?).ok()?,
+        u32::try_from(wh.get(1)?.as_u64()?).ok()?,
+    ))
+}
+
+/// A frame of any size as the model's input, by the training data's own steps
+/// (`taco_dataset::frames`).
+fn model_bytes(img: &ImageFrame, depth: bool, path: &FramePath) -> Result<Vec<u8>, ShapeError> {
     let pixels = frame_pixels(img, depth)
         .map_err(|e| ShapeError(format!("{} image does not decode: {e}", img.camera)))?;
-    if (pixels.width, pixels.height) != (w, h) {
-        return Err(ShapeError(format!(
-            "{} image decodes to {}×{}, the header says {w}×{h}",
-            img.camera, pixels.width, pixels.height
-        )));
-    }
-    fit_pixels(pixels, depth, w, h).map_err(|e| ShapeError(format!("{}: {e}", img.camera)))
+    path.model_bytes(pixels, depth)
+        .map_err(|e| ShapeError(format!("{}: {e}", img.camera)))
 }
 
 /// Loads checkpoint `path` (a run directory, its `checkpoints/`, or one checkpoint's JSON).

@@ -1,6 +1,7 @@
 //! Closed-loop goals as model inputs: a frame of a recorded (derived) episode, a simulator
 //! state, an observation with frames of other sizes and encodings (a 16-bit PNG depth among
-//! them) — each brought to what the model reads, or refused with a reason.
+//! them) — each decoded to the raw frames the model's preprocessing resizes (by the steps its
+//! training data took, `policy-server/tests/frames.rs`), or refused with a reason.
 
 #![allow(clippy::unwrap_used)] // a test fails loudly by design
 
@@ -50,16 +51,16 @@ fn an_episode_frame_goal_reads_the_derived_step_and_its_frames() {
     assert_eq!(obs.robot_obs.len(), 15);
     assert!(!obs.scene_obs.is_empty(), "the simulator's scene_obs");
     assert_eq!(obs.images.len(), 2);
+    // The derived frames as they are (not resized: that is the model's preprocessing).
+    let (c, d) = (&obs.images[0], &obs.images[1]);
+    assert_eq!((c.camera.as_str(), c.encoding.as_str()), ("static", "rgb8"));
+    assert_eq!(c.data.0.len() as u32, c.width * c.height * 3);
+    assert!(c.width > 64, "{}", c.width);
     assert_eq!(
-        (obs.images[0].width, obs.images[0].encoding.as_str()),
-        (64, "rgb8")
+        (d.camera.as_str(), d.encoding.as_str()),
+        ("gripper", "16UC1")
     );
-    assert_eq!(obs.images[0].data.0.len(), 64 * 64 * 3);
-    assert_eq!(
-        (obs.images[1].width, obs.images[1].encoding.as_str()),
-        (32, "16UC1")
-    );
-    assert_eq!(obs.images[1].data.0.len(), 32 * 32 * 2);
+    assert_eq!(d.data.0.len() as u32, d.width * d.height * 2);
     // The derived step itself.
     let path = root
         .path()
@@ -95,7 +96,7 @@ fn an_episode_frame_goal_reads_the_derived_step_and_its_frames() {
 }
 
 #[test]
-fn observation_goals_are_resized_and_png_depth_is_told_from_colour() {
+fn observation_goals_are_decoded_and_png_depth_is_told_from_colour() {
     let depth = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(40, 40, |x, y| {
         image::Luma([(500 + 10 * x + y) as u16])
     });
@@ -129,11 +130,12 @@ fn observation_goals_are_resized_and_png_depth_is_told_from_colour() {
     let cams = [spec("static", "rgb8", 20), spec("static", "16UC1", 20)];
     let fitted = fit_observation(&obs, &cams).unwrap();
     assert_eq!(fitted.images[0].encoding, "rgb8");
-    assert_eq!(fitted.images[0].data.0.len(), 20 * 20 * 3);
+    assert_eq!(fitted.images[0].data.0.len(), 40 * 40 * 3);
+    assert_eq!(&fitted.images[0].data.0[..6], &[0, 0, 7, 1, 0, 7]);
     assert_eq!(fitted.images[1].encoding, "16UC1");
-    // Nearest-neighbour depth: pixel (0, 0) of the 20² image is pixel (0, 0) of the 40².
-    let mm = u16::from_le_bytes([fitted.images[1].data.0[0], fitted.images[1].data.0[1]]);
-    assert_eq!(mm, 500);
+    // The PNG's 16-bit millimetres, as they were.
+    let mm = u16::from_le_bytes([fitted.images[1].data.0[2], fitted.images[1].data.0[3]]);
+    assert_eq!(mm, 510);
     let missing = [spec("gripper", "rgb8", 20)];
     assert!(
         fit_observation(&obs, &missing)

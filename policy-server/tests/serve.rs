@@ -319,10 +319,10 @@ async fn acts_over_zenoh_and_refuses_bad_requests_with_typed_errors() {
     .await
     .unwrap_err();
     assert_eq!(remote_code(&e), ErrorCode::BadRequest);
-    // A wrong image size, and a short robot_obs on a state input-less model still passes
-    // through validation to the shape check.
+    // An image whose bytes do not fill its header's size (any size is resized, as the
+    // training data was; a frame that does not decode is refused).
     let mut small = observation(&info, 1, 0.0);
-    small.images[0].width = 32;
+    small.images[0].width = 80;
     small.images[0].data = Blob(vec![0; 32 * 64 * 3]);
     let e = act(bus, "pi", &request("a", 3, small, None))
         .await

@@ -31,9 +31,11 @@ use crate::sampler::Spans;
 
 mod pixels;
 
-pub use pixels::{Pixels, decode_compressed, decode_frame, fit_pixels};
+pub use pixels::{FramePath, Pixels, decode_compressed, decode_frame, fit_pixels};
 
-const CACHE_VERSION: u32 = 1;
+/// 2: frames resized by the one frame pipeline (`taco_dataset::frames`, bilinear convolution,
+/// centre-sampled depth) instead of `image`'s triangle filter and top-left depth.
+const CACHE_VERSION: u32 = 2;
 
 #[derive(Debug, thiserror::Error)]
 pub enum CacheError {

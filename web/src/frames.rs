@@ -3,6 +3,7 @@
 //! over a fixed range so that colours mean the same distance in every frame of an episode.
 
 use image::codecs::jpeg::JpegEncoder;
+use taco_dataset::frames::Pixels;
 use taco_proto::{CompressedImage, RawImage, WireMessage};
 
 use crate::error::ApiError;
@@ -65,71 +66,50 @@ fn colour_map(mm: impl Iterator<Item = u16>, range: DepthRange) -> Vec<u8> {
     mm.flat_map(|v| depth_colour(v, range)).collect()
 }
 
-/// A raw image as rgb8 pixels.
+fn pixels(img: &RawImage) -> Result<Pixels, taco_dataset::frames::FrameError> {
+    taco_dataset::frames::decode_raw(&img.encoding, img.width, img.height, img.step, &img.data)
+}
+
+/// A raw image as rgb8 pixels: decoded by the one frame pipeline (`taco_dataset::frames`, the
+/// decoder every model input takes), depth colour-mapped; 32FC1 metres (which no model reads)
+/// here.
 fn raw_to_rgb(img: &RawImage, range: DepthRange) -> Result<Vec<u8>, ApiError> {
-    let n = img.width as usize * img.height as usize;
-    let bpp = taco_proto::camera::bytes_per_pixel(&img.encoding).ok_or_else(|| {
-        ApiError::Broken(format!(
-            "frame encoding {:?} is not supported",
-            img.encoding
-        ))
-    })? as usize;
-    let row = img.step as usize;
-    let packed = img.width as usize * bpp;
-    if row < packed || img.data.len() < row * (img.height as usize).saturating_sub(1) + packed {
-        return Err(ApiError::Broken(format!(
-            "{}×{} {} frame has {} bytes",
-            img.width,
-            img.height,
-            img.encoding,
-            img.data.len()
-        )));
-    }
-    let pixels = (0..img.height as usize)
-        .flat_map(|y| img.data[y * row..y * row + packed].chunks_exact(bpp));
-    Ok(match img.encoding.as_str() {
-        "rgb8" => pixels.flatten().copied().collect(),
-        "bgr8" => pixels.flat_map(|p| [p[2], p[1], p[0]]).collect(),
-        "rgba8" => pixels.flat_map(|p| [p[0], p[1], p[2]]).collect(),
-        "bgra8" => pixels.flat_map(|p| [p[2], p[1], p[0]]).collect(),
-        "mono8" | "8UC1" => pixels.flat_map(|p| [p[0]; 3]).collect(),
-        "16UC1" | "mono16" => colour_map(pixels.map(|p| u16::from_le_bytes([p[0], p[1]])), range),
-        "32FC1" => colour_map(
-            pixels.map(|p| {
-                let m = f32::from_le_bytes([p[0], p[1], p[2], p[3]]);
-                if m.is_finite() && m > 0.0 {
-                    (m * 1000.0).min(65535.0) as u16
-                } else {
-                    0
-                }
-            }),
-            range,
-        ),
-        other => {
+    if img.encoding == "32FC1" {
+        let (w, h, step) = (img.width as usize, img.height as usize, img.step as usize);
+        if step < w * 4 || img.data.len() < step * h.saturating_sub(1) + w * 4 {
             return Err(ApiError::Broken(format!(
-                "frame encoding {other:?} is not supported"
+                "{w}×{h} 32FC1 frame has {} bytes",
+                img.data.len()
             )));
         }
-    })
-    .and_then(|rgb: Vec<u8>| {
-        if rgb.len() == n * 3 {
-            Ok(rgb)
-        } else {
-            Err(ApiError::Broken("frame size does not match".into()))
-        }
-    })
+        let mm = (0..h).flat_map(|y| {
+            img.data[y * step..y * step + w * 4]
+                .chunks_exact(4)
+                .map(|p| {
+                    let m = f32::from_le_bytes([p[0], p[1], p[2], p[3]]);
+                    if m.is_finite() && m > 0.0 {
+                        (m * 1000.0).min(65535.0) as u16
+                    } else {
+                        0
+                    }
+                })
+        });
+        return Ok(colour_map(mm, range));
+    }
+    match pixels(img).map_err(|e| ApiError::Broken(format!("frame: {e}")))? {
+        Pixels::Rgb { data, .. } => Ok(data),
+        Pixels::Depth { mm, .. } => Ok(colour_map(mm.into_iter(), range)),
+    }
 }
 
 /// Depth values of a depth frame, mm (`None` for colour frames and undecodable ones).
 fn depth_mm(encoding: &str, data: &[u8]) -> Option<Vec<u16>> {
     if encoding == RawImage::ENCODING {
         let img = taco_proto::decode::<RawImage>(encoding, data).ok()?;
-        matches!(img.encoding.as_str(), "16UC1" | "mono16").then(|| {
-            img.data
-                .chunks_exact(2)
-                .map(|p| u16::from_le_bytes([p[0], p[1]]))
-                .collect()
-        })
+        match pixels(&img).ok()? {
+            Pixels::Depth { mm, .. } => Some(mm),
+            Pixels::Rgb { .. } => None,
+        }
     } else if encoding == CompressedImage::ENCODING {
         let img = taco_proto::decode::<CompressedImage>(encoding, data).ok()?;
         match image::load_from_memory(&img.data).ok()? {
