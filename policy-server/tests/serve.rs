@@ -319,18 +319,24 @@ async fn acts_over_zenoh_and_refuses_bad_requests_with_typed_errors() {
     .await
     .unwrap_err();
     assert_eq!(remote_code(&e), ErrorCode::BadRequest);
-    // An image whose bytes do not fill its header's size (any size is resized, as the
-    // training data was; a frame that does not decode is refused).
-    let mut small = observation(&info, 1, 0.0);
-    small.images[0].width = 80;
-    small.images[0].data = Blob(vec![0; 32 * 64 * 3]);
-    let e = act(bus, "pi", &request("a", 3, small, None))
+    // Any image size is resized as the training data was (one whose bytes do not fill its
+    // header does not pass the wire's validation); a camera the model does not read is the
+    // wrong shape.
+    let mut resized = observation(&info, 1, 0.0);
+    resized.images[0].width = 32;
+    resized.images[0].data = Blob(vec![0; 32 * 64 * 3]);
+    act(bus, "pi", &request("a", 4, resized, None))
+        .await
+        .unwrap();
+    let mut other = observation(&info, 1, 0.0);
+    other.images[0].camera = "no_such_camera".into();
+    let e = act(bus, "pi", &request("a", 5, other, None))
         .await
         .unwrap_err();
     assert_eq!(remote_code(&e), ErrorCode::WrongShape);
     let mut no_image = observation(&info, 1, 0.0);
     no_image.images.clear();
-    let e = act(bus, "pi", &request("a", 4, no_image, None))
+    let e = act(bus, "pi", &request("a", 6, no_image, None))
         .await
         .unwrap_err();
     assert_eq!(remote_code(&e), ErrorCode::WrongShape);

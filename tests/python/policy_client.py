@@ -109,11 +109,10 @@ def main():
         report["malformed"] = json.loads(body)
 
         if info["cameras"]:
+            # Frames of any size are resized as the training data was; a camera the model
+            # reads but the observation lacks is the wrong shape.
             bad = observation(info, robot_obs, 10)
-            bad["images"][0]["width"] += 1
-            cam = bad["images"][0]
-            bpp = 2 if cam["encoding"] == "16UC1" else 3
-            cam["data"] = bytes(cam["width"] * cam["height"] * bpp)
+            bad["images"][0]["camera"] = "no_such_camera"
         else:
             bad = observation(info, robot_obs[:-1], 10)
         req = {"session_id": "python-client", "stamp_ns": 1, "seq": 99, "observation": bad, "goal": None}
