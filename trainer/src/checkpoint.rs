@@ -231,3 +231,36 @@ impl Checkpoint {
             })
     }
 }
+
+/// Deletes all but the newest `keep` checkpoints (0 keeps all); never `current` nor the
+/// best-judged ones in `protected`.
+pub fn prune(dir: &Path, keep: usize, current: &str, protected: &[String]) {
+    if keep == 0 {
+        return;
+    }
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    let mut ids: Vec<String> = entries
+        .filter_map(|e| {
+            e.ok()?
+                .file_name()
+                .to_str()?
+                .strip_suffix(".json")
+                .map(str::to_owned)
+        })
+        // Checkpoints only, not `selection.json`.
+        .filter(|id| dir.join(format!("{id}.safetensors")).exists())
+        .collect();
+    ids.sort();
+    let excess = ids.len().saturating_sub(keep);
+    for id in ids
+        .into_iter()
+        .take(excess)
+        .filter(|i| i != current && !protected.contains(i))
+    {
+        for ext in ["json", "safetensors", "optim.safetensors"] {
+            let _ = std::fs::remove_file(dir.join(format!("{id}.{ext}")));
+        }
+    }
+}

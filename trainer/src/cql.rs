@@ -339,6 +339,36 @@ impl Critics {
     }
 }
 
+/// The actor step's figures of one micro-batch (TACO-RL and CQL+HER log the same).
+pub fn actor_metrics(loss: &Tensor, logp_pi: &Tensor, reward: &Tensor) -> Metrics {
+    Metrics::from([
+        ("actor_loss".to_owned(), loss.double_value(&[])),
+        (
+            "policy_logp".to_owned(),
+            logp_pi.mean(Kind::Float).double_value(&[]),
+        ),
+        (
+            "positives".to_owned(),
+            reward.mean(Kind::Float).double_value(&[]),
+        ),
+    ])
+}
+
+/// The value of s′ in the Bellman target: `V̄(s′)`, less `α·log π(a′|s′)` unless the backup
+/// is deterministic.
+pub fn backup_target(
+    next_value: &Tensor,
+    next_logp: &Tensor,
+    alpha: &Tensor,
+    deterministic: bool,
+) -> Tensor {
+    if deterministic {
+        next_value.shallow_clone()
+    } else {
+        next_value - alpha * next_logp
+    }
+}
+
 /// Uniform samples `[B, N, dims]` in [−1, 1] and their log-density `dims·ln ½`.
 pub fn uniform_actions(batch: i64, n: i64, dims: i64, device: tch::Device) -> (Tensor, f64) {
     (

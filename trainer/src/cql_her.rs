@@ -263,17 +263,7 @@ impl Learner for CqlHerLearner {
         self.actor_opt.minimize_mean(n, Some(rl.clip_grad), |i| {
             let u = &micro[i];
             let loss = actor_loss(actor, critics, u, &alpha, bc);
-            list.push(Metrics::from([
-                ("actor_loss".to_owned(), loss.double_value(&[])),
-                (
-                    "policy_logp".to_owned(),
-                    u.logp_pi.mean(Kind::Float).double_value(&[]),
-                ),
-                (
-                    "positives".to_owned(),
-                    u.reward.mean(Kind::Float).double_value(&[]),
-                ),
-            ]));
+            list.push(crate::cql::actor_metrics(&loss, &u.logp_pi, u.reward));
             loss
         });
         m.extend(mean_metrics(&list));
@@ -287,11 +277,12 @@ impl Learner for CqlHerLearner {
                 g: u.g,
                 a_data: u.a_data,
                 reward: u.reward,
-                target_next: if deterministic {
-                    u.next_value.shallow_clone()
-                } else {
-                    &u.next_value - &alpha * &u.next_logp
-                },
+                target_next: crate::cql::backup_target(
+                    &u.next_value,
+                    &u.next_logp,
+                    &alpha,
+                    deterministic,
+                ),
                 discount,
                 samples: &u.samples,
             })

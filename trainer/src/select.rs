@@ -19,6 +19,15 @@ use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::{Checkpoint, CheckpointError};
 
+/// Why a checkpoint's judgement could not be recorded.
+#[derive(Debug, thiserror::Error)]
+pub enum SelectError {
+    #[error("judging checkpoint {checkpoint} by rollouts failed: {message}")]
+    Judge { checkpoint: String, message: String },
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+}
+
 /// An error of a judge (it lives in another crate).
 pub type JudgeError = Box<dyn std::error::Error + Send + Sync>;
 
@@ -123,6 +132,37 @@ impl Selection {
         self.judged.push(j);
         self.judged.sort_by_key(|j| j.step);
         self.selected = self.ranked().first().map(|j| (*j).clone());
+    }
+
+    /// Has `judge` score `ck`, records it and writes the record to `dir`; returns the figures
+    /// for the metrics file (success, rollouts, wall seconds). A judge that fails is an error:
+    /// a score silently missing would select on the others.
+    pub fn judge(
+        &mut self,
+        judge: &mut dyn Judge,
+        ck: &Checkpoint,
+        dir: &Path,
+    ) -> Result<std::collections::BTreeMap<String, f64>, SelectError> {
+        let t0 = std::time::Instant::now();
+        let verdict = judge.judge(ck).map_err(|e| SelectError::Judge {
+            checkpoint: ck.meta.id.clone(),
+            message: e.to_string(),
+        })?;
+        let figures = [
+            ("success".to_owned(), verdict.score),
+            ("rollouts".to_owned(), verdict.rollouts as f64),
+            ("wall_s".to_owned(), t0.elapsed().as_secs_f64()),
+        ]
+        .into();
+        self.record(Judged {
+            id: ck.meta.id.clone(),
+            step: ck.meta.step,
+            score: verdict.score,
+            rollouts: verdict.rollouts,
+            details: verdict.details,
+        });
+        self.write(dir)?;
+        Ok(figures)
     }
 
     /// Writes `selection.json`, `selected`, and the selected checkpoint's `selection` field.

@@ -207,17 +207,7 @@ impl Learner for TacoRlLearner {
             } else {
                 (&alpha * &u.logp_pi - critics.min_q(&u.s, u.g, &u.z_pi)).mean(Kind::Float)
             };
-            actor.push(Metrics::from([
-                ("actor_loss".to_owned(), loss.double_value(&[])),
-                (
-                    "policy_logp".to_owned(),
-                    u.logp_pi.mean(Kind::Float).double_value(&[]),
-                ),
-                (
-                    "positives".to_owned(),
-                    u.reward.mean(Kind::Float).double_value(&[]),
-                ),
-            ]));
+            actor.push(crate::cql::actor_metrics(&loss, &u.logp_pi, u.reward));
             loss
         });
         m.extend(mean_metrics(&actor));
@@ -227,11 +217,12 @@ impl Learner for TacoRlLearner {
         let critic_batches: Vec<CriticBatch<'_>> = micro
             .iter()
             .map(|u| {
-                let target_next = if rl.deterministic_backup {
-                    u.next_value.shallow_clone()
-                } else {
-                    &u.next_value - &alpha * &u.next_logp
-                };
+                let target_next = crate::cql::backup_target(
+                    &u.next_value,
+                    &u.next_logp,
+                    &alpha,
+                    rl.deterministic_backup,
+                );
                 CriticBatch {
                     s: &u.s,
                     g: u.g,

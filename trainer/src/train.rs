@@ -93,8 +93,8 @@ pub enum TrainError {
     Lmp(String),
     #[error("the loader thread stopped")]
     LoaderStopped,
-    #[error("judging checkpoint {checkpoint} by rollouts failed: {message}")]
-    Judge { checkpoint: String, message: String },
+    #[error(transparent)]
+    Select(#[from] crate::select::SelectError),
     #[error("training diverged at step {step}: {metric} is {value}")]
     Diverged {
         step: u64,
@@ -542,31 +542,15 @@ pub fn train_judged(
                 && (step % select_every == 0 || step == total_steps)
             {
                 observer.stage("rollouts", 0, 1);
-                let t0 = Instant::now();
-                let verdict = j.judge(&ck).map_err(|e| TrainError::Judge {
-                    checkpoint: ck.meta.id.clone(),
-                    message: e.to_string(),
-                })?;
-                let mut m = Metrics::new();
-                m.insert("success".into(), verdict.score);
-                m.insert("rollouts".into(), verdict.rollouts as f64);
-                m.insert("wall_s".into(), t0.elapsed().as_secs_f64());
+                let m = sel.judge(j, &ck, &ck_dir)?;
                 write_line(&mut metrics_file, "select", step, &m);
                 observer.stage("rollouts", 1, 1);
-                sel.record(crate::select::Judged {
-                    id: ck.meta.id.clone(),
-                    step,
-                    score: verdict.score,
-                    rollouts: verdict.rollouts,
-                    details: verdict.details,
-                });
-                sel.write(&ck_dir)?;
             }
             let keep: Vec<String> = selection
                 .as_ref()
                 .map(|s| s.protected())
                 .unwrap_or_default();
-            prune(&ck_dir, cfg.run.keep_checkpoints, &ck.meta.id, &keep);
+            crate::checkpoint::prune(&ck_dir, cfg.run.keep_checkpoints, &ck.meta.id, &keep);
             observer.checkpoint(&ck);
             last_ck = Some(ck);
         }
@@ -594,37 +578,4 @@ pub fn train_judged(
         config: cfg,
         selected: selection.and_then(|s| s.selected.map(|j| j.id)),
     })
-}
-
-/// Deletes all but the newest `keep` checkpoints (0 keeps all); never `current` nor the
-/// best-judged ones in `protected`.
-fn prune(dir: &Path, keep: usize, current: &str, protected: &[String]) {
-    if keep == 0 {
-        return;
-    }
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return;
-    };
-    let mut ids: Vec<String> = entries
-        .filter_map(|e| {
-            e.ok()?
-                .file_name()
-                .to_str()?
-                .strip_suffix(".json")
-                .map(str::to_owned)
-        })
-        // Checkpoints only, not `selection.json`.
-        .filter(|id| dir.join(format!("{id}.safetensors")).exists())
-        .collect();
-    ids.sort();
-    let excess = ids.len().saturating_sub(keep);
-    for id in ids
-        .into_iter()
-        .take(excess)
-        .filter(|i| i != current && !protected.contains(i))
-    {
-        for ext in ["json", "safetensors", "optim.safetensors"] {
-            let _ = std::fs::remove_file(dir.join(format!("{id}.{ext}")));
-        }
-    }
 }

@@ -29,12 +29,7 @@ pub fn resolve_checkpoint(path: &Path) -> Result<Checkpoint, CheckpointError> {
         {
             return Ok(ck);
         }
-        let latest = dir.join("latest");
-        let id = std::fs::read_to_string(&latest).map_err(|source| CheckpointError::Read {
-            path: latest.clone(),
-            source,
-        })?;
-        Checkpoint::open(dir, id.trim())
+        latest_checkpoint(dir)
     };
     if path.is_dir() {
         if path.join("checkpoints").is_dir() {
