@@ -139,6 +139,32 @@ fn wait_listening(port: u16, what: &str) {
     }
 }
 
+/// The driver's 1 kHz loop rate as `robot/status` reports it, the median over two seconds.
+async fn loop_rate_hz(bus: &Bus) -> f64 {
+    let mut status = bus
+        .subscriber::<RobotStatus>(&bus.keys().robot_status(), Delivery::Queue(256))
+        .await
+        .unwrap();
+    let mut rates = Vec::new();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
+    while let Ok(Ok(s)) = tokio::time::timeout_at(deadline, status.recv()).await {
+        if let Some(l) = s.msg.control_loop.filter(|l| l.rate_hz > 0.0) {
+            rates.push(l.rate_hz);
+        }
+    }
+    assert!(!rates.is_empty(), "no robot/status with a loop rate in 2 s");
+    rates.sort_by(f64::total_cmp);
+    rates[rates.len() / 2]
+}
+
+/// The check's rise limit and settle time for a loop at `loop_hz`: 2 s and 3 s at 1 kHz
+/// (franka-sim's 30° turns take 0.8–1.2 s there, and the loop's rate varies over a check),
+/// stretched by how far the loop falls short.
+fn time_limits(loop_hz: f64) -> (f64, f64) {
+    let stretch = (1000.0 / loop_hz).clamp(1.0, 4.0);
+    (2.0 * stretch, 3.0 * stretch)
+}
+
 #[test]
 fn the_franka_driver_on_franka_sim() {
     let Some(bin) = franka_bin() else {
@@ -168,20 +194,34 @@ fn the_franka_driver_on_franka_sim() {
     );
     wait_listening(port, "taco robot franka");
 
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let bus = rt
+        .block_on(Bus::open(&BusArgs {
+            connect: vec![endpoint.clone()],
+            ..BusArgs::default()
+        }))
+        .unwrap();
+
     // 1. The conformance check, over the bus only.
+    // The check's clock is the wall's, franka-sim's is its own: MuJoCo in Python steps the
+    // arm once per command cycle and on a shared 2-core machine runs below real time (it logs
+    // "simulation running at 0.6x real time"), which stretches every motion by the inverse.
+    // The driver reports the loop's achieved rate, so the time limits are scaled by it: 30°
+    // turns rise in 0.8–1.2 s at 1 kHz (the rotation budget, per axis, of the target control
+    // and the impedance lag), 1.0–2.3 s at 550–750 Hz. A real arm is judged at the defaults.
+    let loop_hz = rt.block_on(loop_rate_hz(&bus));
+    let (max_rise_s, settle_s) = time_limits(loop_hz);
+    eprintln!(
+        "franka-sim's loop at {loop_hz:.0} Hz: rise limit {max_rise_s:.2} s, settle {settle_s:.2} s"
+    );
     let out = taco()
-        // 30° turns rise in 0.8–1.2 s on franka-sim here (the rotation budget of the target
-        // control and the impedance lag of a simulated arm on a shared 2-core machine without
-        // a real-time kernel); the default 1 s limit is for a real arm.
-        .args([
-            "robot",
-            "check",
-            "--json",
-            "--max-rise-s",
-            "1.5",
-            "--zenoh-connect",
-            &endpoint,
-        ])
+        .args(["robot", "check", "--json"])
+        .args(["--max-rise-s", &format!("{max_rise_s:.2}")])
+        .args(["--settle-s", &format!("{settle_s:.2}")])
+        .args(["--zenoh-connect", &endpoint])
         .output()
         .unwrap();
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
@@ -204,17 +244,6 @@ fn the_franka_driver_on_franka_sim() {
         "failed rules: {failed:#?}"
     );
     assert_eq!(report["driver"], "franka");
-
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    let bus = rt
-        .block_on(Bus::open(&BusArgs {
-            connect: vec![endpoint.clone()],
-            ..BusArgs::default()
-        }))
-        .unwrap();
 
     // 2. Operator → teleop → the Franka, recorded and derived.
     let data = dir.path().join("data");
