@@ -120,7 +120,7 @@ pub fn derived_dir(path: &Path, rate_hz: u32) -> Result<PathBuf, CacheError> {
     Err(CacheError::NotDerived(path.to_owned()))
 }
 
-fn stream_of(kind: ModalityKind) -> Option<String> {
+fn stream_of(kind: ModalityKind<'_>) -> Option<String> {
     match kind {
         ModalityKind::Rgb(cam) => Some(format!("{cam}/rgb")),
         ModalityKind::Depth(cam) => Some(format!("{cam}/depth")),
@@ -129,7 +129,7 @@ fn stream_of(kind: ModalityKind) -> Option<String> {
 }
 
 /// The image modalities a config needs, with their sizes, in config order.
-fn image_specs(cfg: &TrainConfig) -> Vec<(String, ModalityKind, u32, u32)> {
+fn image_specs(cfg: &TrainConfig) -> Vec<(String, ModalityKind<'_>, u32, u32)> {
     cfg.modality_kinds()
         .into_iter()
         .filter(|(_, k)| k.is_image())

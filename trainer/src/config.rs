@@ -47,8 +47,12 @@ impl std::str::FromStr for Algorithm {
     }
 }
 
-/// The observation modalities a model may use.
-pub const MODALITIES: [&str; 6] = [
+/// The observation modalities a model may use: any camera as `rgb:<camera>` or
+/// `depth:<camera>` (its `camera/<camera>/rgb` or `/depth` stream in the derived episodes), and
+/// the low-dimensional fields. The underscore names are the first two cameras' older spelling.
+pub const MODALITIES: [&str; 8] = [
+    "rgb:<camera>",
+    "depth:<camera>",
     "rgb_static",
     "rgb_gripper",
     "depth_static",
@@ -57,19 +61,34 @@ pub const MODALITIES: [&str; 6] = [
     "scene_obs",
 ];
 
-/// Where a modality's data comes from in a derived episode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ModalityKind {
+/// The smallest image side the vision encoder's convolutions (8/4, 4/2, 3/1) leave a
+/// feature map of: `crate::models::VisionEncoder::feature_side(36) == 1`.
+pub const MIN_IMAGE_SIDE: u32 = 36;
+
+/// Where a modality's data comes from in a derived episode; a camera borrows its name from
+/// the modality's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum ModalityKind<'a> {
     /// An rgb8 camera stream (`camera/<name>/rgb`).
-    Rgb(&'static str),
+    Rgb(&'a str),
     /// A 16UC1 depth stream in millimetres (`camera/<name>/depth`).
-    Depth(&'static str),
+    Depth(&'a str),
     RobotObs,
     SceneObs,
 }
 
-impl ModalityKind {
-    pub fn of(name: &str) -> Option<Self> {
+impl<'a> ModalityKind<'a> {
+    pub fn of(name: &'a str) -> Option<Self> {
+        if let Some((kind, camera)) = name.split_once(':') {
+            if !valid_camera_name(camera) {
+                return None;
+            }
+            return match kind {
+                "rgb" => Some(Self::Rgb(camera)),
+                "depth" => Some(Self::Depth(camera)),
+                _ => None,
+            };
+        }
         Some(match name {
             "rgb_static" => Self::Rgb("static"),
             "rgb_gripper" => Self::Rgb("gripper"),
@@ -92,6 +111,16 @@ impl ModalityKind {
             _ => 1,
         }
     }
+}
+
+/// A camera name is one key level and one path component: letters, digits, `_` and `-`
+/// (it names a Zenoh key, a cache file and a variable-store path, where `.` would split it).
+pub fn valid_camera_name(camera: &str) -> bool {
+    !camera.is_empty()
+        && camera.len() <= 64
+        && camera
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
 
 /// Size and augmentation of one image modality.
@@ -382,7 +411,8 @@ pub enum ConfigError {
 
 impl TrainConfig {
     /// `preset`, then the TOML document `overrides` (any subset of the fields), then each
-    /// `key=value` of `sets` (value in TOML syntax; a bare word is taken as a string).
+    /// `key=value` of `sets` (a TOML dotted key and a value in TOML syntax; a bare word is
+    /// taken as a string).
     pub fn resolve(
         preset: &str,
         overrides: Option<&str>,
@@ -400,17 +430,15 @@ impl TrainConfig {
             let (key, raw) = set
                 .split_once('=')
                 .ok_or_else(|| ConfigError::BadSet(set.clone()))?;
-            let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
-                .ok()
-                .and_then(|mut t| t.remove("v"))
-                .unwrap_or_else(|| toml::Value::String(raw.to_owned()));
-            let mut patch = parsed;
-            for part in key.trim().rsplit('.') {
-                if part.is_empty() {
-                    return Err(ConfigError::BadSet(set.clone()));
-                }
-                patch = toml::Value::Table(toml::Table::from_iter([(part.to_owned(), patch)]));
-            }
+            // The key is a TOML dotted key (so `data.images."rgb:wrist"` quotes a segment).
+            let key = key.trim();
+            let patch = toml::from_str::<toml::Table>(&format!("{key} = {raw}"))
+                .or_else(|_| {
+                    let quoted = toml::Value::String(raw.to_owned());
+                    toml::from_str::<toml::Table>(&format!("{key} = {quoted}"))
+                })
+                .map(toml::Value::Table)
+                .map_err(|_| ConfigError::BadSet(set.clone()))?;
             merge(&mut value, patch);
         }
         let mut config: Self = value
@@ -442,7 +470,7 @@ impl TrainConfig {
     }
 
     /// The modalities in fusion order with their kinds.
-    pub fn modality_kinds(&self) -> Vec<(String, ModalityKind)> {
+    pub fn modality_kinds(&self) -> Vec<(String, ModalityKind<'_>)> {
         self.data
             .modalities
             .iter()
@@ -464,6 +492,7 @@ impl TrainConfig {
             return bad("data.modalities is empty".into());
         }
         let mut seen = std::collections::BTreeSet::new();
+        let mut streams = std::collections::BTreeSet::new();
         for m in &self.data.modalities {
             let Some(kind) = ModalityKind::of(m) else {
                 return bad(format!(
@@ -474,11 +503,18 @@ impl TrainConfig {
             if !seen.insert(m) {
                 return bad(format!("modality {m:?} listed twice"));
             }
+            // `rgb_static` and `rgb:static` are one stream; reading it twice is a mistake.
+            if !streams.insert(kind) {
+                return bad(format!("modality {m:?} reads a stream another one reads"));
+            }
             if kind.is_image() {
                 match self.data.images.get(m) {
                     None => return bad(format!("data.images has no size for {m:?}")),
-                    Some(i) if i.height < 16 || i.width < 16 => {
-                        return bad(format!("{m}: images must be at least 16×16"));
+                    Some(i) if i.height < MIN_IMAGE_SIDE || i.width < MIN_IMAGE_SIDE => {
+                        return bad(format!(
+                            "{m}: images must be at least {MIN_IMAGE_SIDE}×{MIN_IMAGE_SIDE} \
+                             (the vision encoder's convolutions leave nothing of a smaller one)"
+                        ));
                     }
                     Some(i) if i.shift_pad * 2 >= i.height.min(i.width) => {
                         return bad(format!("{m}: shift_pad too large for the image"));
@@ -574,6 +610,72 @@ fn merge(base: &mut toml::Value, patch: toml::Value) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_smallest_image_is_the_smallest_the_encoder_reads() {
+        let side = |s: u32| crate::models::VisionEncoder::feature_side(i64::from(s));
+        assert_eq!(side(MIN_IMAGE_SIDE), 1);
+        assert_eq!(side(MIN_IMAGE_SIDE - 1), 0);
+        let e = TrainConfig::resolve(
+            "cpu",
+            None,
+            &["data.images.rgb_static={height=35, width=64, shift_pad=2}".into()],
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("at least 36×36"), "{e}");
+    }
+
+    #[test]
+    fn any_camera_is_a_modality_by_name() {
+        assert_eq!(
+            ModalityKind::of("rgb:wrist"),
+            Some(ModalityKind::Rgb("wrist"))
+        );
+        assert_eq!(
+            ModalityKind::of("depth:front-2"),
+            Some(ModalityKind::Depth("front-2"))
+        );
+        assert_eq!(
+            ModalityKind::of("rgb:static"),
+            ModalityKind::of("rgb_static")
+        );
+        for bad in ["rgb:", "rgb:a.b", "rgb:a/b", "ir:wrist", "rgb_wrist"] {
+            assert_eq!(ModalityKind::of(bad), None, "{bad}");
+        }
+        let c = TrainConfig::resolve(
+            "cpu",
+            None,
+            &[
+                "data.modalities=[\"rgb:static\", \"rgb:wrist\", \"robot_obs\"]".into(),
+                "data.images.\"rgb:wrist\"={height=48, width=48, shift_pad=2}".into(),
+                "data.images.\"rgb:static\"={height=64, width=64, shift_pad=4}".into(),
+            ],
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let kinds: Vec<_> = c.modality_kinds().into_iter().map(|(_, k)| k).collect();
+        assert_eq!(
+            kinds,
+            [
+                ModalityKind::Rgb("static"),
+                ModalityKind::Rgb("wrist"),
+                ModalityKind::RobotObs
+            ]
+        );
+        // A camera without a size, and one stream under two names, are refused.
+        let e = TrainConfig::resolve("cpu", None, &["data.modalities=[\"rgb:left\"]".into()])
+            .unwrap_err();
+        assert!(e.to_string().contains("no size for \"rgb:left\""), "{e}");
+        let e = TrainConfig::resolve(
+            "cpu",
+            None,
+            &[
+                "data.modalities=[\"rgb_static\", \"rgb:static\"]".into(),
+                "data.images.\"rgb:static\"={height=64, width=64, shift_pad=4}".into(),
+            ],
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("another one reads"), "{e}");
+    }
 
     #[test]
     fn presets_resolve_and_round_trip() {

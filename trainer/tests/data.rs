@@ -95,8 +95,8 @@ fn cache_holds_the_derived_steps_and_frames() {
     let small = common::config(
         "cpu",
         &[
-            "data.images.rgb_static.height=32",
-            "data.images.rgb_static.width=32",
+            "data.images.rgb_static.height=40",
+            "data.images.rgb_static.width=40",
             "data.images.rgb_static.shift_pad=2",
         ],
     );
@@ -104,7 +104,7 @@ fn cache_holds_the_derived_steps_and_frames() {
     assert_ne!(resized.dir, cache.dir);
     assert_eq!(
         resized.array("rgb_static").unwrap().size()[1..],
-        [32, 32, 3]
+        [40, 40, 3]
     );
 
     // A damaged cache is reported, not trained on.
@@ -397,4 +397,116 @@ fn knn_goals_key_on_the_right_frame_and_fall_back_within_the_split() {
             }
         }
     }
+}
+
+/// The fixture's derived episodes with the gripper camera renamed `wrist`: a camera no code
+/// names. Returns the copy's `derived/15hz`.
+fn with_wrist_camera(root: &std::path::Path) -> std::path::PathBuf {
+    use std::sync::Arc;
+    let out = root.join("derived/15hz");
+    std::fs::create_dir_all(&out).unwrap();
+    for entry in std::fs::read_dir(common::derived()).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_owned();
+        if path.extension().is_none_or(|e| e != "mcap") {
+            std::fs::copy(&path, out.join(name)).unwrap();
+            continue;
+        }
+        let bytes = std::fs::read(&path).unwrap();
+        let file = std::io::BufWriter::new(std::fs::File::create(out.join(name)).unwrap());
+        let mut writer = mcap::Writer::new(file).unwrap();
+        let mut renamed = std::collections::BTreeMap::new();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let mut m = m.unwrap();
+            if let Some(rest) = m.channel.topic.strip_prefix("camera/gripper/") {
+                let channel = renamed.entry(m.channel.id).or_insert_with(|| {
+                    let mut c = (*m.channel).clone();
+                    c.topic = format!("camera/wrist/{rest}");
+                    Arc::new(c)
+                });
+                m.channel = Arc::clone(channel);
+            }
+            writer.write(&m).unwrap();
+        }
+        writer.finish().unwrap();
+    }
+    out
+}
+
+#[test]
+fn a_third_camera_is_a_modality_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let derived_dir = with_wrist_camera(dir.path());
+    let cfg = common::config(
+        "cpu",
+        &[
+            "data.modalities=[\"rgb:static\",\"rgb:wrist\",\"robot_obs\"]",
+            "data.images.\"rgb:static\"={height=64, width=64, shift_pad=4}",
+            "data.images.\"rgb:wrist\"={height=40, width=40, shift_pad=2}",
+        ],
+    );
+    let cache =
+        Cache::build_or_open(&derived_dir, &dir.path().join("cache"), &cfg, |_, _| {}).unwrap();
+    let wrist = cache.array("rgb:wrist").unwrap();
+    assert_eq!(wrist.size(), [cache.meta.frames as i64, 40, 40, 3]);
+    // The renamed stream's frames are the fixture's gripper frames, resized from 48² to 40²
+    // like any camera's, and not the static camera's.
+    let fixture = common::config(
+        "cpu",
+        &[
+            "data.modalities=[\"rgb_gripper\"]",
+            "data.images.rgb_gripper={height=40, width=40, shift_pad=2}",
+        ],
+    );
+    let reference = Cache::build_or_open(
+        &common::derived(),
+        &dir.path().join("ref"),
+        &fixture,
+        |_, _| {},
+    )
+    .unwrap();
+    let gripper = reference.array("rgb_gripper").unwrap();
+    assert!(wrist.equal(&gripper), "wrist frames are not the gripper's");
+    assert!(
+        !cache
+            .array("rgb:static")
+            .unwrap()
+            .narrow(1, 0, 32)
+            .narrow(2, 0, 32)
+            .equal(&wrist)
+    );
+
+    // Batches carry it in config order, and a model reads it like any camera.
+    let episodes: Vec<usize> = (0..cache.meta.episodes.len()).collect();
+    let mut builder =
+        BatchBuilder::new(&cache, &cfg, BatchKind::Windows, &episodes, None, 4).unwrap();
+    let batch = builder.next_batch();
+    assert_eq!(batch.obs.len(), 3);
+    assert_eq!(batch.obs[1].size()[2..], [3, 40, 40]);
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let dims = taco_trainer::models::ObsDims {
+        robot_obs: batch.obs[2].size()[2],
+        scene_obs: 0,
+    };
+    let lmp = taco_trainer::models::Lmp::new(&vs.root(), &cfg, &dims);
+    assert!(
+        vs.variables()
+            .keys()
+            .any(|k| k.starts_with("perceptual.rgb:wrist."))
+    );
+    let loss = lmp.losses(&batch.obs, &batch.actions, &cfg, false).total;
+    assert!(loss.double_value(&[]).is_finite());
+
+    // A camera the dataset lacks is named in the error.
+    let missing = common::config(
+        "cpu",
+        &[
+            "data.modalities=[\"rgb:left\",\"robot_obs\"]",
+            "data.images.\"rgb:left\"={height=40, width=40, shift_pad=2}",
+        ],
+    );
+    let err = Cache::build_or_open(&derived_dir, &dir.path().join("cache"), &missing, |_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("left"), "{err}");
 }
