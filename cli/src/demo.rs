@@ -334,7 +334,7 @@ struct TrainBar(ProgressBar);
 
 #[cfg(feature = "torch")]
 impl taco_trainer::train::Observer for TrainBar {
-    fn step(&mut self, step: u64, total: u64, m: &taco_trainer::train::Metrics) {
+    fn step(&mut self, step: u64, total: u64, m: &taco_trainer::learner::Metrics) {
         self.0.set_length(total);
         self.0.set_position(step);
         if let Some((k, v)) = m
@@ -398,7 +398,7 @@ fn train_stage(out: &std::path::Path) -> anyhow::Result<Vec<String>> {
             "{:<7} {} steps, {} {first:.3} -> {last:.3}, {:.0} samples/s, {:.1}% waiting for data; {}",
             algorithm.name(),
             report.steps,
-            train::main_loss(algorithm),
+            taco_trainer::learner::main_loss(algorithm),
             report.samples_per_s,
             100.0 * report.data_wait_fraction,
             report.checkpoint.meta_path.display()

@@ -7,8 +7,9 @@ use std::sync::{Arc, Mutex};
 use anyhow::Context as _;
 use taco_trainer::checkpoint::Checkpoint;
 use taco_trainer::config::{Algorithm, TrainConfig};
+use taco_trainer::learner::{Metrics, main_loss};
 use taco_trainer::node;
-use taco_trainer::train::{self, Metrics, Observer, RunOptions};
+use taco_trainer::train::{self, Observer, RunOptions};
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
@@ -84,7 +85,7 @@ impl Observer for Bars {
         self.stage.finish_and_clear();
         self.steps.set_length(total);
         self.steps.set_position(step);
-        let loss = train::main_loss(self.algorithm);
+        let loss = main_loss(self.algorithm);
         let value = m
             .get(loss)
             .or_else(|| m.get("q1_loss"))
@@ -271,7 +272,7 @@ pub async fn run(args: TrainArgs) -> anyhow::Result<()> {
         report.steps,
         report.samples_per_s,
         100.0 * report.data_wait_fraction,
-        train::main_loss(report.algorithm),
+        main_loss(report.algorithm),
         report.first_loss,
         report.last_loss
     );

@@ -1,12 +1,7 @@
-//! A checkpoint loaded for inference: the networks a policy acts with, rebuilt from the
-//! resolved config stored in the checkpoint (so serving can never disagree with training on a
-//! layer), the input specification (image sizes, normalisation), and the three ways of acting:
-//!
-//! - **LMP**: the prior `p(z | s, g)` is *sampled* at each re-plan (the reference's baseline),
-//!   then the RNN decoder acts on `[z, embedding(s)]`;
-//! - **TACO-RL**: the actor's deterministic output `tanh(mean)` is the plan; the decoder is the
-//!   LMP decoder fine-tuned during RL;
-//! - **CQL+HER**: a flat policy, `tanh(mean)` and the likelier gripper every step.
+//! A checkpoint loaded for inference: its acting networks ([`taco_trainer::policy::PolicyNet`],
+//! built by the trainer's own constructors from the resolved config stored in the checkpoint,
+//! so serving can never disagree with training on a layer), the input specification (image
+//! sizes, normalisation), and preprocessing.
 //!
 //! Preprocessing is the training pipeline's, value for value: rgb `x/255·2−1`, depth clamped
 //! to `[near, far]` metres and mapped to [−1, 1], state `(x − mean)/std` with stats.json's
@@ -18,9 +13,8 @@ use taco_dataset::frames::{self, FrameError, FramePath, Pixels};
 use taco_proto::{ActionSpec, CameraSpec, ImageFrame, Observation, PolicyInfo};
 use taco_trainer::checkpoint::{ActionSpecMeta, Checkpoint, CheckpointError};
 use taco_trainer::config::{Algorithm, ModalityKind, TrainConfig};
-use taco_trainer::cql::VisualActor;
-use taco_trainer::cql_her::FlatActor;
-use taco_trainer::models::{ActionDecoder, CONTINUOUS_DIMS, Lmp, Obs, ObsDims, PerceptualEncoder};
+use taco_trainer::models::{CONTINUOUS_DIMS, Obs, ObsDims};
+use taco_trainer::policy::PolicyNet;
 use taco_trainer::rng::Rng;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
@@ -68,16 +62,6 @@ enum Input {
     },
 }
 
-enum Net {
-    Lmp(Lmp),
-    TacoRl {
-        perceptual: PerceptualEncoder,
-        decoder: ActionDecoder,
-        actor: VisualActor,
-    },
-    CqlHer(FlatActor),
-}
-
 /// A checkpoint ready to act.
 pub struct LoadedPolicy {
     pub id: String,
@@ -88,7 +72,7 @@ pub struct LoadedPolicy {
     depth_near_m: f64,
     depth_far_m: f64,
     plan_dim: i64,
-    net: Net,
+    net: PolicyNet,
     // Owns the weights the modules above point into.
     _vs: VarStore,
 }
@@ -182,24 +166,7 @@ impl LoadedPolicy {
             });
         }
         let mut vs = VarStore::new(device);
-        let root = vs.root();
-        let net = match algorithm {
-            Algorithm::Lmp => Net::Lmp(Lmp::new(&root, &cfg, &dims)),
-            Algorithm::Tacorl => {
-                let perceptual = PerceptualEncoder::new(&(&root / "perceptual"), &cfg, &dims);
-                let e = perceptual.emb_dim;
-                Net::TacoRl {
-                    decoder: ActionDecoder::new(
-                        &(&root / "action_decoder"),
-                        cfg.model.plan_dim + e,
-                        &cfg.model,
-                    ),
-                    actor: VisualActor::new(&(&root / "actor"), &cfg, &dims, cfg.model.plan_dim),
-                    perceptual,
-                }
-            }
-            Algorithm::CqlHer => Net::CqlHer(FlatActor::new(&(&root / "actor"), &cfg, &dims)),
-        };
+        let net = PolicyNet::new(algorithm, &vs.root(), &cfg, &dims);
         ckpt.load_into(&mut vs)?;
         vs.freeze();
         Ok(Self {
@@ -218,14 +185,15 @@ impl LoadedPolicy {
 
     /// Steps between re-plans (1 for the flat CQL+HER policy).
     pub fn plan_duration_steps(&self) -> u32 {
-        match self.net {
-            Net::CqlHer(_) => 1,
-            _ => self.action.plan_duration_steps.max(1),
+        if self.net.is_flat() {
+            1
+        } else {
+            self.action.plan_duration_steps.max(1)
         }
     }
 
     pub fn has_decoder(&self) -> bool {
-        !matches!(self.net, Net::CqlHer(_))
+        !self.net.is_flat()
     }
 
     pub fn plan_dim(&self) -> i64 {
@@ -381,41 +349,22 @@ impl LoadedPolicy {
             .collect()
     }
 
-    /// New latent plans `[B, P]` for states `s` and goals `g`; `eps` `[B, P]` is the
-    /// standard-normal noise of the LMP prior's sample (unused by TACO-RL's mode).
+    /// New latent plans `[B, P]` (see [`PolicyNet::plan`]).
     pub fn plan(&self, s: &Obs, g: &Obs, eps: &Tensor) -> Tensor {
-        tch::no_grad(|| match &self.net {
-            Net::Lmp(lmp) => {
-                let prior = lmp.prior(&lmp.perceptual.forward(s), &lmp.perceptual.forward(g));
-                (&prior.mean + &prior.std * eps.to_device(self.device)).tanh()
-            }
-            Net::TacoRl { actor, .. } => actor.dist(s, g).mode(),
-            Net::CqlHer(_) => Tensor::zeros([s[0].size()[0], 0], (Kind::Float, self.device)),
-        })
+        self.net.plan(s, g, eps)
     }
 
-    /// A zero RNN state for one session: `[layers, 1, hidden]`.
+    /// A zero RNN state for one session, none for the flat policy.
     pub fn initial_hidden(&self) -> Option<Tensor> {
-        match &self.net {
-            Net::Lmp(lmp) => Some(lmp.action_decoder.initial_hidden(1, self.device)),
-            Net::TacoRl { decoder, .. } => Some(decoder.initial_hidden(1, self.device)),
-            Net::CqlHer(_) => None,
-        }
+        self.net.initial_hidden()
     }
 
     /// Mixture components of the decoder (0 without one).
     pub fn mixtures(&self) -> i64 {
-        match &self.net {
-            Net::Lmp(lmp) => lmp.action_decoder.mixtures(),
-            Net::TacoRl { decoder, .. } => decoder.mixtures(),
-            Net::CqlHer(_) => 0,
-        }
+        self.net.mixtures()
     }
 
-    /// One decoder step for a batch: `plan` `[B, P]`, `hidden` `[layers, B, H]`, the uniform
-    /// draws `u_component` `[B, 1, 6, K]` and `u_value` `[B, 1, 6]`. Returns actions `[B, 7]`
-    /// and the next hidden state. For CQL+HER (no decoder) the flat policy's mode, `goal`
-    /// being required then.
+    /// One step for a batch (see [`PolicyNet::act`]).
     pub fn act(
         &self,
         s: &Obs,
@@ -424,28 +373,7 @@ impl LoadedPolicy {
         hidden: Option<&Tensor>,
         noise: (&Tensor, &Tensor),
     ) -> (Tensor, Option<Tensor>) {
-        tch::no_grad(|| {
-            let (decoder, perceptual) = match &self.net {
-                Net::Lmp(lmp) => (&lmp.action_decoder, &lmp.perceptual),
-                Net::TacoRl {
-                    decoder,
-                    perceptual,
-                    ..
-                } => (decoder, perceptual),
-                Net::CqlHer(actor) => {
-                    let g = goal.unwrap_or(s);
-                    return (actor.mode(s, g), None);
-                }
-            };
-            let emb = perceptual.forward(s).unsqueeze(1);
-            let out = decoder.forward(&plan.to_device(self.device), &emb, hidden, false);
-            let a = decoder.sample_from(
-                &out,
-                &noise.0.to_device(self.device),
-                &noise.1.to_device(self.device),
-            );
-            (a.select(1, 0), Some(out.hidden))
-        })
+        self.net.act(s, goal, plan, hidden, noise)
     }
 }
 
@@ -561,7 +489,8 @@ pub fn fresh_checkpoint(
     scene_obs_dim: i64,
 ) -> Result<Checkpoint, CheckpointError> {
     use taco_trainer::checkpoint::CheckpointMeta;
-    use taco_trainer::train::{action_spec, build_learner, observation_spec_with};
+    use taco_trainer::learner::build_learner;
+    use taco_trainer::train::{action_spec, observation_spec_with};
     let dims = ObsDims {
         robot_obs: taco_proto::conventions::ROBOT_OBS_DIM as i64,
         scene_obs: scene_obs_dim,

@@ -111,3 +111,44 @@ fn a_camera_frame_is_the_same_model_input_in_training_and_in_serving() {
         "depth: serving's input differs from training's"
     );
 }
+
+#[test]
+fn a_camera_named_by_config_is_announced_and_read_by_its_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let sets = vec![
+        "data.modalities=[\"rgb:wrist\",\"robot_obs\"]".to_owned(),
+        "data.images.\"rgb:wrist\"={height=48, width=40, shift_pad=2}".to_owned(),
+    ];
+    let cfg = TrainConfig::resolve("cpu", None, &sets).unwrap();
+    let ck = fresh_checkpoint(dir.path(), "tacorl-00000001", Algorithm::Tacorl, &cfg, 0).unwrap();
+    let policy = LoadedPolicy::load(&ck, tch::Device::Cpu).unwrap();
+    let info = policy.info("p");
+    assert_eq!(
+        info.cameras,
+        [CameraSpec {
+            camera: "wrist".into(),
+            encoding: "rgb8".into(),
+            width: 40,
+            height: 48,
+        }]
+    );
+    let frame = |camera: &str| {
+        let mut img = fit_wire_image(
+            RawImage::ENCODING,
+            &camera_message("rgb8", 64, 64),
+            &info.cameras[0],
+        )
+        .unwrap();
+        camera.clone_into(&mut img.camera);
+        img
+    };
+    let obs = |camera: &str| Observation {
+        robot_obs: vec![0.0; 15],
+        scene_obs: Vec::new(),
+        images: vec![frame(camera)],
+    };
+    let inputs = policy.preprocess(&obs("wrist")).unwrap();
+    assert_eq!(inputs[0].size(), [3, 48, 40]);
+    let err = policy.preprocess(&obs("gripper")).unwrap_err();
+    assert!(err.0.contains("\"wrist\""), "{err}");
+}

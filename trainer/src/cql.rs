@@ -25,11 +25,11 @@ use tch::{Kind, Tensor};
 
 use crate::config::{RlConfig, TrainConfig};
 use crate::dist::{self, TanhNormal};
+use crate::learner::{Metrics, mean_metrics, sorted_params};
 use crate::models::{
     CriticMlp, GoalEncoder, Obs, ObsDims, PerceptualEncoder, PlanProposal, state_goal_encoders,
 };
 use crate::optim::{Adam, backward_mean, mean_of, soft_update};
-use crate::train::{Metrics, mean_metrics, sorted_params};
 
 /// `[embedding(s), goal_encoder(embedding(g))]`: what every actor and critic conditions on.
 pub fn state_goal_features(

@@ -11,13 +11,13 @@ use tch::{Device, Kind, Tensor};
 
 use crate::config::{Algorithm, GripperGradient, TrainConfig};
 use crate::cql::{ConservativeSamples, CriticBatch, Critics, state_goal_features, uniform_actions};
+use crate::learner::{Learner, Metrics, mean_metrics, sorted_params};
 use crate::loader::{Batch, BatchKind};
 use crate::models::{
     CONTINUOUS_DIMS, GoalEncoder, Obs, ObsDims, PerceptualEncoder, PlanProposal, obs_frame,
     small_uniform, state_goal_encoders, torch_linear,
 };
 use crate::optim::Adam;
-use crate::train::{Learner, Metrics, mean_metrics, sorted_params};
 
 const ACTION_DIM: i64 = CONTINUOUS_DIMS + 1;
 
@@ -33,6 +33,11 @@ pub struct FlatActor {
 }
 
 impl FlatActor {
+    /// The actor under `<root>/actor`, where the learner trains it and a checkpoint holds it.
+    pub fn under(root: &nn::Path<'_>, cfg: &TrainConfig, dims: &ObsDims) -> Self {
+        Self::new(&(root / "actor"), cfg, dims)
+    }
+
     pub fn new(p: &nn::Path<'_>, cfg: &TrainConfig, dims: &ObsDims) -> Self {
         let (perceptual, goal_encoder) = state_goal_encoders(p, cfg, dims);
         let e = perceptual.emb_dim;
@@ -156,7 +161,7 @@ pub struct CqlHerLearner {
 impl CqlHerLearner {
     pub fn new(cfg: &TrainConfig, dims: &ObsDims, device: Device) -> Self {
         let vs = VarStore::new(device);
-        let actor = FlatActor::new(&(vs.root() / "actor"), cfg, dims);
+        let actor = FlatActor::under(&vs.root(), cfg, dims);
         let critics = Critics::new(&vs, cfg, dims, ACTION_DIM);
         Self {
             actor_opt: Adam::new("actor", sorted_params(&vs, "actor."), cfg.rl.actor_lr),

@@ -7,7 +7,9 @@
 //! - [`cache`], [`sampler`], [`augment`], [`loader`]: derived datasets → a memory-mapped cache
 //!   → windows, goals and transitions → augmented batches from a prefetching thread.
 //! - [`dist`], [`models`], [`optim`]: the probability pieces, the networks, Adam with state.
-//! - [`lmp`], [`tacorl`], [`cql_her`]: one update of each algorithm.
+//! - [`learner`]: the algorithm seam (the learner trait, metrics, building one);
+//!   [`lmp`], [`tacorl`], [`cql_her`]: each algorithm's learner and inference networks,
+//!   [`policy`]: a checkpoint's networks for acting.
 //! - [`train`]: the loop (resume, validation, metrics, checkpoints); [`checkpoint`] the format.
 
 pub mod augment;
@@ -19,11 +21,13 @@ pub mod cql_her;
 pub mod device;
 pub mod dist;
 pub mod knn;
+pub mod learner;
 pub mod lmp;
 pub mod loader;
 pub mod models;
 pub mod node;
 pub mod optim;
+pub mod policy;
 pub mod rng;
 pub mod sampler;
 pub mod select;

@@ -8,10 +8,10 @@ use tch::Device;
 use tch::nn::VarStore;
 
 use crate::config::{Algorithm, TrainConfig};
+use crate::learner::{Learner, Metrics, mean_metrics, sorted_params};
 use crate::loader::{Batch, BatchKind};
 use crate::models::{Lmp, ObsDims};
 use crate::optim::Adam;
-use crate::train::{Learner, Metrics, mean_metrics, sorted_params};
 
 #[derive(Debug)]
 pub struct LmpLearner {

@@ -3,7 +3,7 @@
 //! the actor starts as the LMP prior (with copies of its encoders) and clones the posterior
 //! plans for the first `bc_epochs`; the LMP decoder is fine-tuned on the posterior plans.
 
-use tch::nn::VarStore;
+use tch::nn::{self, VarStore};
 use tch::{Device, Kind, Tensor};
 
 use crate::config::{Algorithm, TrainConfig};
@@ -11,10 +11,35 @@ use crate::cql::{
     ConservativeSamples, CriticBatch, Critics, VisualActor, copy_prefix, uniform_actions,
 };
 use crate::dist::TanhNormal;
+use crate::learner::{Learner, Metrics, mean_metrics, sorted_params};
 use crate::loader::{Batch, BatchKind};
 use crate::models::{ActionDecoder, Obs, ObsDims, PerceptualEncoder, PlanRecognition, obs_frame};
 use crate::optim::Adam;
-use crate::train::{Learner, Metrics, mean_metrics, sorted_params};
+
+/// The networks TACO-RL acts with, under the names its learner trains them: the LMP's
+/// encoder (frozen) and decoder (fine-tuned), and the actor over latent plans.
+#[derive(Debug)]
+pub struct TacoRlNets {
+    pub perceptual: PerceptualEncoder,
+    pub action_decoder: ActionDecoder,
+    pub actor: VisualActor,
+}
+
+impl TacoRlNets {
+    pub fn new(root: &nn::Path<'_>, cfg: &TrainConfig, dims: &ObsDims) -> Self {
+        let perceptual = PerceptualEncoder::new(&(root / "perceptual"), cfg, dims);
+        let m = &cfg.model;
+        Self {
+            action_decoder: ActionDecoder::new(
+                &(root / "action_decoder"),
+                m.plan_dim + perceptual.emb_dim,
+                m,
+            ),
+            actor: VisualActor::new(&(root / "actor"), cfg, dims, m.plan_dim),
+            perceptual,
+        }
+    }
+}
 
 #[derive(Debug)]
 pub struct TacoRlLearner {
@@ -34,17 +59,18 @@ impl TacoRlLearner {
     pub fn new(cfg: &TrainConfig, dims: &ObsDims, device: Device) -> Self {
         let vs = VarStore::new(device);
         let root = vs.root();
-        let perceptual = PerceptualEncoder::new(&(&root / "perceptual"), cfg, dims);
-        let e = perceptual.emb_dim;
+        let TacoRlNets {
+            perceptual,
+            action_decoder,
+            actor,
+        } = TacoRlNets::new(&root, cfg, dims);
         let m = &cfg.model;
         let plan_recognition = PlanRecognition::new(
             &(&root / "plan_recognition"),
-            e,
+            perceptual.emb_dim,
             cfg.data.max_window as i64,
             m,
         );
-        let action_decoder = ActionDecoder::new(&(&root / "action_decoder"), m.plan_dim + e, m);
-        let actor = VisualActor::new(&(&root / "actor"), cfg, dims, m.plan_dim);
         let critics = Critics::new(&vs, cfg, dims, m.plan_dim);
         for t in sorted_params(&vs, "perceptual.")
             .into_iter()

@@ -6,10 +6,10 @@
 #![allow(clippy::unwrap_used)] // a test fails loudly by design
 
 use taco_trainer::config::{Algorithm, TrainConfig};
+use taco_trainer::learner::{Learner, build_learner, sorted_params};
 use taco_trainer::loader::Batch;
 use taco_trainer::models::ObsDims;
 use taco_trainer::optim::Adam;
-use taco_trainer::train::{Learner, build_learner, sorted_params};
 use tch::{Device, Kind, Tensor};
 
 const DIMS: ObsDims = ObsDims {

@@ -466,14 +466,14 @@ fn a_third_camera_is_a_modality_by_name() {
     )
     .unwrap();
     let gripper = reference.array("rgb_gripper").unwrap();
-    assert!(wrist.equal(&gripper), "wrist frames are not the gripper's");
+    assert!(wrist.equal(gripper), "wrist frames are not the gripper's");
     assert!(
         !cache
             .array("rgb:static")
             .unwrap()
-            .narrow(1, 0, 32)
-            .narrow(2, 0, 32)
-            .equal(&wrist)
+            .narrow(1, 0, 40)
+            .narrow(2, 0, 40)
+            .equal(wrist)
     );
 
     // Batches carry it in config order, and a model reads it like any camera.

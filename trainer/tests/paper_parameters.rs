@@ -7,9 +7,9 @@
 use tch::nn::VarStore;
 
 use taco_trainer::config::TrainConfig;
+use taco_trainer::learner::parameter_counts;
 use taco_trainer::models::{Lmp, ObsDims};
 use taco_trainer::tacorl::TacoRlLearner;
-use taco_trainer::train::parameter_counts;
 
 /// Linear layer: weights + biases.
 fn linear(i: i64, o: i64) -> i64 {

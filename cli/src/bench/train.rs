@@ -15,9 +15,9 @@ use serde_json::{Value, json};
 use taco_trainer::cache::Cache;
 use taco_trainer::config::{Algorithm, TrainConfig};
 use taco_trainer::knn::KnnSpec;
+use taco_trainer::learner::build_learner;
 use taco_trainer::loader::{BatchBuilder, BatchKind, Loader};
 use taco_trainer::models::ObsDims;
-use taco_trainer::train::build_learner;
 
 use super::Case;
 

@@ -152,7 +152,7 @@ pub fn train_command(
 struct Bar(indicatif::ProgressBar);
 
 impl Observer for Bar {
-    fn step(&mut self, step: u64, total: u64, m: &train::Metrics) {
+    fn step(&mut self, step: u64, total: u64, m: &taco_trainer::learner::Metrics) {
         self.0.set_length(total);
         self.0.set_position(step);
         if let Some((k, v)) = m
