@@ -53,6 +53,18 @@ pub struct Batch {
 }
 
 impl Batch {
+    /// The same batch on `device`.
+    pub fn to_device(self, device: Device) -> Self {
+        let move_all = |obs: Obs| obs.into_iter().map(|t| t.to_device(device)).collect();
+        Self {
+            obs: move_all(self.obs),
+            actions: self.actions.to_device(device),
+            goal: self.goal.map(move_all),
+            reward: self.reward.map(|r| r.to_device(device)),
+            ..self
+        }
+    }
+
     /// `n` micro-batches of `size / n` samples each, in order (a trailing remainder is
     /// dropped): one batch spread over an accumulated update, for tests and benchmarks.
     pub fn chunks(&self, n: usize) -> Vec<Batch> {
@@ -440,20 +452,66 @@ impl BatchBuilder {
     }
 }
 
+/// What the loader thread hands over: a batch gathered (converted and augmented by the
+/// trainer on its device), or finished on the loader thread (see [`FinishOn`]).
+#[derive(Debug)]
+pub enum Loaded {
+    Gathered(RawBatch),
+    Finished(Batch),
+}
+
+impl Loaded {
+    /// The batch on `device`: finished now if it was only gathered.
+    pub fn finish(self, device: Device) -> Batch {
+        match self {
+            Self::Gathered(raw) => raw.finish(device),
+            Self::Finished(batch) if device == Device::Cpu => batch,
+            Self::Finished(batch) => batch.to_device(device),
+        }
+    }
+}
+
 /// A [`BatchBuilder`] on a background thread, `prefetch` batches ahead.
 #[derive(Debug)]
 pub struct Loader {
-    rx: Option<Receiver<RawBatch>>,
+    rx: Option<Receiver<Loaded>>,
     handle: Option<JoinHandle<()>>,
     /// Total time [`Loader::recv`] spent waiting for a batch.
     pub waited: Duration,
 }
 
+/// Where a batch's conversion and augmentation (the random shift and colour jitter, ≈ 25 ms
+/// for the cpu preset's batch on two cores) run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FinishOn {
+    /// On the loader thread, overlapping the update: for CPU training with a core the
+    /// update's threads leave free.
+    LoaderThread,
+    /// In the trainer, on its device: on a GPU it is a few ms, and on a CPU whose cores the
+    /// update already fills, a second busy thread only slows the update down (measured on 2
+    /// cores: 129 ms per LMP update against 101 ms, see the README's `bench train` notes).
+    Trainer,
+}
+
+impl FinishOn {
+    /// The choice for training on `device` with the update's `threads` intra-op threads.
+    pub fn for_training(device: Device, threads: i32) -> Self {
+        let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+        if device == Device::Cpu && cores > usize::try_from(threads).unwrap_or(usize::MAX) {
+            Self::LoaderThread
+        } else {
+            Self::Trainer
+        }
+    }
+}
+
 impl Loader {
-    pub fn spawn(mut builder: BatchBuilder, prefetch: usize) -> Self {
-        let (tx, rx): (SyncSender<RawBatch>, _) = sync_channel(prefetch.max(1));
+    /// Starts the thread; `finish` says whether it also converts and augments.
+    pub fn spawn(mut builder: BatchBuilder, prefetch: usize, finish: FinishOn) -> Self {
+        let (tx, rx): (SyncSender<Loaded>, _) = sync_channel(prefetch.max(1));
         let (ready_tx, ready_rx) = sync_channel::<()>(1);
         let threads = tch::get_num_threads();
+        let finish_here = finish == FinishOn::LoaderThread;
         let handle = std::thread::Builder::new()
             .name("taco-loader".into())
             .spawn(move || {
@@ -466,7 +524,17 @@ impl Loader {
                 tch::set_num_threads(1);
                 let _ = ready_tx.send(());
                 // Stops when the trainer drops the receiver.
-                while tx.send(builder.next_raw()).is_ok() {}
+                loop {
+                    let raw = builder.next_raw();
+                    let item = if finish_here {
+                        Loaded::Finished(raw.finish(Device::Cpu))
+                    } else {
+                        Loaded::Gathered(raw)
+                    };
+                    if tx.send(item).is_err() {
+                        break;
+                    }
+                }
             })
             .ok();
         if handle.is_some() {
@@ -480,8 +548,8 @@ impl Loader {
         }
     }
 
-    /// The next batch, gathered; `None` only if the loader thread died.
-    pub fn recv(&mut self) -> Option<RawBatch> {
+    /// The next batch; `None` only if the loader thread died.
+    pub fn recv(&mut self) -> Option<Loaded> {
         let t0 = Instant::now();
         let b = self.rx.as_ref()?.recv().ok();
         self.waited += t0.elapsed();

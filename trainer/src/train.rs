@@ -23,7 +23,7 @@ use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointMeta, DatasetRef}
 use crate::config::{Algorithm, TrainConfig};
 use crate::knn::KnnSpec;
 use crate::learner::{Learner, Metrics, build_learner, main_loss, mean_metrics};
-use crate::loader::{Batch, BatchBuilder, Loader, LoaderError, split_episodes};
+use crate::loader::{Batch, BatchBuilder, FinishOn, Loader, LoaderError, split_episodes};
 use crate::models::ObsDims;
 use crate::rng::Rng;
 use crate::tacorl::TacoRlLearner;
@@ -335,7 +335,11 @@ pub fn train_judged(
             "no validation windows: every held-out episode is too short (or none is held out)"
         );
     }
-    let mut loader = Loader::spawn(builder, cfg.data.prefetch);
+    let mut loader = Loader::spawn(
+        builder,
+        cfg.data.prefetch,
+        FinishOn::for_training(opts.device, tch::get_num_threads()),
+    );
 
     let dataset = DatasetRef {
         name: cache.meta.dataset.clone(),

@@ -12,7 +12,7 @@ use taco_proto::RawImage;
 use taco_trainer::cache::Cache;
 use taco_trainer::config::KnnVariant;
 use taco_trainer::knn::{self, KnnSpec};
-use taco_trainer::loader::{BatchBuilder, BatchKind, Loader, split_episodes};
+use taco_trainer::loader::{BatchBuilder, BatchKind, FinishOn, Loaded, Loader, split_episodes};
 use tch::{Kind, Tensor};
 
 fn rows(t: &Tensor) -> Vec<f32> {
@@ -255,15 +255,30 @@ fn windows_pad_goals_reward_and_validation_repeats() {
     }
     assert!(positives > 0);
 
-    // The prefetching loader hands out batches and stops with its owner.
-    let mut loader = Loader::spawn(
-        BatchBuilder::new(&cache, &cfg, BatchKind::Windows, &episodes, None, 4).unwrap(),
-        2,
-    );
-    for _ in 0..3 {
-        assert_eq!(loader.recv().unwrap().finish(tch::Device::Cpu).size, 48);
+    // The prefetching loader hands out batches and stops with its owner. Finished on its own
+    // thread or gathered there and finished here, the batches are those the same builder
+    // finishes on the trainer's, value for value.
+    for finish in [FinishOn::LoaderThread, FinishOn::Trainer] {
+        let builder = || BatchBuilder::new(&cache, &cfg, BatchKind::Windows, &episodes, None, 4);
+        let mut loader = Loader::spawn(builder().unwrap(), 2, finish);
+        let mut same = builder().unwrap();
+        for _ in 0..3 {
+            let loaded = loader.recv().unwrap();
+            assert_eq!(
+                matches!(loaded, Loaded::Finished(_)),
+                finish == FinishOn::LoaderThread
+            );
+            let b = loaded.finish(tch::Device::Cpu);
+            assert_eq!(b.size, 48);
+            let here = same.next_batch();
+            assert_eq!(b.frames, here.frames);
+            for (x, y) in b.obs.iter().zip(&here.obs) {
+                assert!(x.equal(y), "{finish:?}: the loader's batch differs");
+            }
+            assert!(b.actions.equal(&here.actions));
+        }
+        drop(loader);
     }
-    drop(loader);
 }
 
 /// The cache frames of `episodes`.

@@ -16,7 +16,7 @@ use taco_trainer::cache::Cache;
 use taco_trainer::config::{Algorithm, TrainConfig};
 use taco_trainer::knn::KnnSpec;
 use taco_trainer::learner::build_learner;
-use taco_trainer::loader::{BatchBuilder, BatchKind, Loader};
+use taco_trainer::loader::{BatchBuilder, BatchKind, FinishOn, Loader};
 use taco_trainer::models::ObsDims;
 
 use super::Case;
@@ -139,7 +139,11 @@ fn measure(
         }
     }
 
-    let mut loader = Loader::spawn(builder, cfg.data.prefetch);
+    let mut loader = Loader::spawn(
+        builder,
+        cfg.data.prefetch,
+        FinishOn::for_training(cpu, threads),
+    );
     let _ = loader.recv();
     let waited0 = loader.waited;
     let t = Instant::now();
