@@ -356,6 +356,19 @@ pub fn write(layout: &Layout, plan: &Plan, state: &State) -> anyhow::Result<Writ
             }
         }
         md.push('\n');
+        let runs: Vec<(u64, &str, PathBuf)> = plan
+            .seeds
+            .iter()
+            .flat_map(|&seed| {
+                ALGORITHMS
+                    .iter()
+                    .map(move |&a| (seed, served_name(a), layout.run(p, seed, served_name(a))))
+            })
+            .collect();
+        let refs: Vec<(u64, &str, &Path)> =
+            runs.iter().map(|(s, m, d)| (*s, *m, d.as_path())).collect();
+        let (critics_md, critics) = super::diagnose::section(&refs);
+        md.push_str(&critics_md);
         let plots = super::plots::write(layout, plan, p)?;
         if !plots.is_empty() {
             md.push_str("### Plots\n\n");
@@ -368,6 +381,7 @@ pub fn write(layout: &Layout, plan: &Plan, state: &State) -> anyhow::Result<Writ
             serde_json::json!({
                 "evaluations": evals.iter().map(|(s, e)| (s.to_string(), e.clone())).collect::<serde_json::Map<_, _>>(),
                 "verdict": v,
+                "critics": critics,
             }),
         );
     }
