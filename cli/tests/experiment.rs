@@ -42,6 +42,10 @@ fn the_ci_experiment_reports_the_three_methods_and_resumes() {
         "![",
         "| play |",
         "taco train tacorl",
+        "### Critic diagnostics",
+        "| 1 | tacorl |",
+        "### Behaviour on the training play's validation episodes",
+        "| 1 | cql-her | ",
     ] {
         assert!(md.contains(needle), "report.md lacks {needle:?}:\n{md}");
     }
@@ -62,6 +66,20 @@ fn the_ci_experiment_reports_the_three_methods_and_resumes() {
             "{m}"
         );
     }
+    // Every served checkpoint's behaviour was measured on the validation play.
+    let behaviour = json["presets"]["state"]["behaviour"].as_array().unwrap();
+    assert_eq!(behaviour.len(), 3, "{behaviour:?}");
+    for b in behaviour {
+        assert!(b["cases"].as_u64().unwrap() > 0, "{b}");
+        assert!(b["recorded_rms"].as_f64().unwrap() > 0.0, "{b}");
+    }
+    assert_eq!(
+        json["presets"]["state"]["critics"]
+            .as_array()
+            .unwrap()
+            .len(),
+        2
+    );
     // Selection ran during training and chose the served checkpoint.
     let sel = out.join("runs/state/seed1/lmp/checkpoints/selection.json");
     let sel: serde_json::Value = serde_json::from_slice(&std::fs::read(sel).unwrap()).unwrap();

@@ -377,6 +377,36 @@ impl LoadedPolicy {
     }
 }
 
+impl LoadedPolicy {
+    /// One fresh plan toward `goal` and its first action from `obs`, with this policy's noise
+    /// drawn from `rng` as a session's is: what a new session's first request returns, for
+    /// diagnostics that need no session.
+    pub fn first_action(
+        &self,
+        obs: &Observation,
+        goal: &Observation,
+        rng: &mut Rng,
+    ) -> Result<[f32; 7], ShapeError> {
+        let s = self.preprocess(obs)?;
+        let g = self
+            .preprocess(goal)
+            .map_err(|e| ShapeError(format!("goal: {e}")))?;
+        let (s, g) = (self.stack(&[&s]), self.stack(&[&g]));
+        let p = self.plan_dim();
+        let eps = Tensor::from_slice(&draw_normal(rng, p as usize)).view([1, p]);
+        let plan = self.plan(&s, &g, &eps);
+        let (comp, value) = draw_noise(rng, self.mixtures());
+        let comp = Tensor::from_slice(&comp).view([1, 1, CONTINUOUS_DIMS, self.mixtures().max(1)]);
+        let value = Tensor::from_slice(&value).view([1, 1, CONTINUOUS_DIMS]);
+        let hidden = self.initial_hidden();
+        let (a, _) = self.act(&s, Some(&g), &plan, hidden.as_ref(), (&comp, &value));
+        let a: Vec<f32> = Vec::try_from(a.view([-1]).to_device(Device::Cpu))
+            .map_err(|e| ShapeError(format!("action: {e}")))?;
+        a.try_into()
+            .map_err(|a: Vec<f32>| ShapeError(format!("the model gave {} action values", a.len())))
+    }
+}
+
 /// At least the CALVIN robot_obs length is announced even for image-only models, so that a
 /// client always sends it (the server ignores it then).
 const ROBOT_OBS_MIN: usize = taco_proto::conventions::ROBOT_OBS_DIM;

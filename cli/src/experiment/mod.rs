@@ -8,6 +8,7 @@
 //! and duration); a rerun skips finished stages, and a training run interrupted mid-way
 //! resumes from its latest checkpoint. A different plan in the same folder is refused.
 
+mod behaviour;
 mod diagnose;
 mod plan;
 mod plots;

@@ -369,6 +369,9 @@ pub fn write(layout: &Layout, plan: &Plan, state: &State) -> anyhow::Result<Writ
             runs.iter().map(|(s, m, d)| (*s, *m, d.as_path())).collect();
         let (critics_md, critics) = super::diagnose::section(&refs);
         md.push_str(&critics_md);
+        let derived = layout.dataset().join("derived").join("15hz");
+        let (behaviour_md, behaviour) = super::behaviour::section(&refs, &derived);
+        md.push_str(&behaviour_md);
         let plots = super::plots::write(layout, plan, p)?;
         if !plots.is_empty() {
             md.push_str("### Plots\n\n");
@@ -382,6 +385,7 @@ pub fn write(layout: &Layout, plan: &Plan, state: &State) -> anyhow::Result<Writ
                 "evaluations": evals.iter().map(|(s, e)| (s.to_string(), e.clone())).collect::<serde_json::Map<_, _>>(),
                 "verdict": v,
                 "critics": critics,
+                "behaviour": behaviour,
             }),
         );
     }
