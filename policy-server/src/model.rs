@@ -242,10 +242,6 @@ impl LoadedPolicy {
             .unwrap_or(0)
     }
 
-    pub fn uses_scene_obs(&self) -> bool {
-        self.state_dim(StateField::SceneObs) > 0
-    }
-
     /// The serving handshake for this checkpoint under `name`.
     pub fn info(&self, name: &str) -> PolicyInfo {
         let frame = match self.action.frame.as_str() {
@@ -499,12 +495,6 @@ fn model_bytes(img: &ImageFrame, depth: bool, path: &FramePath) -> Result<Vec<u8
         .map_err(|e| ShapeError(format!("{} image does not decode: {e}", img.camera)))?;
     path.model_bytes(pixels, depth)
         .map_err(|e| ShapeError(format!("{}: {e}", img.camera)))
-}
-
-/// Loads checkpoint `path` (a run directory, its `checkpoints/`, or one checkpoint's JSON).
-pub fn load_path(path: &Path, device: Device) -> Result<LoadedPolicy, LoadError> {
-    let ckpt = taco_trainer::train::resolve_checkpoint(path)?;
-    LoadedPolicy::load(&ckpt, device)
 }
 
 /// A checkpoint of `algorithm` with `cfg`'s initial (seeded) weights, written to `dir` as the

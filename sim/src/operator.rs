@@ -328,11 +328,6 @@ impl Operator {
         &self.tracking_from_base
     }
 
-    /// Operator time since the session started, seconds.
-    pub fn time_s(&self) -> f64 {
-        self.t_s
-    }
-
     pub fn is_engaged(&self) -> bool {
         self.grip && self.clutch.is_some()
     }

@@ -22,11 +22,9 @@
 //! Like CALVIN's, the predicates see only the two states, not the path between them: a
 //! pick-and-place that ends 10 cm to the side on the same surface also counts as a push.
 
-use taco_proto::SceneState;
 
-use crate::arm::ArmLimits;
 use crate::layout as l;
-use crate::scene::{RestoreError, Scene, Surface, wrap};
+use crate::scene::{Scene, Surface, wrap};
 
 pub const LIFT_M: f64 = 0.05;
 pub const LIFT_FROM_SLIDER_M: f64 = 0.03;
@@ -217,11 +215,6 @@ impl Facts {
             slider_m: scene.slider_m(),
             lights_on: *scene.lights_on(),
         }
-    }
-
-    /// The facts of a recorded state (restored through [`Scene::restore`]).
-    pub fn of_state(state: &SceneState) -> Result<Self, RestoreError> {
-        Ok(Self::of(&Scene::restore(state, ArmLimits::default())?))
     }
 }
 

@@ -23,11 +23,6 @@ pub fn obs_frame(obs: &Obs, i: i64) -> Obs {
     obs.iter().map(|t| t.select(1, i)).collect()
 }
 
-/// Frames `start..start+len` of dim 1.
-pub fn obs_narrow(obs: &Obs, start: i64, len: i64) -> Obs {
-    obs.iter().map(|t| t.narrow(1, start, len)).collect()
-}
-
 /// PyTorch's default weight initialisation of `nn.Linear` and `nn.Conv2d`,
 /// `kaiming_uniform_(a=√5)`: U(±1/√fan_in). tch's own default (Kaiming uniform with the ReLU
 /// gain) is √6 ≈ 2.45× wider, which saturates the posterior's tanh at init; the authors' code
