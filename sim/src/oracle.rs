@@ -22,7 +22,6 @@
 //! Like CALVIN's, the predicates see only the two states, not the path between them: a
 //! pick-and-place that ends 10 cm to the side on the same surface also counts as a push.
 
-
 use crate::layout as l;
 use crate::scene::{Scene, Surface, wrap};
 

@@ -147,20 +147,14 @@ pub fn train(opts: &RunOptions, observer: &mut dyn Observer) -> Result<TrainRepo
     train_judged(opts, observer, None)
 }
 
-/// [`train`] with checkpoint selection: with `select.every_steps` > 0 and a `judge`, every
-/// checkpoint at a multiple of it (and the last) is judged; the best `select.keep_best` are
-/// kept from pruning and the best is named in `checkpoints/selected`. A judge that fails is an
-/// error of the run (a score silently missing would select on the others).
-pub fn train_judged(
-    opts: &RunOptions,
-    observer: &mut dyn Observer,
-    mut judge: Option<&mut dyn crate::select::Judge>,
-) -> Result<TrainReport, TrainError> {
-    let mut cfg = opts.config.clone();
-    let algorithm = opts.algorithm;
-
-    // TACO-RL adopts the architecture and inputs of the LMP it starts from.
-    let lmp_checkpoint = match (algorithm, &opts.lmp) {
+/// TACO-RL adopts the architecture and inputs of the LMP it starts from: its checkpoint,
+/// with `cfg` changed to match; `None` for the other algorithms.
+fn adopt_lmp(
+    algorithm: Algorithm,
+    lmp: Option<&Path>,
+    cfg: &mut TrainConfig,
+) -> Result<Option<Checkpoint>, TrainError> {
+    Ok(match (algorithm, lmp) {
         (Algorithm::Tacorl, Some(path)) => {
             let ck = resolve_checkpoint(path).map_err(|e| TrainError::Lmp(e.to_string()))?;
             if ck.meta.model != "lmp" {
@@ -184,15 +178,16 @@ pub fn train_judged(
             return Err(TrainError::Lmp("pass --lmp <run dir or checkpoint>".into()));
         }
         _ => None,
-    };
-    let total_steps = opts.steps.unwrap_or(match algorithm {
-        Algorithm::Lmp => cfg.lmp.steps,
-        Algorithm::Tacorl => cfg.rl.steps,
-        Algorithm::CqlHer => cfg.cql_her.steps,
-    });
+    })
+}
 
-    // The run directory and its config.
-    let run_dir = &opts.run_dir;
+/// The run directory with its config written, and its latest checkpoint (whose config and
+/// algorithm must be this run's).
+fn open_run(
+    run_dir: &Path,
+    algorithm: Algorithm,
+    cfg: &TrainConfig,
+) -> Result<Option<Checkpoint>, TrainError> {
     let ck_dir = run_dir.join("checkpoints");
     std::fs::create_dir_all(&ck_dir).map_err(io_err(&ck_dir))?;
     let config_path = run_dir.join("config.toml");
@@ -205,12 +200,12 @@ pub fn train_judged(
     if let Some(ck) = &latest {
         let saved =
             TrainConfig::from_json(&ck.meta.config).map_err(|e| TrainError::ConfigChanged {
-                run: run_dir.clone(),
+                run: run_dir.to_owned(),
                 reason: e.to_string(),
             })?;
-        if saved != cfg || ck.meta.model != algorithm.name() {
+        if saved != *cfg || ck.meta.model != algorithm.name() {
             return Err(TrainError::ConfigChanged {
-                run: run_dir.clone(),
+                run: run_dir.to_owned(),
                 reason: format!(
                     "latest checkpoint {} is {} with a different config",
                     ck.meta.id, ck.meta.model
@@ -219,8 +214,28 @@ pub fn train_judged(
         }
     }
     write_atomic(&config_path, config_text.as_bytes())?;
+    Ok(latest)
+}
 
-    // Data.
+/// The data a run trains on: the cache, the episode split and a kNN table per split.
+struct DataPlan {
+    cache: Cache,
+    train_eps: Vec<usize>,
+    val_eps: Vec<usize>,
+    knn_train: Option<Tensor>,
+    knn_val: Option<Tensor>,
+    dims: ObsDims,
+}
+
+/// Opens (or builds) the cache and the neighbour tables; a resumed run must find the dataset
+/// its latest checkpoint was trained on.
+fn plan_data(
+    opts: &RunOptions,
+    cfg: &TrainConfig,
+    latest: Option<&Checkpoint>,
+    observer: &mut dyn Observer,
+) -> Result<DataPlan, TrainError> {
+    let (algorithm, run_dir) = (opts.algorithm, &opts.run_dir);
     let derived = crate::cache::derived_dir(&opts.data, opts.rate_hz)?;
     let cache_root = opts.cache_root.clone().unwrap_or_else(|| {
         derived
@@ -228,7 +243,7 @@ pub fn train_judged(
             .and_then(Path::parent)
             .map_or_else(|| derived.join("cache"), |d| d.join("cache"))
     });
-    let mut cache = Cache::build_or_open(&derived, &cache_root, &cfg, |d, t| {
+    let mut cache = Cache::build_or_open(&derived, &cache_root, cfg, |d, t| {
         observer.stage("cache", d, t);
     })?;
     let (train_eps, val_eps) = split_episodes(cache.meta.episodes.len(), cfg.data.val_fraction);
@@ -251,7 +266,7 @@ pub fn train_judged(
     };
     let knn_train = knn_of("train", &train_eps)?;
     let knn_val = knn_of("validation", &val_eps)?;
-    if let Some(ck) = &latest {
+    if let Some(ck) = latest {
         let trained_on = ck.meta.dataset.as_ref().map(|d| d.stats_sha256.as_str());
         if trained_on != Some(cache.meta.stats_sha256.as_str()) {
             return Err(TrainError::ConfigChanged {
@@ -265,13 +280,30 @@ pub fn train_judged(
         robot_obs: cache.dim("robot_obs"),
         scene_obs: cache.dim("scene_obs"),
     };
+    Ok(DataPlan {
+        cache,
+        train_eps,
+        val_eps,
+        knn_train,
+        knn_val,
+        dims,
+    })
+}
 
-    // Networks, from the LMP or the latest checkpoint.
-    let resumed_from = latest.as_ref().map(|c| c.meta.step);
-    let seed_for = |stream: u64| Rng::stream(cfg.seed, stream).next_u64() as i64;
-    tch::manual_seed(seed_for(resumed_from.unwrap_or(0)));
-    let mut learner = build_learner(algorithm, &cfg, &dims, opts.device);
-    if let Some(ck) = &latest {
+/// The learner, from the latest checkpoint (weights and optimizer state) or the LMP it
+/// starts from, or fresh; seeded by the step it starts at.
+fn build_networks(
+    opts: &RunOptions,
+    cfg: &TrainConfig,
+    dims: &ObsDims,
+    latest: Option<&Checkpoint>,
+    lmp_checkpoint: Option<&Checkpoint>,
+) -> Result<Box<dyn Learner>, TrainError> {
+    let algorithm = opts.algorithm;
+    let resumed_from = latest.map(|c| c.meta.step);
+    tch::manual_seed(seed_for(cfg, resumed_from.unwrap_or(0)));
+    let mut learner = build_learner(algorithm, cfg, dims, opts.device);
+    if let Some(ck) = latest {
         ck.load_into(learner.var_store_mut())?;
         let state: HashMap<String, Tensor> = Tensor::read_safetensors(ck.optim_path())
             .map_err(|source| CheckpointError::Torch {
@@ -286,14 +318,54 @@ pub fn train_judged(
                 reason,
             })?;
         }
-    } else if let Some(lmp) = &lmp_checkpoint {
+    } else if let Some(lmp) = lmp_checkpoint {
         let mut lmp_vs = VarStore::new(opts.device);
-        let _ = crate::models::Lmp::new(&lmp_vs.root(), &cfg, &dims);
+        let _ = crate::models::Lmp::new(&lmp_vs.root(), cfg, dims);
         lmp.load_into(&mut lmp_vs)?;
-        let mut concrete = TacoRlLearner::new(&cfg, &dims, opts.device);
+        let mut concrete = TacoRlLearner::new(cfg, dims, opts.device);
         concrete.init_from_lmp(&lmp_vs).map_err(TrainError::Lmp)?;
         learner = Box::new(concrete);
     }
+    Ok(learner)
+}
+
+/// A seed of the run's `stream`-th random stream.
+fn seed_for(cfg: &TrainConfig, stream: u64) -> i64 {
+    Rng::stream(cfg.seed, stream).next_u64() as i64
+}
+
+/// [`train`] with checkpoint selection: with `select.every_steps` > 0 and a `judge`, every
+/// checkpoint at a multiple of it (and the last) is judged; the best `select.keep_best` are
+/// kept from pruning and the best is named in `checkpoints/selected`. A judge that fails is an
+/// error of the run (a score silently missing would select on the others).
+pub fn train_judged(
+    opts: &RunOptions,
+    observer: &mut dyn Observer,
+    mut judge: Option<&mut dyn crate::select::Judge>,
+) -> Result<TrainReport, TrainError> {
+    let mut cfg = opts.config.clone();
+    let algorithm = opts.algorithm;
+
+    let lmp_checkpoint = adopt_lmp(algorithm, opts.lmp.as_deref(), &mut cfg)?;
+    let total_steps = opts.steps.unwrap_or(match algorithm {
+        Algorithm::Lmp => cfg.lmp.steps,
+        Algorithm::Tacorl => cfg.rl.steps,
+        Algorithm::CqlHer => cfg.cql_her.steps,
+    });
+
+    let run_dir = &opts.run_dir;
+    let ck_dir = run_dir.join("checkpoints");
+    let latest = open_run(run_dir, algorithm, &cfg)?;
+    let DataPlan {
+        cache,
+        train_eps,
+        val_eps,
+        knn_train,
+        knn_val,
+        dims,
+    } = plan_data(opts, &cfg, latest.as_ref(), observer)?;
+    let resumed_from = latest.as_ref().map(|c| c.meta.step);
+    let mut learner = build_networks(opts, &cfg, &dims, latest.as_ref(), lmp_checkpoint.as_ref())?;
     let metrics_path = run_dir.join("metrics.jsonl");
     match resumed_from {
         Some(step) => truncate_metrics(&metrics_path, step)?,
@@ -315,7 +387,7 @@ pub fn train_judged(
         kind,
         &train_eps,
         knn_train.as_ref(),
-        seed_for(1_000_000 + start_step) as u64,
+        seed_for(&cfg, 1_000_000 + start_step) as u64,
     )?;
     let samples_per_pass = builder.samples().max(1) as f64;
     let accumulate = cfg.data.accumulate_batches;
@@ -323,7 +395,7 @@ pub fn train_judged(
     let batch_size = builder.batch_size() * accumulate;
     // Built once (it copies the kNN table) and reseeded before each pass, so that every
     // validation sees the same batches.
-    let val_seed = seed_for(7) as u64;
+    let val_seed = seed_for(&cfg, 7) as u64;
     let mut val_builder = (!val_eps.is_empty())
         .then(|| BatchBuilder::new(&cache, &cfg, kind, &val_eps, knn_val.as_ref(), val_seed).ok())
         .flatten();
