@@ -1,0 +1,110 @@
+//! The serve-and-evaluate stage: both checkpoints served over Zenoh and evaluated in the
+//! simulator with the paper's protocols, small goal sets.
+
+#[cfg(feature = "torch")]
+use anyhow::{Context as _, ensure};
+#[cfg(feature = "torch")]
+use taco_bus::Bus;
+
+#[cfg(feature = "torch")]
+use super::bar;
+
+/// What the serve-and-evaluate stage measured.
+pub(super) struct EvalStage {
+    pub(super) lines: Vec<String>,
+    pub(super) markdown: String,
+}
+
+/// Serves the demo's LMP and TACO-RL checkpoints over Zenoh (loopback) with the policy
+/// server, and runs a short evaluation in the simulator against both — the same code as
+/// `taco serve` and `taco eval --compare demo-lmp,demo-tacorl --oracle`, small goal sets.
+#[cfg(feature = "torch")]
+pub(super) async fn eval_stage(out: &std::path::Path) -> anyhow::Result<EvalStage> {
+    use taco_policy_server::{LoadedPolicy, ServeArgs};
+    let (server_bus, client) = Bus::loopback_pair().await?;
+    let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
+        .map_err(anyhow::Error::msg)?;
+    let mut servers = Vec::new();
+    let mut lines = Vec::new();
+    for name in ["demo-lmp", "demo-tacorl"] {
+        let ck = taco_trainer::train::resolve_checkpoint(&out.join("runs").join(name))?;
+        let policy = LoadedPolicy::load(&ck, cpu)
+            .with_context(|| format!("loading {}", ck.meta_path.display()))?;
+        lines.push(format!(
+            "serving {} ({}) as taco/policies/{name}",
+            policy.id,
+            policy.algorithm.name()
+        ));
+        let args = ServeArgs::in_process(out.join("checkpoint-cache"));
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let sb = server_bus.clone();
+        let task = tokio::spawn(async move {
+            taco_policy_server::node::serve_policy(&sb, policy, name, &args, async {
+                let _ = stopped.await;
+            })
+            .await
+        });
+        servers.push((stop, task));
+    }
+    let eval_args = taco_eval::node::EvalArgs {
+        policy: Vec::new(),
+        compare: vec!["demo-lmp".into(), "demo-tacorl".into()],
+        oracle: true,
+        protocols: vec!["single".into(), "two".into(), "chain".into()],
+        seed: 1_000_003,
+        minutes: 4.0,
+        max_minutes: Some(8.0),
+        per_task: 2,
+        two_tasks: 8,
+        chains: 2,
+        keep_idle_solvable: false,
+        parallel: 8,
+        rate_hz: 15,
+        out: Some(out.join("eval")),
+        timeout_s: 10.0,
+        bus: taco_bus::BusArgs::loopback(None, &[]),
+    };
+    let pb = bar(0, "eval");
+    let report = taco_eval::node::run_on(Some(&client), &eval_args, |what, done, total| {
+        pb.set_length(total);
+        pb.set_position(done);
+        pb.set_message(what.to_owned());
+    })
+    .await?;
+    pb.finish_and_clear();
+    let mut served = 0;
+    for (stop, task) in servers {
+        let _ = stop.send(());
+        served += task.await??.requests;
+    }
+    ensure!(served > 0, "the policy server answered no request");
+    let oracle = report
+        .scores
+        .iter()
+        .find(|(m, _)| m == "oracle")
+        .and_then(|(_, s)| s.get(&taco_eval::Protocol::Single))
+        .map_or(0.0, |s| s.in_a_row[0]);
+    ensure!(
+        oracle >= 0.8,
+        "the harness's oracle solved only {:.0}% of its single-task goals",
+        oracle * 100.0
+    );
+    lines.push(format!(
+        "{served} act requests answered over Zenoh; goal sets {}; tables in {}",
+        report.json["goal_sets"],
+        out.join("eval/eval.md").display()
+    ));
+    client.close().await?;
+    Ok(EvalStage {
+        lines,
+        markdown: report.markdown,
+    })
+}
+
+#[cfg(not(feature = "torch"))]
+pub(super) async fn eval_stage(_: &std::path::Path) -> anyhow::Result<EvalStage> {
+    Ok(EvalStage {
+        lines: vec!["skipped: built without the `torch` feature".into()],
+        markdown: String::new(),
+    })
+}
