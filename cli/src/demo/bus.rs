@@ -52,6 +52,9 @@ pub(super) async fn bus_stage(messages: u64) -> anyhow::Result<BusReport> {
             .put(&key, payload)
             .encoding(enc.clone())
             .priority(taco_bus::zenoh::qos::Priority::InteractiveHigh)
+            // Blocking, unlike robot/state's drop-when-congested: the check below counts all
+            // three, and a loaded machine's congested queue would otherwise drop one.
+            .congestion_control(taco_bus::zenoh::qos::CongestionControl::Block)
             .express(true)
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
