@@ -269,7 +269,7 @@ fn sim_generate(args: &taco_sim::generate::GenerateArgs) -> anyhow::Result<()> {
 }
 
 async fn sim_operator(cmd: OperatorCommand) -> anyhow::Result<()> {
-    let (config, duration) = cmd.operator.config().map_err(anyhow::Error::msg)?;
+    let (config, duration) = cmd.operator.config()?;
     let bus = open_bus(&cmd.bus).await?;
     let r = taco_sim::operator_node::operate(&bus, config, duration, cmd.operator.episodes).await?;
     bus.close().await?;
@@ -377,7 +377,7 @@ async fn dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
     use taco_collector::dataset_service::DatasetFiles;
     match cmd.action {
         DatasetAction::Serve(args) => {
-            taco_bus::node::check_duration_s(args.duration_s).map_err(anyhow::Error::msg)?;
+            taco_bus::node::check_duration_s(args.duration_s)?;
             let layout = taco_dataset::DatasetLayout::new(&args.root, &args.dataset)?;
             let bus = open_bus(&args.bus).await?;
             let files = std::sync::Arc::new(DatasetFiles::new(layout));

@@ -119,7 +119,7 @@ pub async fn run(args: TrainArgs) -> anyhow::Result<()> {
         sets.push(format!("seed={seed}"));
     }
     let config = TrainConfig::resolve(&args.preset, overrides.as_deref(), &sets)?;
-    let device = taco_trainer::select_device(args.device).map_err(anyhow::Error::msg)?;
+    let device = taco_trainer::select_device(args.device)?;
     let name = args
         .name
         .clone()

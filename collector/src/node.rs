@@ -58,7 +58,7 @@ impl Default for CollectArgs {
 impl CollectArgs {
     /// The dataset's layout, or why the flags cannot be used (checked before the bus opens).
     pub fn validate(&self) -> Result<DatasetLayout, NodeError> {
-        taco_bus::node::check_duration_s(self.duration_s).map_err(NodeError::Flags)?;
+        taco_bus::node::check_duration_s(self.duration_s)?;
         if !(1..=1000).contains(&self.flush_ms) {
             return Err(NodeError::Flags(format!(
                 "--flush-ms {} must be within 1..=1000 (a crash loses at most this much)",
@@ -79,6 +79,8 @@ pub enum NodeError {
     Bus(#[from] BusError),
     #[error("invalid flags: {0}")]
     Flags(String),
+    #[error("invalid flags: {0}")]
+    Flag(#[from] taco_bus::node::FlagError),
 }
 
 /// What the node did.

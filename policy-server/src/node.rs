@@ -119,6 +119,8 @@ pub enum ServeError {
     Fetch(#[from] taco_trainer::node::NodeError),
     #[error("{0}")]
     Usage(String),
+    #[error(transparent)]
+    Flag(#[from] taco_bus::node::FlagError),
     #[error("inference thread: {0}")]
     Thread(String),
 }
@@ -169,8 +171,9 @@ pub async fn run(
     args: ServeArgs,
     shutdown: impl Future<Output = ()>,
 ) -> Result<ServeReport, ServeError> {
-    taco_bus::node::check_duration_s(args.duration_s).map_err(ServeError::Usage)?;
-    let device = taco_trainer::select_device(args.device).map_err(ServeError::Usage)?;
+    taco_bus::node::check_duration_s(args.duration_s)?;
+    let device =
+        taco_trainer::select_device(args.device).map_err(|e| ServeError::Usage(e.to_string()))?;
     let bus = Bus::open(&args.bus).await?;
     let policy = load_initial(&bus, &args, device).await?;
     let name = args

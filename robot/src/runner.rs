@@ -58,6 +58,8 @@ pub enum RunnerError {
     Workspace(#[from] EmptyWorkspace),
     #[error("invalid runner settings: {0}")]
     Settings(String),
+    #[error("invalid runner settings: {0}")]
+    Flag(#[from] taco_bus::node::FlagError),
 }
 
 /// What the node did, for its exit log and for tests.
@@ -83,8 +85,8 @@ pub async fn run<D: RobotDriver + ?Sized>(
     config: &RunnerConfig,
     shutdown: impl Future<Output = ()>,
 ) -> Result<RunReport, RunnerError> {
-    taco_bus::node::check_rate_hz(config.rate_hz).map_err(RunnerError::Settings)?;
-    taco_bus::node::check_duration_s(config.duration_s).map_err(RunnerError::Settings)?;
+    taco_bus::node::check_rate_hz(config.rate_hz)?;
+    taco_bus::node::check_duration_s(config.duration_s)?;
     if !(config.stale_after_ms.is_finite() && config.stale_after_ms > 0.0) {
         return Err(RunnerError::Settings(format!(
             "stale_after_ms {} must be a positive number",

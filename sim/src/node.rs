@@ -78,8 +78,8 @@ impl Default for SimArgs {
 impl SimArgs {
     /// Checks the flags before anything is opened.
     pub fn validate(&self) -> Result<(), NodeError> {
-        taco_bus::node::check_rate_hz(self.rate_hz).map_err(NodeError::Flags)?;
-        taco_bus::node::check_duration_s(self.duration_s).map_err(NodeError::Flags)?;
+        taco_bus::node::check_rate_hz(self.rate_hz)?;
+        taco_bus::node::check_duration_s(self.duration_s)?;
         if !matches!(self.episode_s.as_slice(), [lo, hi] if lo.is_finite() && *lo > 0.0 && lo <= hi && hi.is_finite())
         {
             return Err(NodeError::Flags(format!(
@@ -117,6 +117,8 @@ pub enum NodeError {
     },
     #[error("invalid flags: {0}")]
     Flags(String),
+    #[error("invalid flags: {0}")]
+    Flag(#[from] taco_bus::node::FlagError),
 }
 
 /// What the node did, for its exit log and for tests.

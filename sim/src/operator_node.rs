@@ -31,18 +31,22 @@ pub struct OperatorArgs {
     pub episodes: Option<u64>,
 }
 
+/// Why the operator's flags cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum OperatorArgsError {
+    #[error(transparent)]
+    Flag(#[from] taco_bus::node::FlagError),
+    #[error("--episode-s {0:?} must be two positive numbers, MIN ≤ MAX")]
+    EpisodeS(Vec<f64>),
+}
+
 impl OperatorArgs {
     /// The operator's settings, or why the flags cannot be used.
-    pub fn config(&self) -> Result<(OperatorConfig, Duration), String> {
+    pub fn config(&self) -> Result<(OperatorConfig, Duration), OperatorArgsError> {
         taco_bus::node::check_duration_s(Some(self.duration_s))?;
         let (lo, hi) = match self.episode_s.as_slice() {
             [lo, hi] if lo.is_finite() && *lo > 0.0 && lo <= hi && hi.is_finite() => (*lo, *hi),
-            _ => {
-                return Err(format!(
-                    "--episode-s {:?} must be two positive numbers, MIN ≤ MAX",
-                    self.episode_s
-                ));
-            }
+            _ => return Err(OperatorArgsError::EpisodeS(self.episode_s.clone())),
         };
         Ok((
             OperatorConfig {

@@ -77,6 +77,8 @@ pub enum NodeError {
     #[error("invalid flags: {0}")]
     Flags(String),
     #[error("invalid flags: {0}")]
+    Flag(#[from] taco_bus::node::FlagError),
+    #[error("invalid flags: {0}")]
     Safety(#[from] SafetyConfigError),
 }
 
@@ -101,8 +103,8 @@ impl TeleopReport {
 impl TeleopArgs {
     /// The service settings these flags describe, or why they are invalid.
     pub fn config(&self, robot: &str) -> Result<TeleopConfig, NodeError> {
-        taco_bus::node::check_rate_hz(self.rate_hz).map_err(NodeError::Flags)?;
-        taco_bus::node::check_duration_s(self.duration_s).map_err(NodeError::Flags)?;
+        taco_bus::node::check_rate_hz(self.rate_hz)?;
+        taco_bus::node::check_duration_s(self.duration_s)?;
         let workspace = match self.workspace.as_str() {
             "box" => SafetyConfig::default().workspace,
             "cylinder" => Workspace::default_cylinder(),

@@ -377,6 +377,20 @@ pub fn uniform_actions(batch: i64, n: i64, dims: i64, device: tch::Device) -> (T
     )
 }
 
+/// Why weights could not be copied between variable stores.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum CopyError {
+    #[error("{target} is missing (copying {from})")]
+    Missing { target: String, from: String },
+    #[error("{target} is {found:?} but {from} is {expected:?}")]
+    Shape {
+        target: String,
+        found: Vec<i64>,
+        from: String,
+        expected: Vec<i64>,
+    },
+}
+
 /// Copies every variable of `src` under `src_prefix` into `dst` under each of `dst_prefixes`;
 /// all must exist with the same shape.
 pub fn copy_prefix(
@@ -384,7 +398,7 @@ pub fn copy_prefix(
     dst_prefixes: &[&str],
     src: &VarStore,
     src_prefix: &str,
-) -> Result<usize, String> {
+) -> Result<usize, CopyError> {
     let src_vars = src.variables();
     let dst_vars = dst.variables();
     let mut copied = 0;
@@ -395,14 +409,18 @@ pub fn copy_prefix(
                 let target = format!("{prefix}{rest}");
                 let mut t = dst_vars
                     .get(&target)
-                    .ok_or_else(|| format!("{target} is missing (copying {name})"))?
+                    .ok_or_else(|| CopyError::Missing {
+                        target: target.clone(),
+                        from: name.clone(),
+                    })?
                     .shallow_clone();
                 if t.size() != value.size() {
-                    return Err(format!(
-                        "{target} is {:?} but {name} is {:?}",
-                        t.size(),
-                        value.size()
-                    ));
+                    return Err(CopyError::Shape {
+                        target,
+                        found: t.size(),
+                        from: name.clone(),
+                        expected: value.size(),
+                    });
                 }
                 t.copy_(value);
                 copied += 1;

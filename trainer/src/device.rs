@@ -31,20 +31,28 @@ impl std::str::FromStr for DevicePreference {
     }
 }
 
+/// A device that was asked for and is not there.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "cuda:{index} requested but libtorch sees {count} CUDA device(s); on a GPU machine, build \
+     with the full torch wheel and the GPU build script (README)"
+)]
+pub struct DeviceError {
+    pub index: usize,
+    pub count: usize,
+}
+
 /// Resolves a preference to a device, failing when CUDA is asked for and not there.
-pub fn select_device(pref: DevicePreference) -> Result<Device, String> {
+pub fn select_device(pref: DevicePreference) -> Result<Device, DeviceError> {
     match pref {
         DevicePreference::Auto => Ok(Device::cuda_if_available()),
         DevicePreference::Cpu => Ok(Device::Cpu),
-        DevicePreference::Cuda(i) => {
+        DevicePreference::Cuda(index) => {
             let count = usize::try_from(tch::Cuda::device_count()).unwrap_or(0);
-            if i < count {
-                Ok(Device::Cuda(i))
+            if index < count {
+                Ok(Device::Cuda(index))
             } else {
-                Err(format!(
-                    "cuda:{i} requested but libtorch sees {count} CUDA device(s); on a GPU \
-                     machine, build with the full torch wheel and the GPU build script (README)"
-                ))
+                Err(DeviceError { index, count })
             }
         }
     }

@@ -37,6 +37,6 @@ pub mod train;
 
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointMeta};
 pub use config::{Algorithm, TrainConfig};
-pub use device::{DevicePreference, select_device};
+pub use device::{DeviceError, DevicePreference, select_device};
 /// The device type of [`select_device`], for callers that do not link `tch` themselves.
 pub use tch::Device;

@@ -5,6 +5,19 @@
 
 use tch::Tensor;
 
+/// Why a saved optimizer state does not fit an optimizer.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum OptimStateError {
+    #[error("optimizer state lacks {0}")]
+    Missing(String),
+    #[error("{key} has shape {found:?}, expected {expected:?}")]
+    Shape {
+        key: String,
+        found: Vec<i64>,
+        expected: Vec<i64>,
+    },
+}
+
 #[derive(Debug)]
 pub struct Adam {
     pub name: String,
@@ -155,12 +168,8 @@ impl Adam {
     pub fn load_state(
         &mut self,
         saved: &std::collections::HashMap<String, Tensor>,
-    ) -> Result<(), String> {
-        let get = |k: String| {
-            saved
-                .get(&k)
-                .ok_or_else(|| format!("optimizer state lacks {k}"))
-        };
+    ) -> Result<(), OptimStateError> {
+        let get = |k: String| saved.get(&k).ok_or(OptimStateError::Missing(k));
         let steps = get(format!("{}.steps", self.name))?.int64_value(&[0]);
         tch::no_grad(|| {
             for (i, (m, v)) in self
@@ -172,12 +181,11 @@ impl Adam {
                 for (dst, key) in [(m, "exp_avg"), (v, "exp_avg_sq")] {
                     let src = get(format!("{}.{i}.{key}", self.name))?;
                     if src.size() != dst.size() {
-                        return Err(format!(
-                            "{}.{i}.{key} has shape {:?}, expected {:?}",
-                            self.name,
-                            src.size(),
-                            dst.size()
-                        ));
+                        return Err(OptimStateError::Shape {
+                            key: format!("{}.{i}.{key}", self.name),
+                            found: src.size(),
+                            expected: dst.size(),
+                        });
                     }
                     dst.copy_(src);
                 }

@@ -8,7 +8,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::config::{Algorithm, TrainConfig};
 use crate::cql::{
-    ConservativeSamples, CriticBatch, Critics, VisualActor, copy_prefix, uniform_actions,
+    ConservativeSamples, CopyError, CriticBatch, Critics, VisualActor, copy_prefix, uniform_actions,
 };
 use crate::dist::TanhNormal;
 use crate::learner::{Learner, Metrics, mean_metrics, sorted_params};
@@ -98,7 +98,7 @@ impl TacoRlLearner {
     /// Initialises from a trained LMP: encoder, posterior and decoder as they are; the actor
     /// from the prior with copies of the encoder and goal encoder; the critics' goal encoders
     /// from the LMP's (their image encoders start fresh).
-    pub fn init_from_lmp(&mut self, lmp: &VarStore) -> Result<(), String> {
+    pub fn init_from_lmp(&mut self, lmp: &VarStore) -> Result<(), CopyError> {
         copy_prefix(
             &self.vs,
             &["perceptual.", "actor.perceptual."],

@@ -49,6 +49,14 @@ pub enum TrainError {
     ConfigChanged { run: PathBuf, reason: String },
     #[error("TACO-RL needs a trained LMP: {0}")]
     Lmp(String),
+    #[error("TACO-RL cannot start from this LMP: {0}")]
+    LmpWeights(#[from] crate::cql::CopyError),
+    #[error("{path}: {source}")]
+    OptimState {
+        path: PathBuf,
+        #[source]
+        source: crate::optim::OptimStateError,
+    },
     #[error("the loader thread stopped")]
     LoaderStopped,
     #[error(transparent)]
@@ -313,17 +321,18 @@ fn build_networks(
             .into_iter()
             .collect();
         for opt in learner.optimizers() {
-            opt.load_state(&state).map_err(|reason| TrainError::Io {
-                path: ck.optim_path(),
-                reason,
-            })?;
+            opt.load_state(&state)
+                .map_err(|source| TrainError::OptimState {
+                    path: ck.optim_path(),
+                    source,
+                })?;
         }
     } else if let Some(lmp) = lmp_checkpoint {
         let mut lmp_vs = VarStore::new(opts.device);
         let _ = crate::models::Lmp::new(&lmp_vs.root(), cfg, dims);
         lmp.load_into(&mut lmp_vs)?;
         let mut concrete = TacoRlLearner::new(cfg, dims, opts.device);
-        concrete.init_from_lmp(&lmp_vs).map_err(TrainError::Lmp)?;
+        concrete.init_from_lmp(&lmp_vs)?;
         learner = Box::new(concrete);
     }
     Ok(learner)

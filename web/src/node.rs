@@ -83,6 +83,8 @@ impl WebArgs {
 pub enum WebError {
     #[error("{0}")]
     Usage(String),
+    #[error(transparent)]
+    Flag(#[from] taco_bus::node::FlagError),
     #[error("listening on {addr}: {source}")]
     Bind {
         addr: SocketAddr,
@@ -148,7 +150,7 @@ impl Dashboard {
 
 /// Checks the flags: another address than loopback needs a token; --remote needs datasets.
 pub fn check(args: &WebArgs) -> Result<(), WebError> {
-    taco_bus::node::check_duration_s(args.duration_s).map_err(WebError::Usage)?;
+    taco_bus::node::check_duration_s(args.duration_s)?;
     if !args.listen.ip().is_loopback() && args.token.as_deref().is_none_or(str::is_empty) {
         return Err(WebError::Usage(format!(
             "--listen {} is reachable from other machines: give --token (or TACO_WEB_TOKEN) so \

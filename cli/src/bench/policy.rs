@@ -177,8 +177,7 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
     let cfg = TrainConfig::resolve("cpu", None, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
     let ck = fresh_checkpoint(dir.path(), "tacorl-00000000", Algorithm::Tacorl, &cfg, 0)
         .context("writing the benchmark checkpoint")?;
-    let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
-        .map_err(anyhow::Error::msg)?;
+    let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)?;
     let load = || LoadedPolicy::load(&ck, cpu).context("loading the checkpoint");
     let info = load()?.info("bench");
     let threads = taco_trainer::device::threads();

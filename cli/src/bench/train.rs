@@ -77,8 +77,7 @@ fn measure(
     let cfg = TrainConfig::preset(preset)?;
     let mut cache = Cache::build_or_open(derived, cache_root, &cfg, |_, _| {})?;
     let episodes: Vec<usize> = (0..cache.meta.episodes.len()).collect();
-    let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
-        .map_err(anyhow::Error::msg)?;
+    let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)?;
     let (kind, knn) = match algorithm {
         Algorithm::Lmp => (BatchKind::Windows, None),
         _ => (

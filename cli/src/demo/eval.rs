@@ -22,8 +22,7 @@ pub(super) struct EvalStage {
 pub(super) async fn eval_stage(out: &std::path::Path) -> anyhow::Result<EvalStage> {
     use taco_policy_server::{LoadedPolicy, ServeArgs};
     let (server_bus, client) = Bus::loopback_pair().await?;
-    let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
-        .map_err(anyhow::Error::msg)?;
+    let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)?;
     let mut servers = Vec::new();
     let mut lines = Vec::new();
     for name in ["demo-lmp", "demo-tacorl"] {

@@ -33,8 +33,7 @@ pub(super) fn train_stage(out: &std::path::Path) -> anyhow::Result<Vec<String>> 
     use taco_trainer::config::{Algorithm, TrainConfig};
     use taco_trainer::train::{self, RunOptions};
     let runs = out.join("runs");
-    let device = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)
-        .map_err(anyhow::Error::msg)?;
+    let device = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)?;
     let sets = [
         "run.log_every=20",
         "run.val_every=100",

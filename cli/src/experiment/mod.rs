@@ -207,7 +207,7 @@ pub async fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     write_state(&layout, &state)?;
-    let device = taco_trainer::select_device(args.device).map_err(anyhow::Error::msg)?;
+    let device = taco_trainer::select_device(args.device)?;
 
     let play = stages::play_command(&layout, &plan);
     stage(&layout, &mut state, "play", play, || {

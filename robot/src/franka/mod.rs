@@ -490,7 +490,7 @@ pub async fn run(
         ..crate::RunnerConfig::default()
     };
     // Flags first: nothing connects to a robot on flags that cannot run.
-    taco_bus::node::check_rate_hz(config.rate_hz).map_err(crate::RunnerError::Settings)?;
+    taco_bus::node::check_rate_hz(config.rate_hz)?;
     let mut driver = FrankaDriver::new(args);
     crate::run(bus, &mut driver, &config, shutdown).await
 }
