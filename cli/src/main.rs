@@ -396,7 +396,7 @@ async fn dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
             bus.close().await?;
         }
         DatasetAction::Catalog(args) => {
-            let timeout = args.timeout().map_err(anyhow::Error::msg)?;
+            let timeout = args.timeout()?;
             let bus = open_bus(&args.bus).await?;
             let remote = ZenohRemote::new(bus.clone(), &args.dataset, timeout)?;
             let catalog = remote.catalog().await.context("asking for the catalog")?;
@@ -404,7 +404,7 @@ async fn dataset(cmd: DatasetCommand) -> anyhow::Result<()> {
             bus.close().await?;
         }
         DatasetAction::Pull(args) => {
-            let timeout = args.remote.timeout().map_err(anyhow::Error::msg)?;
+            let timeout = args.remote.timeout()?;
             let layout = taco_dataset::DatasetLayout::new(&args.to, &args.remote.dataset)?;
             let bus = open_bus(&args.remote.bus).await?;
             let report = pull_into(&bus, &layout, timeout).await?;

@@ -277,15 +277,17 @@ pub struct PullArgs {
     pub to: std::path::PathBuf,
 }
 
+/// `--timeout-s` outside (0, 3600].
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("--timeout-s {0} must be in (0, 3600]")]
+pub struct TimeoutFlagError(pub f64);
+
 impl RemoteArgs {
-    pub fn timeout(&self) -> Result<Duration, String> {
+    pub fn timeout(&self) -> Result<Duration, TimeoutFlagError> {
         if self.timeout_s.is_finite() && self.timeout_s > 0.0 && self.timeout_s <= 3600.0 {
             Ok(Duration::from_secs_f64(self.timeout_s))
         } else {
-            Err(format!(
-                "--timeout-s {} must be in (0, 3600]",
-                self.timeout_s
-            ))
+            Err(TimeoutFlagError(self.timeout_s))
         }
     }
 }

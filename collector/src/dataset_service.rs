@@ -288,7 +288,7 @@ impl DatasetFiles {
             .map_err(|e| ServiceError::Io(e.to_string()))?
             .unwrap_or_else(|| Sidecar::blank(&id, self.layout.name()));
         taco_dataset::sidecar::apply_curation(edit, &mut sidecar)
-            .map_err(ServiceError::BadRequest)?;
+            .map_err(|e| ServiceError::BadRequest(e.to_string()))?;
         sidecar
             .write(&path)
             .map_err(|e| ServiceError::Io(e.to_string()))?;

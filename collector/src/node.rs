@@ -95,14 +95,26 @@ pub struct CollectReport {
     pub worst_finalize_ms: f64,
 }
 
+/// A `.partial` the collector could not salvage (it is left in place).
+#[derive(Debug, thiserror::Error)]
+#[error("salvaging {}: {source}", partial.display())]
+pub struct SalvageFailed {
+    pub partial: PathBuf,
+    #[source]
+    pub source: salvage::SalvageError,
+}
+
 /// Salvages every `.partial` of the dataset (a crash's leftovers, sidecars included): the
 /// `salvaged` event of each, or why it failed (the file is then left in place).
-pub fn salvage_all(layout: &DatasetLayout) -> Vec<Result<EpisodeEvent, String>> {
+pub fn salvage_all(layout: &DatasetLayout) -> Vec<Result<EpisodeEvent, SalvageFailed>> {
     salvage::partials(layout)
         .into_iter()
         .map(|partial| {
-            let s = salvage::salvage(layout, &partial, now_ns())
-                .map_err(|e| format!("salvaging {}: {e}", partial.display()))?;
+            let s =
+                salvage::salvage(layout, &partial, now_ns()).map_err(|source| SalvageFailed {
+                    partial: partial.clone(),
+                    source,
+                })?;
             let info = s.sidecar.salvage.as_ref();
             tracing::warn!(
                 episode = %s.id,
@@ -352,7 +364,7 @@ pub async fn run(
             }
             Err(e) => {
                 tracing::error!(error = %e, "salvage failed; the .partial is left in place");
-                node.last_error = Some(e);
+                node.last_error = Some(e.to_string());
             }
         }
     }

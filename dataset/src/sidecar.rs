@@ -163,12 +163,24 @@ impl Sidecar {
     }
 }
 
+/// Why a curation edit was refused (the sidecar is left as it was).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CurationError {
+    #[error(transparent)]
+    Invalid(#[from] taco_proto::Invalid),
+    #[error("at most {0} tags")]
+    TooManyTags(usize),
+}
+
 /// Applies a curation edit (tags, success, notes, excluded) to a sidecar, after checking every
 /// field: on error nothing changes. Tags are trimmed and kept once each, in order. Shared by
 /// the dashboard (local datasets) and the dataset service (edits over the bus).
-pub fn apply_curation(edit: &taco_proto::CurationEdit, s: &mut Sidecar) -> Result<(), String> {
+pub fn apply_curation(
+    edit: &taco_proto::CurationEdit,
+    s: &mut Sidecar,
+) -> Result<(), CurationError> {
     use taco_proto::validate::Validate as _;
-    edit.validate().map_err(|e| e.to_string())?;
+    edit.validate()?;
     let mut tags: Vec<String> = match &edit.tags {
         Some(t) => t.iter().map(|t| t.trim().to_owned()).collect(),
         None => s.tags.clone(),
@@ -179,7 +191,7 @@ pub fn apply_curation(edit: &taco_proto::CurationEdit, s: &mut Sidecar) -> Resul
     let mut seen = std::collections::BTreeSet::new();
     tags.retain(|t| seen.insert(t.clone()));
     if tags.len() > taco_proto::collector::MAX_TAGS {
-        return Err(format!("at most {} tags", taco_proto::collector::MAX_TAGS));
+        return Err(CurationError::TooManyTags(taco_proto::collector::MAX_TAGS));
     }
     s.tags = tags;
     if edit.clear_success {

@@ -15,6 +15,26 @@ use taco_proto::{Blob, CameraSpec, Goal, ImageFrame, Observation};
 #[error("goal: {0}")]
 pub struct GoalError(pub String);
 
+/// Why a camera frame does not fit the camera a model reads.
+#[derive(Debug, thiserror::Error)]
+pub enum FitError {
+    #[error(transparent)]
+    Frame(#[from] taco_dataset::frames::FrameError),
+    #[error("a {found} frame where {expected} was expected")]
+    Kind {
+        found: &'static str,
+        expected: String,
+    },
+    #[error("no {encoding} image for camera {camera:?}")]
+    Missing { encoding: String, camera: String },
+    #[error("camera {camera}: {source}")]
+    Camera {
+        camera: String,
+        #[source]
+        source: Box<FitError>,
+    },
+}
+
 /// Decoded pixels as a raw frame of `spec`'s camera, at the size they have: the model's
 /// preprocessing resizes them by the training data's own steps (`taco_dataset::frames`),
 /// which only it knows (the dataset's size comes from the checkpoint).
@@ -36,29 +56,27 @@ pub fn fit_wire_image(
     encoding: &str,
     bytes: &[u8],
     spec: &CameraSpec,
-) -> Result<ImageFrame, String> {
+) -> Result<ImageFrame, FitError> {
     let depth = spec.encoding == "16UC1";
-    let (pixels, _, _) =
-        taco_dataset::frames::decode_wire(encoding, bytes, depth).map_err(|e| e.to_string())?;
+    let (pixels, _, _) = taco_dataset::frames::decode_wire(encoding, bytes, depth)?;
     if pixels.is_depth() != depth {
-        return Err(format!(
-            "a {} frame where {} was expected",
-            if depth { "colour" } else { "depth" },
-            spec.encoding
-        ));
+        return Err(FitError::Kind {
+            found: if depth { "colour" } else { "depth" },
+            expected: spec.encoding.clone(),
+        });
     }
     Ok(raw_frame(pixels, spec))
 }
 
 /// An image of an observation as a raw frame of `spec`'s camera (compressed ones decoded).
-fn fit_frame(img: &ImageFrame, spec: &CameraSpec) -> Result<ImageFrame, String> {
+fn fit_frame(img: &ImageFrame, spec: &CameraSpec) -> Result<ImageFrame, FitError> {
     let depth = spec.encoding == "16UC1";
-    let pixels = frame_pixels(img, depth).map_err(|e| e.to_string())?;
+    let pixels = frame_pixels(img, depth)?;
     Ok(raw_frame(pixels, spec))
 }
 
 /// `obs` with its images at the model's sizes.
-pub fn fit_observation(obs: &Observation, cameras: &[CameraSpec]) -> Result<Observation, String> {
+pub fn fit_observation(obs: &Observation, cameras: &[CameraSpec]) -> Result<Observation, FitError> {
     let mut images = Vec::new();
     for spec in cameras {
         let depth = spec.encoding == "16UC1";
@@ -66,8 +84,14 @@ pub fn fit_observation(obs: &Observation, cameras: &[CameraSpec]) -> Result<Obse
             .images
             .iter()
             .find(|i| i.camera == spec.camera && is_depth_frame(i) == Some(depth))
-            .ok_or_else(|| format!("no {} image for camera {:?}", spec.encoding, spec.camera))?;
-        images.push(fit_frame(img, spec).map_err(|e| format!("camera {}: {e}", spec.camera))?);
+            .ok_or_else(|| FitError::Missing {
+                encoding: spec.encoding.clone(),
+                camera: spec.camera.clone(),
+            })?;
+        images.push(fit_frame(img, spec).map_err(|e| FitError::Camera {
+            camera: spec.camera.clone(),
+            source: Box::new(e),
+        })?);
     }
     Ok(Observation {
         robot_obs: obs.robot_obs.clone(),
@@ -86,7 +110,7 @@ pub fn resolve(
 ) -> Result<Observation, GoalError> {
     match goal {
         Goal::Observation { observation } => {
-            fit_observation(observation, cameras).map_err(GoalError)
+            fit_observation(observation, cameras).map_err(|e| GoalError(e.to_string()))
         }
         Goal::Scene { scene } => {
             if !cameras.is_empty() {
@@ -141,7 +165,10 @@ pub fn resolve(
                                 "rgb"
                             };
                             if stream == format!("{}/{kind}", spec.camera) {
-                                *slot = Some(fit_wire_image(encoding, data, spec)?);
+                                *slot = Some(
+                                    fit_wire_image(encoding, data, spec)
+                                        .map_err(|e| e.to_string())?,
+                                );
                             }
                         }
                     }

@@ -140,6 +140,7 @@ fn observation_goals_are_decoded_and_png_depth_is_told_from_colour() {
     assert!(
         fit_observation(&obs, &missing)
             .unwrap_err()
+            .to_string()
             .contains("gripper")
     );
 }

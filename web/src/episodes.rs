@@ -365,7 +365,8 @@ impl CurationPatch {
     /// Applies the edit to a sidecar, validating every field first (nothing changes on error).
     pub fn apply(&self, s: &mut Sidecar) -> Result<(), ApiError> {
         let edit = self.to_edit(&s.episode_id);
-        taco_dataset::sidecar::apply_curation(&edit, s).map_err(ApiError::BadRequest)
+        taco_dataset::sidecar::apply_curation(&edit, s)
+            .map_err(|e| ApiError::BadRequest(e.to_string()))
     }
 }
 

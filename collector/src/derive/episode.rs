@@ -22,18 +22,28 @@ pub(super) struct Frame {
     pub(super) payload: Vec<u8>,
 }
 
+/// Why a frame could not be resized.
+#[derive(Debug, thiserror::Error)]
+pub enum ResizeError {
+    #[error(transparent)]
+    Frame(#[from] frames::FrameError),
+    #[error("encoding the resized frame: {0}")]
+    Encode(#[from] taco_proto::EncodeError),
+}
+
 /// Resizes an image message to `(w, h)`; returns a `foxglove.RawImage` (rgb8, or 16UC1 for
 /// depth) by the one frame pipeline (`taco_dataset::frames`): colour filtered, depth the
 /// nearest pixel, so no depth is invented between an edge and the background.
-pub fn resize_image(encoding: &str, payload: &[u8], (w, h): (u32, u32)) -> Result<Vec<u8>, String> {
+pub fn resize_image(
+    encoding: &str,
+    payload: &[u8],
+    (w, h): (u32, u32),
+) -> Result<Vec<u8>, ResizeError> {
     // A compressed frame of a depth stream would be a 16-bit PNG; colour otherwise.
-    let (pixels, timestamp, frame_id) =
-        frames::decode_wire(encoding, payload, false).map_err(|e| e.to_string())?;
-    let (pixel_encoding, data) = frames::resize(pixels, w, h)
-        .map_err(|e| e.to_string())?
-        .into_raw();
+    let (pixels, timestamp, frame_id) = frames::decode_wire(encoding, payload, false)?;
+    let (pixel_encoding, data) = frames::resize(pixels, w, h)?.into_raw();
     let bpp = if pixel_encoding == "16UC1" { 2 } else { 3 };
-    RawImage {
+    Ok(RawImage {
         timestamp,
         frame_id,
         width: w,
@@ -42,8 +52,7 @@ pub fn resize_image(encoding: &str, payload: &[u8], (w, h): (u32, u32)) -> Resul
         step: w * bpp,
         data: data.into(),
     }
-    .encode()
-    .map_err(|e| e.to_string())
+    .encode()?)
 }
 
 /// What deriving one episode produced.
@@ -123,10 +132,10 @@ pub fn derive_episode(
             Some(size) => Frame {
                 encoding: RawImage::ENCODING.to_owned(),
                 publish_ns: m.publish_time,
-                payload: resize_image(encoding, &m.data, *size).map_err(|reason| {
+                payload: resize_image(encoding, &m.data, *size).map_err(|source| {
                     DeriveError::Image {
                         stream: stream.to_owned(),
-                        reason,
+                        source,
                     }
                 })?,
             },

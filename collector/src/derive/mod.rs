@@ -26,7 +26,7 @@ mod grid;
 
 pub use actions::{RelActions, Target, action_scale, relative_actions};
 pub use dataset::{DeriveReport, Outcome, derive_dataset};
-pub use episode::{EpisodeDerived, derive_episode, resize_image};
+pub use episode::{EpisodeDerived, ResizeError, derive_episode, resize_image};
 pub use grid::{camera_stream, scene_obs};
 
 use std::collections::BTreeMap;
@@ -120,8 +120,12 @@ pub enum DeriveError {
     Read { path: PathBuf, reason: String },
     #[error("{0} has no robot state: nothing to put on a time grid")]
     NoStates(PathBuf),
-    #[error("resizing {stream}: {reason}")]
-    Image { stream: String, reason: String },
+    #[error("resizing {stream}: {source}")]
+    Image {
+        stream: String,
+        #[source]
+        source: ResizeError,
+    },
     #[error(transparent)]
     Write(#[from] EpisodeError),
     #[error("a derived step: {0}")]
@@ -135,24 +139,36 @@ pub(super) fn io_err(op: &'static str, path: &Path) -> impl FnOnce(std::io::Erro
     move |source| DeriveError::Io { op, path, source }
 }
 
+/// A `--resize` value that is not `CAMERA=WIDTHxHEIGHT`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{flag:?}: {reason}")]
+pub struct ResizeFlagError {
+    pub flag: String,
+    pub reason: String,
+}
+
 /// Parses `static=128x128` (a camera and the size to resize its frames to).
-pub fn parse_resize(s: &str) -> Result<(String, (u32, u32)), String> {
+pub fn parse_resize(s: &str) -> Result<(String, (u32, u32)), ResizeFlagError> {
+    let bad = |reason: String| ResizeFlagError {
+        flag: s.to_owned(),
+        reason,
+    };
     let (camera, size) = s
         .split_once('=')
-        .ok_or_else(|| format!("{s:?}: expected CAMERA=WIDTHxHEIGHT, e.g. static=128x128"))?;
+        .ok_or_else(|| bad("expected CAMERA=WIDTHxHEIGHT, e.g. static=128x128".into()))?;
     let (w, h) = size
         .split_once('x')
-        .ok_or_else(|| format!("{s:?}: expected WIDTHxHEIGHT after '='"))?;
-    let parse = |v: &str| -> Result<u32, String> {
+        .ok_or_else(|| bad("expected WIDTHxHEIGHT after '='".into()))?;
+    let parse = |v: &str| -> Result<u32, ResizeFlagError> {
         match v.parse::<u32>() {
             Ok(n) if (1..=taco_proto::camera::MAX_IMAGE_SIDE).contains(&n) => Ok(n),
-            _ => Err(format!(
-                "{s:?}: {v:?} is not a size in 1..={}",
+            _ => Err(bad(format!(
+                "{v:?} is not a size in 1..={}",
                 taco_proto::camera::MAX_IMAGE_SIDE
-            )),
+            ))),
         }
     };
-    taco_proto::validate_id("camera", camera).map_err(|e| e.to_string())?;
+    taco_proto::validate_id("camera", camera).map_err(|e| bad(e.to_string()))?;
     Ok((camera.to_owned(), (parse(w)?, parse(h)?)))
 }
 
