@@ -22,7 +22,8 @@ pub struct WebArgs {
     #[arg(long, default_value = "data")]
     pub root: PathBuf,
     /// Read the datasets through their dataset services on the bus (`taco dataset serve`)
-    /// instead of --root; name them with --dataset. Curation is then read-only.
+    /// instead of --root; name them with --dataset. Curation edits go to the dataset service,
+    /// which applies them where the dataset lives.
     #[arg(long)]
     pub remote: bool,
     /// A dataset to show with --remote (repeat for several).
