@@ -108,11 +108,19 @@ async fn latest_delivery_keeps_only_the_newest() {
             .unwrap();
         let publ = a.publisher::<RobotState>(&key).await.unwrap();
         assert!(publ.wait_for_subscribers(LIMIT).await.unwrap());
+        // robot/state goes out drop-when-congested, so on a loaded machine any one put may be
+        // lost: the marker and the last message are put again until one arrives.
+        let wait = Duration::from_millis(200);
         // Send a marker and wait for it, so that everything after it is in flight together.
         let mut msg = examples::robot_state();
         msg.seq = 1000;
-        publ.put(&msg).await.unwrap();
-        assert_eq!(sub.recv().await.unwrap().msg.seq, 1000);
+        loop {
+            publ.put(&msg).await.unwrap();
+            if let Ok(r) = timeout(wait, sub.recv()).await {
+                assert_eq!(r.unwrap().msg.seq, 1000);
+                break;
+            }
+        }
         for seq in 0..50 {
             msg.seq = seq;
             publ.put(&msg).await.unwrap();
@@ -120,9 +128,14 @@ async fn latest_delivery_keeps_only_the_newest() {
         // Drain until the last one arrives; far fewer than 50 reads are needed.
         let mut reads = 0;
         loop {
-            reads += 1;
-            if sub.recv().await.unwrap().msg.seq == 49 {
-                break;
+            match timeout(wait, sub.recv()).await {
+                Ok(r) => {
+                    reads += 1;
+                    if r.unwrap().msg.seq == 49 {
+                        break;
+                    }
+                }
+                Err(_) => publ.put(&msg).await.unwrap(),
             }
         }
         assert!(reads <= 50);
