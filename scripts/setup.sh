@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One-command setup for a fresh machine (`make setup`): the minimal CPU libtorch of
-# ARCHITECTURE.md "Building with libtorch" and the Python packages of the interop tests,
+# docs/libtorch.md and the Python packages of the interop tests,
 # all inside .venv/ in the repo, then .cargo/config.toml so that plain cargo finds libtorch.
 # Idempotent: when the stamp matches, it only checks that the files are still there.
 set -euo pipefail

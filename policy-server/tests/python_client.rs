@@ -1,6 +1,6 @@
 //! A Python client with no taco code (eclipse-zenoh, cbor2, json) uses a served policy over
 //! TCP: the handshake, a goal and 20 steps of one session, a malformed payload and a
-//! wrong-size image (both typed error replies). The wire format documented in the README is
+//! wrong-size image (both typed error replies). The wire format documented in docs/serving.md is
 //! all it knows.
 
 #![allow(clippy::unwrap_used)] // a test fails loudly by design

@@ -489,7 +489,7 @@ pub enum FinishOn {
     LoaderThread,
     /// In the trainer, on its device: on a GPU it is a few ms, and on a CPU whose cores the
     /// update already fills, a second busy thread only slows the update down (measured on 2
-    /// cores: 129 ms per LMP update against 101 ms, see the README's `bench train` notes).
+    /// cores: 129 ms per LMP update against 101 ms, see docs/benchmarks.md's `train` notes).
     Trainer,
 }
 
