@@ -33,16 +33,19 @@ impl Algorithm {
     }
 }
 
+/// An algorithm name that is none of taco's.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown algorithm {0:?}: use lmp, tacorl or cql-her")]
+pub struct UnknownAlgorithm(pub String);
+
 impl std::str::FromStr for Algorithm {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = UnknownAlgorithm;
+    fn from_str(s: &str) -> Result<Self, UnknownAlgorithm> {
         match s {
             "lmp" => Ok(Self::Lmp),
             "tacorl" => Ok(Self::Tacorl),
             "cql_her" | "cql-her" => Ok(Self::CqlHer),
-            _ => Err(format!(
-                "unknown algorithm {s:?}: use lmp, tacorl or cql-her"
-            )),
+            _ => Err(UnknownAlgorithm(s.to_owned())),
         }
     }
 }

@@ -1,6 +1,6 @@
 //! Where tensors live. CPU builds use the minimal libtorch of `make setup`; GPU machines use
-//! the full wheel and the rpath/`--no-as-needed` build script described in the README, without
-//! which `libtorch_cuda.so` is never loaded and CUDA looks absent.
+//! the full wheel and the rpath/`--no-as-needed` build script described in docs/libtorch.md,
+//! without which `libtorch_cuda.so` is never loaded and CUDA looks absent.
 
 use tch::Device;
 
@@ -14,10 +14,15 @@ pub enum DevicePreference {
     Cuda(usize),
 }
 
-impl std::str::FromStr for DevicePreference {
-    type Err = String;
+/// A device name that is none of `auto`, `cpu`, `cuda`, `cuda:N`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown device {0:?}: use auto, cpu, cuda or cuda:N")]
+pub struct UnknownDevice(pub String);
 
-    fn from_str(s: &str) -> Result<Self, String> {
+impl std::str::FromStr for DevicePreference {
+    type Err = UnknownDevice;
+
+    fn from_str(s: &str) -> Result<Self, UnknownDevice> {
         match s {
             "auto" => Ok(Self::Auto),
             "cpu" => Ok(Self::Cpu),
@@ -26,7 +31,7 @@ impl std::str::FromStr for DevicePreference {
                 .strip_prefix("cuda:")
                 .and_then(|i| i.parse().ok())
                 .map(Self::Cuda)
-                .ok_or_else(|| format!("unknown device {s:?}: use auto, cpu, cuda or cuda:N")),
+                .ok_or_else(|| UnknownDevice(s.to_owned())),
         }
     }
 }
@@ -35,7 +40,7 @@ impl std::str::FromStr for DevicePreference {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error(
     "cuda:{index} requested but libtorch sees {count} CUDA device(s); on a GPU machine, build \
-     with the full torch wheel and the GPU build script (README)"
+     with the full torch wheel and the GPU build script (docs/libtorch.md)"
 )]
 pub struct DeviceError {
     pub index: usize,

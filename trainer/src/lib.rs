@@ -36,7 +36,7 @@ pub mod tacorl;
 pub mod train;
 
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointMeta};
-pub use config::{Algorithm, TrainConfig};
-pub use device::{DeviceError, DevicePreference, select_device};
+pub use config::{Algorithm, TrainConfig, UnknownAlgorithm};
+pub use device::{DeviceError, DevicePreference, UnknownDevice, select_device};
 /// The device type of [`select_device`], for callers that do not link `tch` themselves.
 pub use tch::Device;
