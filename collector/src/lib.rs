@@ -5,7 +5,7 @@
 //!   with the cadence report and the sidecar on stop. No bus here: tests drive it directly.
 //! - [`node`]: `taco collect`, the recorder on the bus (record events from teleop, salvage of
 //!   a crash's `.partial` files at start, status and episode events).
-//! - [`derive`]: `taco derive`, raw episodes → resampled steps with relative actions and
+//! - [`derive`](mod@derive): `taco derive`, raw episodes → resampled steps with relative actions and
 //!   `stats.json`, incrementally. Pure file work, no bus.
 //! - [`dataset_service`]: the answers of the dataset service (catalog, manifest with
 //!   checksums, sidecars, file ranges) from the files; [`dataset_node`] puts them on

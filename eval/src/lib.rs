@@ -8,7 +8,7 @@
 //!   play, playing on until the requested counts are met or a cap says what is short.
 //! - [`rollout`]: restore, observe, act, check — the protocols' rules; [`batch`]: rollouts in
 //!   lock step as requests and replies, for any transport (the bus, or an engine in process).
-//! - [`score`]: the paper's tables and JSON.
+//! - [`score`](mod@score): the paper's tables and JSON.
 //! - [`node`]: `taco eval`, which drives rollouts with policies served over Zenoh (the only
 //!   module that knows the bus).
 

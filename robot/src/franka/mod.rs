@@ -4,7 +4,7 @@
 //! tracks the latest target (a seqlock slot) with its Cartesian impedance law, bounded by its
 //! velocity, acceleration and jerk limits. This driver writes each guarded `robot/cmd` target
 //! into that slot, reads the loop's latest robot state at the node's 30 Hz, drives the Franka
-//! Hand on gripper-action edges from threads of its own ([`hand`]), and counts the loop's
+//! Hand on gripper-action edges from threads of its own (`hand`), and counts the loop's
 //! cycles with an observer (an atomic add on the real-time thread, nothing else).
 //!
 //! Faults and recovery — the rule:
