@@ -100,7 +100,10 @@ impl LoadedPolicy {
     pub fn load(ckpt: &Checkpoint, device: Device) -> Result<Self, LoadError> {
         let meta = &ckpt.meta;
         let id = meta.id.clone();
-        let algorithm: Algorithm = meta.model.parse().map_err(|e: taco_trainer::UnknownAlgorithm| invalid(&id, e.to_string()))?;
+        let algorithm: Algorithm = meta
+            .model
+            .parse()
+            .map_err(|e: taco_trainer::UnknownAlgorithm| invalid(&id, e.to_string()))?;
         let cfg = TrainConfig::from_json(&meta.config)
             .map_err(|e| invalid(&id, format!("config: {e}")))?;
         let spec = meta
