@@ -29,8 +29,40 @@ use crate::live::Live;
 use crate::runs::Runs;
 
 const INDEX_HTML: &str = include_str!("../assets/index.html");
+/// The front end's entry module: it imports those of `JS_MODULES`.
 const APP_JS: &str = include_str!("../assets/app.js");
 const APP_CSS: &str = include_str!("../assets/app.css");
+/// `(path, text)` of each named file under web/assets/.
+macro_rules! js_modules {
+    ($($path:literal),* $(,)?) => {
+        &[$(($path, include_str!(concat!("../assets/", $path)))),*]
+    };
+}
+/// The front end's ES modules (web/assets/js/), each embedded and served at `/assets/{path}`.
+const JS_MODULES: &[(&str, &str)] = js_modules![
+    "js/api.js",
+    "js/dom.js",
+    "js/episode-fields.js",
+    "js/episode/cameras.js",
+    "js/episode/context.js",
+    "js/episode/curation.js",
+    "js/episode/events.js",
+    "js/episode/header.js",
+    "js/episode/player.js",
+    "js/episode/series.js",
+    "js/format.js",
+    "js/login.js",
+    "js/markdown.js",
+    "js/pages/episode.js",
+    "js/pages/episodes.js",
+    "js/pages/live.js",
+    "js/pages/reports.js",
+    "js/pages/training.js",
+    "js/plot.js",
+    "js/policies.js",
+    "js/router.js",
+    "js/scope.js",
+];
 
 /// The name of the token cookie.
 pub const TOKEN_COOKIE: &str = "taco_token";
@@ -86,7 +118,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/xr/auth", get(crate::xr::auth))
         .route("/api/xr/ws", get(crate::xr::ws))
         .route("/api/{*rest}", get(no_route).post(no_route).patch(no_route));
-    Router::new()
+    let mut app = Router::new()
         .merge(api)
         .route(
             "/assets/app.js",
@@ -99,8 +131,14 @@ pub fn router(state: AppState) -> Router {
         .route(
             "/assets/xr.js",
             get(|| async { asset("text/javascript", crate::xr::XR_JS) }),
-        )
-        .route("/xr", get(crate::xr::page))
+        );
+    for &(path, body) in JS_MODULES {
+        app = app.route(
+            &format!("/assets/{path}"),
+            get(move || async move { asset("text/javascript", body) }),
+        );
+    }
+    app.route("/xr", get(crate::xr::page))
         .fallback(page)
         .layer(axum::middleware::from_fn_with_state(state.clone(), guard))
         .with_state(state)
