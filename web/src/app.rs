@@ -1,4 +1,4 @@
-//! The HTTP side: the routes of the API (web/API.md), the embedded front end, and the guard
+//! The HTTP side: the routes of the API (docs/dashboard.md), the embedded front end, and the guard
 //! that keeps the dashboard safe by default.
 //!
 //! Safety: the server always has a token (`--token`, or a random one made at start). On
