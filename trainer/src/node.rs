@@ -31,8 +31,19 @@ pub enum NodeError {
     Key(#[from] KeyError),
     #[error("the checkpoint service answered: {0}")]
     Remote(String),
-    #[error("{path}: {reason}")]
-    Io { path: PathBuf, reason: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The pulled checkpoint does not open.
+    #[error("{path}: {source}")]
+    Pulled {
+        path: PathBuf,
+        #[source]
+        source: crate::checkpoint::CheckpointError,
+    },
     #[error("checkpoint {id}: downloaded weights have SHA-256 {got}, announced {expected}")]
     Checksum {
         id: String,
@@ -63,10 +74,11 @@ pub fn announcement(
     checkpoint: &Checkpoint,
     seq: u64,
 ) -> Result<CheckpointAnnouncement, NodeError> {
-    let (size_bytes, sha256) = sha256_file(&checkpoint.weights).map_err(|e| NodeError::Io {
-        path: checkpoint.weights.clone(),
-        reason: e.to_string(),
-    })?;
+    let (size_bytes, sha256) =
+        sha256_file(&checkpoint.weights).map_err(|source| NodeError::Io {
+            path: checkpoint.weights.clone(),
+            source,
+        })?;
     Ok(CheckpointAnnouncement {
         stamp_ns: taco_proto::now_ns(),
         seq,
@@ -236,9 +248,9 @@ pub async fn fetch(
     let id = ann.checkpoint_id.clone();
     let io = |path: &Path| {
         let path = path.to_owned();
-        move |e: std::io::Error| NodeError::Io {
+        move |source: std::io::Error| NodeError::Io {
             path: path.clone(),
-            reason: e.to_string(),
+            source,
         }
     };
     std::fs::create_dir_all(dest).map_err(io(dest))?;
@@ -285,8 +297,8 @@ pub async fn fetch(
     std::fs::write(&tmp, meta)
         .and_then(|()| std::fs::rename(&tmp, &meta_path))
         .map_err(io(&meta_path))?;
-    Checkpoint::open(dest, &id).map_err(|e| NodeError::Io {
+    Checkpoint::open(dest, &id).map_err(|source| NodeError::Pulled {
         path: meta_path,
-        reason: e.to_string(),
+        source,
     })
 }

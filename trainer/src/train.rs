@@ -41,8 +41,12 @@ pub enum TrainError {
     Loader(#[from] LoaderError),
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
-    #[error("{path}: {reason}")]
-    Io { path: PathBuf, reason: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error(
         "run {run} was started with another config ({reason}); resume with the same settings or use a new --name"
     )]
@@ -70,9 +74,9 @@ pub enum TrainError {
 }
 
 fn io_err(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
-    move |e| TrainError::Io {
+    move |source| TrainError::Io {
         path: path.to_owned(),
-        reason: e.to_string(),
+        source,
     }
 }
 
