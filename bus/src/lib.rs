@@ -5,8 +5,12 @@
 //! encodes through [`WireMessage::encode`], a subscriber decodes through
 //! [`WireMessage::decode`], and a malformed sample is counted and skipped — it never reaches
 //! the service and never crashes it.
+//!
+//! [`DatasetClient`] is the one client of the dataset service (catalog, manifest, sidecars,
+//! file ranges, curation edits), shared by `taco dataset pull` and the dashboard's `--remote`.
 
 mod config;
+mod dataset;
 pub mod node;
 mod pubsub;
 mod query;
@@ -14,6 +18,7 @@ mod query;
 use std::time::Duration;
 
 pub use config::{BusArgs, DEFAULT_ENDPOINT, Mode};
+pub use dataset::{DatasetClient, DatasetError};
 pub use pubsub::{
     Delivery, Publisher, RawPublisher, RawSample, RawSubscriber, Received, Subscriber,
     SubscriberStats,

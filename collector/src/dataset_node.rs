@@ -10,12 +10,13 @@
 //! over `--remote`) → the episode's new sidecar JSON.
 //!
 //! Anything else, or a bad range, gets a typed `ErrorReply`; file work runs off the async
-//! threads. [`ZenohRemote`] is the client side, for `taco dataset pull` and the trainer.
+//! threads. [`ZenohRemote`] is the client side, for `taco dataset pull` and the trainer: the
+//! shared [`DatasetClient`], which the dashboard's `--remote` asks through too.
 
 use std::sync::Arc;
 use std::time::Duration;
 
-use taco_bus::{Bus, BusError};
+use taco_bus::{Bus, BusError, DatasetClient, DatasetError};
 use taco_proto::{CurationEdit, DatasetCatalog, DatasetManifest, FileRange};
 
 use crate::dataset_service::{DatasetFiles, ServiceError};
@@ -169,63 +170,45 @@ enum Answer {
     Bytes(&'static str, Vec<u8>),
 }
 
-/// A dataset served over Zenoh, as a [`Remote`].
+/// A dataset served over Zenoh, as a [`Remote`]: the shared [`DatasetClient`].
 #[derive(Debug, Clone)]
 pub struct ZenohRemote {
-    bus: Bus,
-    dataset: String,
-    timeout: Duration,
+    client: DatasetClient,
 }
 
 impl ZenohRemote {
     pub fn new(bus: Bus, dataset: &str, timeout: Duration) -> Result<Self, BusError> {
-        bus.keys().dataset_all(dataset)?;
         Ok(Self {
-            bus,
-            dataset: dataset.to_owned(),
-            timeout,
+            client: DatasetClient::new(bus, dataset, timeout)?,
         })
-    }
-
-    fn key(&self, item: &str) -> Result<String, PullError> {
-        Ok(format!(
-            "{}{item}",
-            self.bus
-                .keys()
-                .dataset_all(&self.dataset)
-                .map_err(|e| PullError::Remote(e.to_string()))?
-                .trim_end_matches("**")
-        ))
     }
 
     /// The remote catalog.
     pub async fn catalog(&self) -> Result<DatasetCatalog, PullError> {
-        let key = self.key("catalog")?;
-        self.bus
-            .get_one::<FileRange, DatasetCatalog>(&key, None, self.timeout)
+        self.client
+            .catalog()
             .await
-            .map_err(|e| PullError::Remote(e.to_string()))?
-            .map_err(|e| PullError::Remote(e.to_string()))
+            .map_err(|source| PullError::Service { path: None, source })
     }
 }
 
 impl Remote for ZenohRemote {
     async fn manifest(&mut self) -> Result<DatasetManifest, PullError> {
-        let key = self.key("manifest")?;
-        self.bus
-            .get_one::<FileRange, DatasetManifest>(&key, None, self.timeout)
+        self.client
+            .manifest()
             .await
-            .map_err(|e| PullError::Remote(e.to_string()))?
-            .map_err(|e| PullError::Remote(e.to_string()))
+            .map_err(|source| PullError::Service { path: None, source })
     }
 
     async fn range(&mut self, path: &str, range: FileRange) -> Result<Vec<u8>, PullError> {
-        let key = self.key(&format!("file/{path}"))?;
-        self.bus
-            .get_bytes(&key, Some(&range), self.timeout)
+        self.client
+            .range(path, range)
             .await
-            .map_err(|e| PullError::Remote(e.to_string()))?
-            .map_err(|e| PullError::Remote(format!("{path}: {e}")))
+            .map_err(|source| PullError::Service {
+                // A refusal names the file; a lost link or a bad key does not need it.
+                path: matches!(source, DatasetError::Reply(_)).then(|| path.to_owned()),
+                source,
+            })
     }
 }
 

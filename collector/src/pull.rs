@@ -27,6 +27,12 @@ pub const PULL_CHUNK_BYTES: u64 = 4 << 20;
 pub enum PullError {
     #[error("the remote dataset: {0}")]
     Remote(String),
+    /// The dataset service gave no answer (`path`: the file it refused, when it refused one).
+    #[error("the remote dataset: {}{source}", file_prefix(.path.as_deref()))]
+    Service {
+        path: Option<String>,
+        source: taco_bus::DatasetError,
+    },
     #[error("{op} {path}: {source}")]
     Io {
         op: &'static str,
@@ -43,6 +49,10 @@ pub enum PullError {
     },
     #[error("the manifest lists {0:?}, which is not a dataset file")]
     BadPath(String),
+}
+
+fn file_prefix(path: Option<&str>) -> String {
+    path.map(|p| format!("{p}: ")).unwrap_or_default()
 }
 
 fn io_err(op: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> PullError {
