@@ -6,6 +6,9 @@ use std::path::Path;
 use axum::Json;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
+use taco_proto::ErrorCode;
+
+use crate::mcap_index::IndexError;
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ApiError {
@@ -59,6 +62,22 @@ impl ApiError {
             Self::Forbidden(_) => StatusCode::FORBIDDEN,
             Self::Conflict(_) => StatusCode::CONFLICT,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+}
+
+/// How a file that cannot be read through its index answers: a missing file (here, or at the
+/// dataset service) is `NotFound`, bytes that are not a readable MCAP file are `Broken`, any
+/// other failure to get the bytes is `Internal`.
+impl From<IndexError> for ApiError {
+    fn from(e: IndexError) -> Self {
+        match e {
+            IndexError::Io { op, path, source } => Self::io(op, &path, &source),
+            IndexError::Remote { key, source } if source.code() == Some(ErrorCode::NotFound) => {
+                Self::NotFound(key)
+            }
+            e @ IndexError::Remote { .. } => Self::Internal(e.to_string()),
+            e @ (IndexError::Mcap { .. } | IndexError::Broken(_)) => Self::Broken(e.to_string()),
         }
     }
 }

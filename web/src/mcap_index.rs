@@ -2,22 +2,61 @@
 //! summary section), then single chunks by offset, decompressed on demand and kept in a small
 //! cache so that playback reads each chunk once. The bytes come from a [`ReadAt`], a local file
 //! or a dataset service on another machine, so the dashboard reads remote episodes the same way.
+//!
+//! No HTTP here: failures are [`IndexError`]s with their causes, which the dashboard's API turns
+//! into its answers (`crate::error`).
 
 use std::collections::{BTreeMap, VecDeque};
 use std::io::SeekFrom;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, PoisonError};
 
+use mcap::McapError;
 use mcap::records::{ChunkIndex, Record};
 use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
 
-use crate::error::ApiError;
+/// Why an episode file could not be read through its index.
+#[derive(Debug, thiserror::Error)]
+pub enum IndexError {
+    /// A local file could not be opened or read.
+    #[error("{op} {}: {source}", .path.display())]
+    Io {
+        op: &'static str,
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// The dataset service holding the file did not give its bytes (`key`: the file's key).
+    #[error("{key}: {source}")]
+    Remote {
+        key: String,
+        source: taco_bus::DatasetError,
+    },
+    /// The bytes are not a readable MCAP file: `what` failed.
+    #[error("{what}: {source}")]
+    Mcap { what: String, source: McapError },
+    /// The file is there but cannot be read (no summary, cut short, an index pointing wrong).
+    #[error("{0}")]
+    Broken(String),
+}
+
+impl IndexError {
+    fn io(op: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> Self {
+        let path = path.to_owned();
+        move |source| Self::Io { op, path, source }
+    }
+
+    fn mcap(what: impl Into<String>) -> impl FnOnce(McapError) -> Self {
+        let what = what.into();
+        move |source| Self::Mcap { what, source }
+    }
+}
 
 /// Random access to the bytes of one file.
 pub trait ReadAt: Send + Sync {
     /// The file's length, bytes.
-    fn byte_len(&self) -> Result<u64, ApiError>;
+    fn byte_len(&self) -> Result<u64, IndexError>;
     /// `len` bytes from `offset` (fewer only at the end of the file).
-    fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, ApiError>;
+    fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, IndexError>;
 }
 
 /// A local file. Its size and modification time are taken from the open handle, so a cache
@@ -25,17 +64,15 @@ pub trait ReadAt: Send + Sync {
 #[derive(Debug)]
 pub struct LocalFile {
     file: std::fs::File,
-    path: std::path::PathBuf,
+    path: PathBuf,
     pub bytes: u64,
     pub mtime_ns: u128,
 }
 
 impl LocalFile {
-    pub fn open(path: &std::path::Path) -> Result<Self, ApiError> {
-        let file = std::fs::File::open(path).map_err(|e| ApiError::io("opening", path, &e))?;
-        let meta = file
-            .metadata()
-            .map_err(|e| ApiError::io("reading", path, &e))?;
+    pub fn open(path: &Path) -> Result<Self, IndexError> {
+        let file = std::fs::File::open(path).map_err(IndexError::io("opening", path))?;
+        let meta = file.metadata().map_err(IndexError::io("reading", path))?;
         let mtime_ns = meta
             .modified()
             .ok()
@@ -51,11 +88,11 @@ impl LocalFile {
 }
 
 impl ReadAt for LocalFile {
-    fn byte_len(&self) -> Result<u64, ApiError> {
+    fn byte_len(&self) -> Result<u64, IndexError> {
         Ok(self.bytes)
     }
 
-    fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, ApiError> {
+    fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, IndexError> {
         use std::os::unix::fs::FileExt as _;
         // Lengths come from the file itself: never allocate past its end.
         let len = len.min(self.bytes.saturating_sub(offset));
@@ -66,7 +103,7 @@ impl ReadAt for LocalFile {
                 Ok(0) => break,
                 Ok(n) => done += n,
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(e) => return Err(ApiError::io("reading", &self.path, &e)),
+                Err(e) => return Err(IndexError::io("reading", &self.path)(e)),
             }
         }
         buf.truncate(done);
@@ -107,20 +144,32 @@ pub struct McapIndex {
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
 }
 
-fn broken(what: impl std::fmt::Display) -> ApiError {
-    ApiError::Broken(what.to_string())
+fn broken(what: impl std::fmt::Display) -> IndexError {
+    IndexError::Broken(what.to_string())
 }
+
+/// Evenly spread picks of `k` out of `items` (all when `k ≥ len`).
+pub fn spread<T: Copy>(items: &[T], k: usize) -> Vec<T> {
+    if k >= items.len() {
+        return items.to_vec();
+    }
+    let k = k.max(1);
+    (0..k).map(|i| items[i * items.len() / k]).collect()
+}
+
+/// Message times read per chunk: (the chunk's position among its channel's chunks, times).
+pub type TimeRuns = Vec<(usize, Vec<u64>)>;
 
 impl McapIndex {
     /// Reads the footer, the summary section and the metadata records. A file without a summary
     /// (a `.partial` being written, or cut short by a crash) is `Broken`.
-    pub fn read(file: &dyn ReadAt) -> Result<Self, ApiError> {
+    pub fn read(file: &dyn ReadAt) -> Result<Self, IndexError> {
         let bytes = file.byte_len()?;
         let mut reader =
             SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(bytes));
         let mut pos = 0u64;
         while let Some(event) = reader.next_event() {
-            match event.map_err(|e| broken(format!("not a complete MCAP file: {e}")))? {
+            match event.map_err(IndexError::mcap("not a complete MCAP file"))? {
                 SummaryReadEvent::ReadRequest(need) => {
                     let got = file.read_at(pos, need as u64)?;
                     reader.insert(got.len()).copy_from_slice(&got);
@@ -254,7 +303,7 @@ impl McapIndex {
     }
 
     /// Decompresses chunk `i` into its messages.
-    pub fn decode_chunk(&self, file: &dyn ReadAt, i: usize) -> Result<Vec<Msg>, ApiError> {
+    pub fn decode_chunk(&self, file: &dyn ReadAt, i: usize) -> Result<Vec<Msg>, IndexError> {
         let c = self
             .chunks
             .get(i)
@@ -271,16 +320,16 @@ impl McapIndex {
                 c.chunk_start_offset
             )));
         }
+        let at = || IndexError::mcap(format!("chunk at {}", c.chunk_start_offset));
         let (header, data) = match mcap::read::parse_record(mcap::records::op::CHUNK, &body) {
             Ok(Record::Chunk { header, data }) => (header, data),
             Ok(_) => return Err(broken("the chunk index points at something else")),
-            Err(e) => return Err(broken(format!("chunk at {}: {e}", c.chunk_start_offset))),
+            Err(e) => return Err(at()(e)),
         };
         let mut out = Vec::new();
-        let reader = mcap::read::ChunkReader::new(header, &data)
-            .map_err(|e| broken(format!("chunk at {}: {e}", c.chunk_start_offset)))?;
+        let reader = mcap::read::ChunkReader::new(header, &data).map_err(at())?;
         for record in reader {
-            match record.map_err(|e| broken(format!("chunk at {}: {e}", c.chunk_start_offset)))? {
+            match record.map_err(at())? {
                 Record::Message { header, data } => out.push(Msg {
                     channel_id: header.channel_id,
                     sequence: header.sequence,
@@ -292,6 +341,41 @@ impl McapIndex {
             }
         }
         Ok(out)
+    }
+
+    /// The log times of every message of `channel`, from the message indexes after each chunk
+    /// (no chunk is decompressed), one run per chunk read with its position among the
+    /// channel's chunks; at most `max_chunks` chunks are read, evenly spread (the flag says
+    /// whether all were).
+    pub fn message_times(
+        &self,
+        file: &dyn ReadAt,
+        channel: u16,
+        max_chunks: usize,
+    ) -> Result<(TimeRuns, bool), IndexError> {
+        let all: Vec<usize> = self.chunks_with(&[channel], 0, u64::MAX);
+        let positions: Vec<usize> = (0..all.len()).collect();
+        let picked = spread(&positions, max_chunks);
+        let mut runs = Vec::with_capacity(picked.len());
+        for &pos in &picked {
+            let Some((offset, len)) = self.message_index_span(all[pos], channel) else {
+                continue;
+            };
+            let buf = file.read_at(offset, len)?;
+            for record in mcap::read::LinearReader::sans_magic(&buf) {
+                match record {
+                    Ok(Record::MessageIndex(ix)) if ix.channel_id == channel => {
+                        let mut times: Vec<u64> = ix.records.iter().map(|r| r.log_time).collect();
+                        times.sort_unstable();
+                        runs.push((pos, times));
+                        break;
+                    }
+                    Ok(_) => continue,
+                    Err(_) => break,
+                }
+            }
+        }
+        Ok((runs, picked.len() == all.len()))
     }
 }
 
@@ -328,7 +412,7 @@ impl ChunkCache {
         index: &McapIndex,
         file: &dyn ReadAt,
         i: usize,
-    ) -> Result<Arc<Vec<Msg>>, ApiError> {
+    ) -> Result<Arc<Vec<Msg>>, IndexError> {
         let k = (key.to_owned(), i);
         {
             let mut inner = self.inner.lock().unwrap_or_else(PoisonError::into_inner);

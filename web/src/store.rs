@@ -13,14 +13,13 @@ use std::sync::Arc;
 use std::sync::{Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
-use taco_bus::Bus;
+use taco_bus::{Bus, DatasetClient, DatasetError, QueryError};
 use taco_dataset::{DatasetLayout, EpisodeId, Sidecar};
 use taco_proto::collector::MAX_FILE_RANGE_BYTES;
-use taco_proto::{DatasetCatalog, FileRange};
+use taco_proto::{CurationEdit, DatasetCatalog, ErrorCode, FileRange};
 
-use crate::episodes::CurationPatch;
 use crate::error::ApiError;
-use crate::mcap_index::{LocalFile, ReadAt};
+use crate::mcap_index::{IndexError, LocalFile, ReadAt};
 
 /// How long one remote query may take.
 const REMOTE_TIMEOUT: Duration = Duration::from_secs(10);
@@ -94,20 +93,29 @@ fn remember<V>(map: &Mutex<HashMap<String, (Instant, V)>>, key: &str, v: V) {
     map.insert(key.to_owned(), (Instant::now(), v));
 }
 
-/// A dataset service's refusal as the dashboard's error.
-fn remote_error(e: &taco_bus::QueryError) -> ApiError {
-    use taco_proto::ErrorCode;
+/// Why a dataset service did not take an edit, as the dashboard's error: a refusal answers as
+/// its code says.
+fn edit_error(dataset: &str, e: DatasetError) -> ApiError {
     match e {
-        taco_bus::QueryError::Remote(r) => match r.code {
-            ErrorCode::BadRequest | ErrorCode::WrongShape => {
-                ApiError::BadRequest(r.message.clone())
-            }
-            ErrorCode::NotFound => ApiError::NotFound(r.message.clone()),
-            ErrorCode::NotReady => ApiError::Conflict(r.message.clone()),
-            ErrorCode::Internal => ApiError::Internal(r.message.clone()),
+        DatasetError::Reply(QueryError::Remote(r)) => match r.code {
+            ErrorCode::BadRequest | ErrorCode::WrongShape => ApiError::BadRequest(r.message),
+            ErrorCode::NotFound => ApiError::NotFound(r.message),
+            ErrorCode::NotReady => ApiError::Conflict(r.message),
+            ErrorCode::Internal => ApiError::Internal(r.message),
         },
-        other => ApiError::Internal(other.to_string()),
+        DatasetError::Key(k) => ApiError::BadRequest(k.to_string()),
+        e @ DatasetError::Bus(_) => ApiError::Internal(format!(
+            "the dataset service of {dataset} did not take the edit: {e}"
+        )),
+        e @ DatasetError::Reply(QueryError::Decode(_)) => ApiError::Internal(e.to_string()),
     }
+}
+
+/// Applies a curation edit to a sidecar, validating every field first (nothing changes on
+/// error).
+pub fn apply_curation(edit: &CurationEdit, sidecar: &mut Sidecar) -> Result<(), ApiError> {
+    taco_dataset::sidecar::apply_curation(edit, sidecar)
+        .map_err(|e| ApiError::BadRequest(e.to_string()))
 }
 
 /// Parses an episode id from a URL.
@@ -142,6 +150,12 @@ impl Store {
         DatasetLayout::new(root, dataset).map_err(|e| ApiError::BadRequest(e.to_string()))
     }
 
+    /// The dataset service of `dataset` (a name that cannot be a key is a bad request).
+    fn client(bus: &Bus, dataset: &str) -> Result<DatasetClient, ApiError> {
+        DatasetClient::new(bus.clone(), dataset, REMOTE_TIMEOUT)
+            .map_err(|e| ApiError::BadRequest(e.to_string()))
+    }
+
     /// The dataset names, sorted.
     pub fn datasets(&self) -> Vec<String> {
         match self {
@@ -170,7 +184,7 @@ impl Store {
                 if let Some(l) = fresh(&cache.catalogs, dataset, CATALOG_TTL) {
                     return Ok(l);
                 }
-                let catalog: DatasetCatalog = self.remote_get(dataset, "catalog")?;
+                let catalog = self.remote_catalog(dataset)?;
                 let listed: Vec<Listed> = catalog
                     .episodes
                     .into_iter()
@@ -216,62 +230,46 @@ impl Store {
                 Sidecar::read(&path).map_err(|e| ApiError::Broken(e.to_string()))
             }
             Self::Remote { bus, rt, .. } => {
-                let key = bus
-                    .keys()
-                    .dataset(dataset, &format!("sidecar/{id}"))
-                    .map_err(|e| ApiError::BadRequest(e.to_string()))?;
-                let reply = rt
-                    .block_on(bus.get_bytes::<FileRange>(&key, None, REMOTE_TIMEOUT))
-                    .map_err(|e| {
-                        ApiError::Internal(format!("dataset service of {dataset}: {e}"))
-                    })?;
-                match reply {
-                    Ok(bytes) => serde_json::from_slice(&bytes)
+                let client = Self::client(bus, dataset)?;
+                match rt.block_on(client.sidecar(&id.to_string())) {
+                    Ok(Some(bytes)) => serde_json::from_slice(&bytes)
                         .map(Some)
                         .map_err(|e| ApiError::Broken(format!("the sidecar of {id}: {e}"))),
-                    Err(e) if e.to_string().contains("not found") => Ok(None),
+                    Ok(None) => Ok(None),
+                    Err(DatasetError::Key(e)) => Err(ApiError::BadRequest(e.to_string())),
+                    Err(e @ DatasetError::Bus(_)) => Err(ApiError::Internal(format!(
+                        "dataset service of {dataset}: {e}"
+                    ))),
                     Err(e) => Err(ApiError::Internal(e.to_string())),
                 }
             }
         }
     }
 
-    /// Applies a curation edit to an episode's sidecar where the dataset lives: written
+    /// Applies a curation edit to its episode's sidecar where the dataset lives: written
     /// atomically here, or by the dataset service over the bus (`taco/curation/<dataset>`).
-    pub fn curate(
-        &self,
-        dataset: &str,
-        id: &EpisodeId,
-        patch: &CurationPatch,
-    ) -> Result<Sidecar, ApiError> {
+    pub fn curate(&self, dataset: &str, edit: &CurationEdit) -> Result<Sidecar, ApiError> {
         match self {
             Self::Local { root } => {
-                let path = Self::layout(root, dataset)?.sidecar(id);
+                let layout = Self::layout(root, dataset)?;
+                let id = parse_id(&edit.episode_id)?;
+                let path = layout.sidecar(&id);
                 let mut sidecar = Sidecar::read(&path)
                     .map_err(|e| ApiError::Broken(e.to_string()))?
-                    .unwrap_or_else(|| Sidecar::blank(id, dataset));
-                patch.apply(&mut sidecar)?;
+                    .unwrap_or_else(|| Sidecar::blank(&id, dataset));
+                apply_curation(edit, &mut sidecar)?;
                 sidecar
                     .write(&path)
                     .map_err(|e| ApiError::Internal(e.to_string()))?;
                 Ok(sidecar)
             }
             Self::Remote { bus, rt, cache, .. } => {
-                let key = bus
-                    .keys()
-                    .curation(dataset)
-                    .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+                let client = Self::client(bus, dataset)?;
                 // Refused here, with the reason, before anything is sent.
-                patch.apply(&mut Sidecar::default())?;
-                let edit = patch.to_edit(&id.to_string());
-                let reply = rt
-                    .block_on(bus.get_bytes(&key, Some(&edit), REMOTE_TIMEOUT))
-                    .map_err(|e| {
-                        ApiError::Internal(format!(
-                            "the dataset service of {dataset} did not take the edit: {e}"
-                        ))
-                    })?;
-                let bytes = reply.map_err(|e| remote_error(&e))?;
+                apply_curation(edit, &mut Sidecar::default())?;
+                let bytes = rt
+                    .block_on(client.curate(edit))
+                    .map_err(|e| edit_error(dataset, e))?;
                 // The next list shows the edit.
                 cache
                     .catalogs
@@ -298,9 +296,9 @@ impl Store {
                 })
             }
             Self::Remote { bus, rt, cache, .. } => {
-                let key = bus
-                    .keys()
-                    .dataset(dataset, &format!("file/{rel}"))
+                let client = Self::client(bus, dataset)?;
+                let key = client
+                    .file_key(rel)
                     .map_err(|e| ApiError::BadRequest(e.to_string()))?;
                 // A raw file's length is in the catalog; others are remembered once probed.
                 let known = match rel
@@ -315,8 +313,9 @@ impl Store {
                     None => fresh(&cache.lengths, &key, LENGTH_TTL),
                 };
                 let file = RemoteFile {
-                    bus: bus.clone(),
+                    client,
                     rt: rt.clone(),
+                    path: rel.to_owned(),
                     key,
                     len: std::sync::OnceLock::new(),
                 };
@@ -336,21 +335,16 @@ impl Store {
         }
     }
 
-    fn remote_get<Rep: taco_proto::WireMessage>(
-        &self,
-        dataset: &str,
-        item: &str,
-    ) -> Result<Rep, ApiError> {
+    /// The catalog of a remote dataset.
+    fn remote_catalog(&self, dataset: &str) -> Result<DatasetCatalog, ApiError> {
         let Self::Remote { bus, rt, .. } = self else {
             return Err(ApiError::Internal("not a remote store".into()));
         };
-        let key = bus
-            .keys()
-            .dataset(dataset, item)
-            .map_err(|e| ApiError::BadRequest(e.to_string()))?;
-        rt.block_on(bus.get_one::<FileRange, Rep>(&key, None, REMOTE_TIMEOUT))
-            .map_err(|e| ApiError::Internal(format!("dataset service of {dataset}: {e}")))?
-            .map_err(|e| ApiError::Internal(format!("dataset service of {dataset}: {e}")))
+        let client = Self::client(bus, dataset)?;
+        rt.block_on(client.catalog()).map_err(|e| match e {
+            DatasetError::Key(k) => ApiError::BadRequest(k.to_string()),
+            e => ApiError::Internal(format!("dataset service of {dataset}: {e}")),
+        })
     }
 }
 
@@ -425,35 +419,34 @@ fn local_episodes(layout: &DatasetLayout) -> Vec<Listed> {
 
 /// A file of a remote dataset, read in ranges over the bus.
 struct RemoteFile {
-    bus: Bus,
+    client: DatasetClient,
     rt: tokio::runtime::Handle,
+    /// The dataset path (`raw/<id>.mcap`, …).
+    path: String,
+    /// Its key, which errors name.
     key: String,
     len: std::sync::OnceLock<u64>,
 }
 
 impl RemoteFile {
-    fn range(&self, offset: u64, len: u64) -> Result<Vec<u8>, ApiError> {
+    fn range(&self, offset: u64, len: u64) -> Result<Vec<u8>, IndexError> {
         let req = FileRange { offset, len };
         self.rt
-            .block_on(self.bus.get_bytes(&self.key, Some(&req), REMOTE_TIMEOUT))
-            .map_err(|e| ApiError::Internal(format!("{}: {e}", self.key)))?
-            .map_err(|e| {
-                if e.to_string().contains("not found") {
-                    ApiError::NotFound(self.key.clone())
-                } else {
-                    ApiError::Internal(format!("{}: {e}", self.key))
-                }
+            .block_on(self.client.range(&self.path, req))
+            .map_err(|source| IndexError::Remote {
+                key: self.key.clone(),
+                source,
             })
     }
 
     /// Whether the file has a byte at `offset` (the service answers past the end with none).
-    fn has_byte(&self, offset: u64) -> Result<bool, ApiError> {
+    fn has_byte(&self, offset: u64) -> Result<bool, IndexError> {
         Ok(!self.range(offset, 1)?.is_empty())
     }
 }
 
 impl ReadAt for RemoteFile {
-    fn byte_len(&self) -> Result<u64, ApiError> {
+    fn byte_len(&self) -> Result<u64, IndexError> {
         if let Some(&n) = self.len.get() {
             return Ok(n);
         }
@@ -479,7 +472,7 @@ impl ReadAt for RemoteFile {
         Ok(*self.len.get_or_init(|| lo + 1))
     }
 
-    fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, ApiError> {
+    fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, IndexError> {
         let mut out = Vec::with_capacity(usize::try_from(len).unwrap_or(0).min(64 << 20));
         while (out.len() as u64) < len {
             let at = offset + out.len() as u64;

@@ -27,7 +27,7 @@ const CLOCK_WINDOW: usize = 16;
 const PENDING_PINGS: usize = 16;
 
 /// Host clock minus page clock, from pings: the one with the smallest round trip among the
-/// last [`CLOCK_WINDOW`] (its midpoint is the least uncertain, ±rtt/2).
+/// last `CLOCK_WINDOW` (16; its midpoint is the least uncertain, ±rtt/2).
 #[derive(Debug, Clone, Default)]
 pub struct Clock {
     pending: VecDeque<(u64, u64)>,
