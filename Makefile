@@ -11,10 +11,11 @@ setup:
 bench-setup:
 	@scripts/bench-setup.sh
 
-# Everything CI runs: formatting, lints, the whole test suite.
+# Everything CI runs: formatting, lints, docs without broken links, the whole test suite.
 test: setup
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets --quiet -- -D warnings
+	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --workspace --no-deps --quiet
 	$(CARGO) test --workspace
 
 lint: setup

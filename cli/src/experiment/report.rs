@@ -14,7 +14,7 @@ use super::plan::Plan;
 use super::stages::{ALGORITHMS, served_name};
 use super::{Layout, State};
 
-/// What [`write`] wrote.
+/// What [`write`](fn@write) wrote.
 #[derive(Debug)]
 pub struct Written {
     pub markdown: PathBuf,
