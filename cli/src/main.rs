@@ -11,6 +11,8 @@ mod demo_franka;
 mod experiment;
 mod franka_sim;
 mod http;
+#[cfg(feature = "torch")]
+mod in_process;
 mod machine;
 mod robot;
 #[cfg(feature = "torch")]

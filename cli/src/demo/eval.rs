@@ -2,12 +2,12 @@
 //! simulator with the paper's protocols, small goal sets.
 
 #[cfg(feature = "torch")]
-use anyhow::{Context as _, ensure};
+use anyhow::ensure;
 #[cfg(feature = "torch")]
 use taco_bus::Bus;
 
 #[cfg(feature = "torch")]
-use super::bar;
+use crate::in_process::{Servers, evaluate};
 
 /// What the serve-and-evaluate stage measured.
 pub(super) struct EvalStage {
@@ -20,30 +20,16 @@ pub(super) struct EvalStage {
 /// `taco serve` and `taco eval --compare demo-lmp,demo-tacorl --oracle`, small goal sets.
 #[cfg(feature = "torch")]
 pub(super) async fn eval_stage(out: &std::path::Path) -> anyhow::Result<EvalStage> {
-    use taco_policy_server::{LoadedPolicy, ServeArgs};
     let (server_bus, client) = Bus::loopback_pair().await?;
     let cpu = taco_trainer::select_device(taco_trainer::DevicePreference::Cpu)?;
-    let mut servers = Vec::new();
+    let mut servers = Servers::new(server_bus, out.join("checkpoint-cache"));
     let mut lines = Vec::new();
     for name in ["demo-lmp", "demo-tacorl"] {
-        let ck = taco_trainer::train::resolve_checkpoint(&out.join("runs").join(name))?;
-        let policy = LoadedPolicy::load(&ck, cpu)
-            .with_context(|| format!("loading {}", ck.meta_path.display()))?;
+        let (id, algorithm) = servers.serve(&out.join("runs").join(name), name, cpu)?;
         lines.push(format!(
-            "serving {} ({}) as taco/policies/{name}",
-            policy.id,
-            policy.algorithm.name()
+            "serving {id} ({}) as taco/policies/{name}",
+            algorithm.name()
         ));
-        let args = ServeArgs::in_process(out.join("checkpoint-cache"));
-        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let sb = server_bus.clone();
-        let task = tokio::spawn(async move {
-            taco_policy_server::node::serve_policy(&sb, policy, name, &args, async {
-                let _ = stopped.await;
-            })
-            .await
-        });
-        servers.push((stop, task));
     }
     let eval_args = taco_eval::node::EvalArgs {
         policy: Vec::new(),
@@ -63,19 +49,8 @@ pub(super) async fn eval_stage(out: &std::path::Path) -> anyhow::Result<EvalStag
         timeout_s: 10.0,
         bus: taco_bus::BusArgs::loopback(None, &[]),
     };
-    let pb = bar(0, "eval");
-    let report = taco_eval::node::run_on(Some(&client), &eval_args, |what, done, total| {
-        pb.set_length(total);
-        pb.set_position(done);
-        pb.set_message(what.to_owned());
-    })
-    .await?;
-    pb.finish_and_clear();
-    let mut served = 0;
-    for (stop, task) in servers {
-        let _ = stop.send(());
-        served += task.await??.requests;
-    }
+    let report = evaluate(&client, &eval_args).await?;
+    let served = servers.stop().await?;
     ensure!(served > 0, "the policy server answered no request");
     let oracle = report
         .scores

@@ -2,29 +2,11 @@
 
 #[cfg(feature = "torch")]
 use anyhow::{Context as _, ensure};
-#[cfg(feature = "torch")]
-use indicatif::ProgressBar;
 
 #[cfg(feature = "torch")]
 use super::{DEMO_DATASET, bar};
-
-/// Progress of one training run in the demo.
 #[cfg(feature = "torch")]
-pub(super) struct TrainBar(ProgressBar);
-
-#[cfg(feature = "torch")]
-impl taco_trainer::train::Observer for TrainBar {
-    fn step(&mut self, step: u64, total: u64, m: &taco_trainer::learner::Metrics) {
-        self.0.set_length(total);
-        self.0.set_position(step);
-        if let Some((k, v)) = m
-            .get_key_value("loss")
-            .or_else(|| m.get_key_value("q1_bellman"))
-        {
-            self.0.set_message(format!("{k} {v:.3}"));
-        }
-    }
-}
+use crate::in_process::StepsBar;
 
 /// `taco train lmp`, then `taco train tacorl` from it, briefly (the `state` preset) on the
 /// demo's recordings.
@@ -59,7 +41,7 @@ pub(super) fn train_stage(out: &std::path::Path) -> anyhow::Result<Vec<String>> 
             steps: Some(steps),
             rate_hz: 15,
         };
-        let mut pb = TrainBar(bar(steps, algorithm.name()));
+        let mut pb = StepsBar(bar(steps, algorithm.name()));
         let report = train::train(&opts, &mut pb)
             .with_context(|| format!("training {}", algorithm.name()))?;
         pb.0.finish_and_clear();

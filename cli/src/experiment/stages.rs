@@ -4,10 +4,11 @@
 
 use anyhow::{Context as _, ensure};
 use taco_trainer::config::{Algorithm, TrainConfig};
-use taco_trainer::train::{self, Observer, RunOptions};
+use taco_trainer::train::{self, RunOptions};
 
 use super::plan::{Plan, PresetPlan};
 use super::{DATASET, Layout, shown};
+use crate::in_process::{Servers, StepsBar, evaluate};
 
 /// In training order: TACO-RL starts from its seed's LMP.
 pub const ALGORITHMS: [Algorithm; 3] = [Algorithm::Lmp, Algorithm::Tacorl, Algorithm::CqlHer];
@@ -148,22 +149,6 @@ pub fn train_command(
     c
 }
 
-/// Steps as a progress bar, and the rollout success of each judged checkpoint.
-struct Bar(indicatif::ProgressBar);
-
-impl Observer for Bar {
-    fn step(&mut self, step: u64, total: u64, m: &taco_trainer::learner::Metrics) {
-        self.0.set_length(total);
-        self.0.set_position(step);
-        if let Some((k, v)) = m
-            .get_key_value("loss")
-            .or_else(|| m.get_key_value("q1_bellman"))
-        {
-            self.0.set_message(format!("{k} {v:.3}"));
-        }
-    }
-}
-
 /// One training run (resumed from its latest checkpoint when interrupted), its checkpoints
 /// judged by rollouts on the selection seed.
 pub fn train(
@@ -197,7 +182,7 @@ pub fn train(
             rate_hz: 15,
         })?;
     let what = format!("{} s{seed} {}", preset.preset, served_name(a));
-    let mut bar = Bar(crate::progress_bar(
+    let mut bar = StepsBar(crate::progress_bar(
         "train",
         &format!("{{pos}}/{{len}} {what} {{msg}}"),
     ));
@@ -284,40 +269,19 @@ pub async fn eval(
     device: taco_trainer::Device,
     parallel: usize,
 ) -> anyhow::Result<()> {
-    use taco_policy_server::{LoadedPolicy, ServeArgs};
     let (server_bus, client) = taco_bus::Bus::loopback_pair().await?;
-    let mut servers = Vec::new();
+    let mut servers = Servers::new(server_bus, layout.out.join("checkpoint-cache"));
     for a in ALGORITHMS {
         let name = served_name(a);
-        let ck = train::resolve_checkpoint(&layout.run(&preset.preset, seed, name))?;
-        let policy = LoadedPolicy::load(&ck, device)
-            .with_context(|| format!("loading {}", ck.meta_path.display()))?;
-        let args = ServeArgs::in_process(layout.out.join("checkpoint-cache"));
-        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let sb = server_bus.clone();
-        let task = tokio::spawn(async move {
-            taco_policy_server::node::serve_policy(&sb, policy, name, &args, async {
-                let _ = stopped.await;
-            })
-            .await
-        });
-        servers.push((stop, task));
+        servers.serve(&layout.run(&preset.preset, seed, name), name, device)?;
     }
     let args = eval_args(plan, preset, seed, layout, parallel);
-    let pb = crate::progress_bar("eval", "{pos}/{len} {msg}");
-    let result = taco_eval::node::run_on(Some(&client), &args, |what, done, total| {
-        pb.set_length(total);
-        pb.set_position(done);
-        pb.set_message(what.to_owned());
-    })
-    .await;
-    pb.finish_and_clear();
-    for (stop, task) in servers {
-        let _ = stop.send(());
-        let _ = task.await;
-    }
+    let result = evaluate(&client, &args).await;
+    let stopped = servers.stop().await;
     client.close().await?;
+    // The evaluation's error first: a server that failed made it fail.
     let report = result?;
+    stopped?;
     print!("{}", report.markdown);
     Ok(())
 }
