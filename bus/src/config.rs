@@ -116,8 +116,10 @@ impl BusArgs {
     /// The Zenoh config these arguments describe.
     pub fn zenoh_config(&self) -> Result<zenoh::Config> {
         let mut config = match &self.config_file {
-            Some(path) => zenoh::Config::from_file(path)
-                .map_err(|e| BusError::Config(format!("reading {}: {e}", path.display())))?,
+            Some(path) => zenoh::Config::from_file(path).map_err(|source| BusError::Config {
+                what: format!("reading {}", path.display()),
+                source,
+            })?,
             None => zenoh::Config::default(),
         };
         let mode = match (self.mode, &self.config_file) {
@@ -146,7 +148,10 @@ impl BusArgs {
 fn set(config: &mut zenoh::Config, key: &str, value: &str) -> Result<()> {
     config
         .insert_json5(key, value)
-        .map_err(|e| BusError::Config(format!("{key} = {value}: {e}")))
+        .map_err(|source| BusError::Config {
+            what: format!("{key} = {value}"),
+            source,
+        })
 }
 
 fn json_string(s: &str) -> String {
@@ -158,22 +163,18 @@ fn json_list(items: &[String]) -> String {
     format!("[{}]", quoted.join(","))
 }
 
-async fn open(config: zenoh::Config) -> Result<zenoh::Session> {
-    zenoh::open(config)
-        .await
-        .map_err(|e| BusError::Open(e.to_string()))
-}
-
 pub(crate) async fn open_session(args: &BusArgs) -> Result<zenoh::Session> {
     if !args.is_auto() {
-        return open(args.zenoh_config()?).await;
+        return zenoh::open(args.zenoh_config()?)
+            .await
+            .map_err(BusError::Open);
     }
     let endpoint = &args.auto_endpoint;
     let listener = BusArgs {
         listen: vec![endpoint.clone()],
         ..args.clone()
     };
-    match open(listener.zenoh_config()?).await {
+    match zenoh::open(listener.zenoh_config()?).await {
         Ok(session) => {
             tracing::info!(%endpoint, "bus: listening (first node on this host)");
             Ok(session)
@@ -184,15 +185,16 @@ pub(crate) async fn open_session(args: &BusArgs) -> Result<zenoh::Session> {
                 connect: vec![endpoint.clone()],
                 ..args.clone()
             };
-            match open(client.zenoh_config()?).await {
+            match zenoh::open(client.zenoh_config()?).await {
                 Ok(session) => {
                     tracing::info!(%endpoint, "bus: connected as a client");
                     Ok(session)
                 }
-                Err(connect_err) => Err(BusError::Open(format!(
-                    "could neither listen on {endpoint} ({listen_err}) nor connect to it \
-                     ({connect_err}); pass --zenoh-listen or --zenoh-connect"
-                ))),
+                Err(connect) => Err(BusError::AutoOpen {
+                    endpoint: endpoint.clone(),
+                    listen: listen_err,
+                    connect,
+                }),
             }
         }
     }

@@ -33,17 +33,37 @@ use taco_proto::{DecodeError, EncodeError, KeyError};
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum BusError {
-    #[error("invalid Zenoh configuration: {0}")]
-    Config(String),
+    /// A Zenoh config file did not read, or a setting did not apply; `what` says which.
+    #[error("invalid Zenoh configuration: {what}: {source}")]
+    Config {
+        what: String,
+        #[source]
+        source: zenoh::Error,
+    },
     #[error("could not open the Zenoh session: {0}")]
-    Open(String),
+    Open(#[source] zenoh::Error),
+    #[error("could not open the Zenoh session: finding a free loopback port: {0}")]
+    LoopbackPort(#[source] std::io::Error),
+    /// With no listen/connect flags, neither listening on `endpoint` nor connecting to it worked.
+    #[error(
+        "could not open the Zenoh session: could neither listen on {endpoint} \
+         (could not open the Zenoh session: {listen}) nor connect to it \
+         (could not open the Zenoh session: {connect}); pass --zenoh-listen or --zenoh-connect"
+    )]
+    AutoOpen {
+        endpoint: String,
+        listen: zenoh::Error,
+        #[source]
+        connect: zenoh::Error,
+    },
     #[error(transparent)]
     Key(#[from] KeyError),
-    #[error("Zenoh {op} on `{key}` failed: {reason}")]
+    #[error("Zenoh {op} on `{key}` failed: {source}")]
     Zenoh {
         op: &'static str,
         key: String,
-        reason: String,
+        #[source]
+        source: zenoh::Error,
     },
     #[error(transparent)]
     Encode(#[from] EncodeError),
@@ -57,11 +77,11 @@ pub enum BusError {
 
 pub type Result<T, E = BusError> = std::result::Result<T, E>;
 
-fn zenoh_err(op: &'static str, key: &str, e: impl std::fmt::Display) -> BusError {
+fn zenoh_err(op: &'static str, key: &str, source: zenoh::Error) -> BusError {
     BusError::Zenoh {
         op,
         key: key.to_owned(),
-        reason: e.to_string(),
+        source,
     }
 }
 
@@ -96,7 +116,7 @@ impl Bus {
     pub async fn loopback_pair() -> Result<(Self, Self)> {
         let port = std::net::TcpListener::bind("127.0.0.1:0")
             .and_then(|l| l.local_addr())
-            .map_err(|e| BusError::Open(format!("finding a free loopback port: {e}")))?
+            .map_err(BusError::LoopbackPort)?
             .port();
         let first = Self::open(&BusArgs::loopback(Some(port), &[])).await?;
         let second = Self::open(&BusArgs::loopback(None, &[port])).await?;

@@ -68,8 +68,10 @@ impl CollectArgs {
         if self.queue == 0 {
             return Err(NodeError::Flags("--queue must be at least 1".into()));
         }
-        DatasetLayout::new(&self.root, &self.dataset)
-            .map_err(|e| NodeError::Flags(format!("--dataset {:?}: {e}", self.dataset)))
+        DatasetLayout::new(&self.root, &self.dataset).map_err(|source| NodeError::Dataset {
+            dataset: self.dataset.clone(),
+            source,
+        })
     }
 }
 
@@ -79,6 +81,12 @@ pub enum NodeError {
     Bus(#[from] BusError),
     #[error("invalid flags: {0}")]
     Flags(String),
+    #[error("invalid flags: --dataset {dataset:?}: {source}")]
+    Dataset {
+        dataset: String,
+        #[source]
+        source: taco_proto::KeyError,
+    },
     #[error("invalid flags: {0}")]
     Flag(#[from] taco_bus::node::FlagError),
 }

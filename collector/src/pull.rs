@@ -27,6 +27,9 @@ pub const PULL_CHUNK_BYTES: u64 = 4 << 20;
 pub enum PullError {
     #[error("the remote dataset: {0}")]
     Remote(String),
+    /// A dataset on this machine (a [`Remote`] for `&DatasetFiles`) refused a request.
+    #[error("the remote dataset: {0}")]
+    Local(#[source] ServiceError),
     /// The dataset service gave no answer (`path`: the file it refused, when it refused one).
     #[error("the remote dataset: {}{source}", file_prefix(.path.as_deref()))]
     Service {
@@ -77,8 +80,7 @@ impl Remote for &DatasetFiles {
     }
 
     async fn range(&mut self, path: &str, range: FileRange) -> Result<Vec<u8>, PullError> {
-        self.read_range(path, range)
-            .map_err(|e: ServiceError| PullError::Remote(e.to_string()))
+        self.read_range(path, range).map_err(PullError::Local)
     }
 }
 

@@ -25,7 +25,7 @@ use taco_dataset::cadence::Cadence;
 use taco_dataset::compression::{CompressionChoice, CompressionProbe};
 use taco_dataset::episode;
 use taco_dataset::recording::{self, EpisodeRecording, FinishError};
-use taco_dataset::{DatasetLayout, EpisodeError, EpisodeId};
+use taco_dataset::{DatasetLayout, EpisodeError, EpisodeId, EpisodeIdError};
 use taco_proto::{AnyMessage, DecodeError};
 use tokio::sync::oneshot;
 
@@ -53,7 +53,7 @@ pub struct Sample {
 }
 
 /// Why the recorder refused or failed.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum RecorderError {
     #[error("already recording {0}")]
     AlreadyRecording(String),
@@ -61,12 +61,31 @@ pub enum RecorderError {
     NotRecording,
     #[error("no episode to discard")]
     NothingToDiscard,
-    #[error("recording {id} stopped: {reason}")]
-    Failed { id: String, reason: String },
-    #[error("{0}")]
-    Storage(String),
+    /// Writing or finishing the episode failed (the `.partial` stays for salvage).
+    #[error("recording {id} stopped: {source}")]
+    Failed {
+        id: String,
+        #[source]
+        source: EpisodeError,
+    },
+    #[error("recording {id} stopped: no file was open")]
+    NoFile { id: String },
+    /// The next episode id cannot be made.
+    #[error(transparent)]
+    Id(EpisodeIdError),
+    #[error(transparent)]
+    Storage(EpisodeError),
     #[error("the writer thread is gone")]
     WriterGone,
+}
+
+/// Equal when the same variant says the same thing: the sources (I/O and MCAP errors, which
+/// cannot be compared) by their message.
+impl PartialEq for RecorderError {
+    fn eq(&self, other: &Self) -> bool {
+        std::mem::discriminant(self) == std::mem::discriminant(other)
+            && self.to_string() == other.to_string()
+    }
 }
 
 /// A finished (or salvaged) episode.
@@ -271,7 +290,7 @@ impl Recorder {
             return Err(RecorderError::AlreadyRecording(id.to_string()));
         }
         let id = EpisodeId::new(now_ns, &self.config.robot, self.next_counter)
-            .map_err(|e| RecorderError::Storage(e.to_string()))?;
+            .map_err(RecorderError::Id)?;
         self.next_counter += 1;
         let metadata = recording::start_metadata(
             &self.config.layout,
@@ -406,7 +425,8 @@ struct Active {
     recording: Option<EpisodeRecording>,
     id: EpisodeId,
     dropped_at_start: BTreeMap<String, u64>,
-    error: Option<String>,
+    /// Why the episode stopped, kept for `stop` to report.
+    error: Option<EpisodeError>,
     last_flush: Instant,
 }
 
@@ -433,12 +453,12 @@ impl WriterThread {
         }
     }
 
-    fn fail(&mut self, e: &EpisodeError) {
+    fn fail(&mut self, e: EpisodeError) {
         if let Some(a) = &mut self.active {
             let reason = e.to_string();
             tracing::error!(episode = %a.id, error = %reason, "recording stopped");
             a.recording = None;
-            a.error = Some(reason.clone());
+            a.error = Some(e);
             let id = a.id.to_string();
             self.shared.with(|s| {
                 s.last_error = Some(format!("recording {id} stopped: {reason}"));
@@ -457,7 +477,7 @@ impl WriterThread {
             let cadence = r.cadence_so_far(taco_proto::now_ns());
             self.shared.with(|s| s.cadence = Some(cadence));
             if let Err(e) = r.flush() {
-                self.fail(&e);
+                self.fail(e);
             }
         }
     }
@@ -517,7 +537,7 @@ impl WriterThread {
                     self.write(m, true);
                 }
             }
-            Err(e) => self.fail(&e),
+            Err(e) => self.fail(e),
         }
     }
 
@@ -543,7 +563,7 @@ impl WriterThread {
             Ok(()) => {
                 self.shared.written.fetch_add(1, Ordering::Relaxed);
             }
-            Err(e) => self.fail(&e),
+            Err(e) => self.fail(e),
         }
     }
 
@@ -554,16 +574,16 @@ impl WriterThread {
             s.recording = None;
             s.cadence = None;
         });
-        let failed = |reason: String| RecorderError::Failed {
+        let failed = |source: EpisodeError| RecorderError::Failed {
             id: a.id.to_string(),
-            reason,
+            source,
         };
         if let Some(e) = a.error {
             return Err(failed(e));
         }
-        let rec = a
-            .recording
-            .ok_or_else(|| failed("no file was open".into()))?;
+        let rec = a.recording.ok_or_else(|| RecorderError::NoFile {
+            id: a.id.to_string(),
+        })?;
         let dropped: BTreeMap<String, u64> = self.shared.with(|s| {
             s.dropped
                 .iter()
@@ -583,10 +603,9 @@ impl WriterThread {
                 *episode
             }
             Err(FinishError::Episode(e)) => {
-                let reason = e.to_string();
                 self.shared
-                    .with(|s| s.last_error = Some(format!("finalizing {}: {reason}", a.id)));
-                return Err(failed(reason));
+                    .with(|s| s.last_error = Some(format!("finalizing {}: {e}", a.id)));
+                return Err(failed(e));
             }
         };
         Ok(Finished {
@@ -602,6 +621,6 @@ impl WriterThread {
     }
 
     fn discard(&mut self, id: &EpisodeId) -> Result<PathBuf, RecorderError> {
-        episode::discard(&self.config.layout, id).map_err(|e| RecorderError::Storage(e.to_string()))
+        episode::discard(&self.config.layout, id).map_err(RecorderError::Storage)
     }
 }

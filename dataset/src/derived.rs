@@ -164,10 +164,40 @@ pub struct DerivedStats {
 pub enum DerivedError {
     #[error(transparent)]
     Episode(#[from] EpisodeError),
-    #[error("{path}: {reason}")]
-    Corrupt { path: PathBuf, reason: String },
-    #[error("writing {path}: {reason}")]
-    Write { path: PathBuf, reason: String },
+    /// `stats.json` does not parse (or the stats do not serialize).
+    #[error("{path}: {source}")]
+    Json {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The derived file is not a readable MCAP file.
+    #[error("{path}: {source}")]
+    Mcap {
+        path: PathBuf,
+        #[source]
+        source: mcap::McapError,
+    },
+    /// A step of the derived file does not decode.
+    #[error("{path}: {source}")]
+    Step {
+        path: PathBuf,
+        #[source]
+        source: taco_proto::DecodeError,
+    },
+    /// The [`for_each_item`] visitor found the file unusable.
+    #[error("{path}: {source}")]
+    Visit {
+        path: PathBuf,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    #[error("writing {path}: {source}")]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: crate::SidecarError,
+    },
 }
 
 impl DerivedStats {
@@ -180,22 +210,22 @@ impl DerivedStats {
         };
         serde_json::from_slice(&bytes)
             .map(Some)
-            .map_err(|e| DerivedError::Corrupt {
+            .map_err(|source| DerivedError::Json {
                 path: path.to_owned(),
-                reason: e.to_string(),
+                source,
             })
     }
 
     /// Writes `stats.json` atomically.
     pub fn write(&self, path: &Path) -> Result<(), DerivedError> {
-        let mut json = serde_json::to_vec_pretty(self).map_err(|e| DerivedError::Corrupt {
+        let mut json = serde_json::to_vec_pretty(self).map_err(|source| DerivedError::Json {
             path: path.to_owned(),
-            reason: e.to_string(),
+            source,
         })?;
         json.push(b'\n');
-        crate::sidecar::write_atomically(path, &json).map_err(|e| DerivedError::Write {
+        crate::sidecar::write_atomically(path, &json).map_err(|source| DerivedError::Write {
             path: path.to_owned(),
-            reason: e.to_string(),
+            source,
         })
     }
 }
@@ -215,21 +245,25 @@ pub enum DerivedItem<'a> {
 }
 
 /// Streams every step and frame of a derived episode in file order, reading only what passes
-/// (memory stays at one chunk). `visit` may stop the read with an error message, reported as
-/// the file being unusable.
+/// (memory stays at one chunk). `visit` may stop the read with an error (any error, or a
+/// message: `?` converts both), reported as the file being unusable.
 pub fn for_each_item(
     path: &Path,
-    mut visit: impl FnMut(DerivedItem<'_>) -> Result<(), String>,
+    mut visit: impl FnMut(DerivedItem<'_>) -> Result<(), Box<dyn std::error::Error + Send + Sync>>,
 ) -> Result<(), DerivedError> {
     let file = File::open(path).map_err(io_err("opening", path))?;
-    let corrupt = |reason: String| DerivedError::Corrupt {
-        path: path.to_owned(),
-        reason,
-    };
     for m in mcap::io::MessageReader::new(BufReader::with_capacity(1 << 20, file)) {
-        let m = m.map_err(|e| corrupt(e.to_string()))?;
+        let m = m.map_err(|source| DerivedError::Mcap {
+            path: path.to_owned(),
+            source,
+        })?;
         let item = if m.channel.topic == STEP_TOPIC {
-            DerivedItem::Step(DerivedStep::decode(&m.data).map_err(|e| corrupt(e.to_string()))?)
+            DerivedItem::Step(DerivedStep::decode(&m.data).map_err(|source| {
+                DerivedError::Step {
+                    path: path.to_owned(),
+                    source,
+                }
+            })?)
         } else if let Some(stream) = m.channel.topic.strip_prefix("camera/") {
             DerivedItem::Frame {
                 stream,
@@ -244,7 +278,10 @@ pub fn for_each_item(
         } else {
             continue;
         };
-        visit(item).map_err(corrupt)?;
+        visit(item).map_err(|source| DerivedError::Visit {
+            path: path.to_owned(),
+            source,
+        })?;
     }
     Ok(())
 }

@@ -17,12 +17,12 @@ use fast_image_resize as fir;
 use taco_proto::{CompressedImage, RawImage, WireMessage};
 
 /// A frame that cannot become pixels.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum FrameError {
     #[error("{0:?} is not an image message")]
     NotAnImage(String),
     #[error("image message does not decode: {0}")]
-    Wire(String),
+    Wire(#[source] taco_proto::DecodeError),
     #[error("unsupported pixel encoding {0:?}")]
     Encoding(String),
     #[error("{what}: {got} bytes for {width}×{height} (step {step})")]
@@ -33,13 +33,31 @@ pub enum FrameError {
         height: u32,
         step: u32,
     },
-    #[error("{format} image does not decode: {message}")]
-    Compressed { format: String, message: String },
+    #[error("{format} image does not decode: {source}")]
+    Compressed {
+        format: String,
+        #[source]
+        source: image::ImageError,
+    },
     #[error("a {0} frame where a {1} frame was expected")]
     Kind(&'static str, &'static str),
+    /// The pixels do not make an image of their stated size.
     #[error("resizing: {0}")]
-    Resize(String),
+    ResizeBuffer(#[source] fir::ImageBufferError),
+    #[error("resizing: {0}")]
+    Resize(#[source] fir::ResizeError),
 }
+
+/// Equal when the same variant says the same thing: the sources (decoder errors, which cannot
+/// be compared) by their message.
+impl PartialEq for FrameError {
+    fn eq(&self, other: &Self) -> bool {
+        std::mem::discriminant(self) == std::mem::discriminant(other)
+            && self.to_string() == other.to_string()
+    }
+}
+
+impl Eq for FrameError {}
 
 /// Decoded pixels: `rgb8` (`w·h·3` bytes) or depth (`w·h` u16 millimetres).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -138,9 +156,9 @@ pub fn decode_raw(
 
 /// A JPEG or PNG file: 16-bit greyscale for depth, rgb8 otherwise.
 pub fn decode_compressed(format: &str, data: &[u8], depth: bool) -> Result<Pixels, FrameError> {
-    let decoded = image::load_from_memory(data).map_err(|e| FrameError::Compressed {
+    let decoded = image::load_from_memory(data).map_err(|source| FrameError::Compressed {
         format: format.to_owned(),
-        message: e.to_string(),
+        source,
     })?;
     Ok(if depth {
         let d = decoded.to_luma16();
@@ -170,11 +188,11 @@ pub fn decode_wire(
     depth: bool,
 ) -> Result<(Pixels, Option<taco_proto::Timestamp>, String), FrameError> {
     if wire_encoding == RawImage::ENCODING {
-        let img = RawImage::decode(payload).map_err(|e| FrameError::Wire(e.to_string()))?;
+        let img = RawImage::decode(payload).map_err(FrameError::Wire)?;
         let p = decode_raw(&img.encoding, img.width, img.height, img.step, &img.data)?;
         Ok((p, img.timestamp, img.frame_id))
     } else if wire_encoding == CompressedImage::ENCODING {
-        let img = CompressedImage::decode(payload).map_err(|e| FrameError::Wire(e.to_string()))?;
+        let img = CompressedImage::decode(payload).map_err(FrameError::Wire)?;
         let p = decode_compressed(&img.format, &img.data, depth)?;
         Ok((p, img.timestamp, img.frame_id))
     } else {
@@ -194,13 +212,13 @@ pub fn resize(p: Pixels, width: u32, height: u32) -> Result<Pixels, FrameError> 
             data,
         } => {
             let src = fir::images::Image::from_vec_u8(sw, sh, data, fir::PixelType::U8x3)
-                .map_err(|e| FrameError::Resize(e.to_string()))?;
+                .map_err(FrameError::ResizeBuffer)?;
             let mut dst = fir::images::Image::new(width, height, fir::PixelType::U8x3);
             let options = fir::ResizeOptions::new()
                 .resize_alg(fir::ResizeAlg::Convolution(fir::FilterType::Bilinear));
             fir::Resizer::new()
                 .resize(&src, &mut dst, &options)
-                .map_err(|e| FrameError::Resize(e.to_string()))?;
+                .map_err(FrameError::Resize)?;
             Pixels::Rgb {
                 width,
                 height,

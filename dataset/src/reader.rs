@@ -17,8 +17,12 @@ pub enum ReadError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("{path} is not a complete MCAP file: {reason}")]
-    Mcap { path: PathBuf, reason: String },
+    #[error("{path} is not a complete MCAP file: {source}")]
+    Mcap {
+        path: PathBuf,
+        #[source]
+        source: mcap::McapError,
+    },
 }
 
 /// The summary section of a finished MCAP file; `None` when it has none (a `.partial`).
@@ -30,9 +34,9 @@ pub fn summary(path: &Path) -> Result<Option<mcap::Summary>, ReadError> {
     let mut file = File::open(path).map_err(io("opening"))?;
     let mut reader = SummaryReader::new();
     while let Some(event) = reader.next_event() {
-        match event.map_err(|e| ReadError::Mcap {
+        match event.map_err(|source| ReadError::Mcap {
             path: path.to_owned(),
-            reason: e.to_string(),
+            source,
         })? {
             SummaryReadEvent::ReadRequest(need) => {
                 let n = file.read(reader.insert(need)).map_err(io("reading"))?;

@@ -80,6 +80,33 @@ pub enum EvalError {
     Key(#[from] taco_proto::KeyError),
     #[error("policy {policy}: {message}")]
     Policy { policy: String, message: String },
+    /// The policy server answered with an error, or with a reply that did not decode.
+    #[error("policy {policy}: {source}")]
+    Refused {
+        policy: String,
+        #[source]
+        source: taco_bus::QueryError,
+    },
+    #[error("policy {policy}: no handshake on {key}: {source}")]
+    NoHandshake {
+        policy: String,
+        key: String,
+        #[source]
+        source: BusError,
+    },
+    /// A query task of the policy's rollouts panicked or was cancelled.
+    #[error("policy {policy}: {source}")]
+    Join {
+        policy: String,
+        #[source]
+        source: tokio::task::JoinError,
+    },
+    #[error("policy {policy}: {source}")]
+    Spec {
+        policy: String,
+        #[source]
+        source: crate::rollout::UnknownFrame,
+    },
     #[error("{0}")]
     Usage(String),
     #[error("goal state does not restore: {0}")]
@@ -121,9 +148,18 @@ pub async fn handshake(
             .await
         {
             Ok(Ok(info)) => return Ok(info),
-            Ok(Err(e)) => return Err(policy_err(policy, e)),
-            Err(e) if tokio::time::Instant::now() >= deadline => {
-                return Err(policy_err(policy, format!("no handshake on {key}: {e}")));
+            Ok(Err(source)) => {
+                return Err(EvalError::Refused {
+                    policy: policy.to_owned(),
+                    source,
+                });
+            }
+            Err(source) if tokio::time::Instant::now() >= deadline => {
+                return Err(EvalError::NoHandshake {
+                    policy: policy.to_owned(),
+                    key,
+                    source,
+                });
             }
             Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
         }
@@ -167,8 +203,14 @@ pub async fn run_policy(
         }
         let mut actions = vec![None; n];
         while let Some(joined) = set.join_next().await {
-            let (slot, r) = joined.map_err(|e| policy_err(policy, e))?;
-            let reply = r?.map_err(|e| policy_err(policy, e))?;
+            let (slot, r) = joined.map_err(|source| EvalError::Join {
+                policy: policy.to_owned(),
+                source,
+            })?;
+            let reply = r?.map_err(|source| EvalError::Refused {
+                policy: policy.to_owned(),
+                source,
+            })?;
             // Scores of a mixture of checkpoints would be labelled with one of them.
             match &checkpoint {
                 None => checkpoint = Some(reply.checkpoint_id.clone()),
@@ -341,7 +383,10 @@ pub async fn run_on(
     }
     if let Some(bus) = bus {
         for (name, info) in names.iter().zip(&infos) {
-            let spec = InputSpec::from_info(info).map_err(|e| policy_err(name, e))?;
+            let spec = InputSpec::from_info(info).map_err(|source| EvalError::Spec {
+                policy: name.clone(),
+                source,
+            })?;
             let mut s = BTreeMap::new();
             let mut pj = serde_json::Map::new();
             for &p in &protocols {

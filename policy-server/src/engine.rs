@@ -31,8 +31,9 @@ pub struct Pending {
     pub received_ns: u64,
 }
 
-/// A refused request: the code and message of the error reply.
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// A refused request: the code and message of the error reply. It shows as its message.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{message}")]
 pub struct ActError {
     pub code: ErrorCode,
     pub message: String,

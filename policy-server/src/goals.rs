@@ -165,10 +165,7 @@ pub fn resolve(
                                 "rgb"
                             };
                             if stream == format!("{}/{kind}", spec.camera) {
-                                *slot = Some(
-                                    fit_wire_image(encoding, data, spec)
-                                        .map_err(|e| e.to_string())?,
-                                );
+                                *slot = Some(fit_wire_image(encoding, data, spec)?);
                             }
                         }
                     }

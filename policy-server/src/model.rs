@@ -12,7 +12,7 @@ use std::path::Path;
 use taco_dataset::frames::{self, FrameError, FramePath, Pixels};
 use taco_proto::{ActionSpec, CameraSpec, ImageFrame, Observation, PolicyInfo};
 use taco_trainer::checkpoint::{ActionSpecMeta, Checkpoint, CheckpointError};
-use taco_trainer::config::{Algorithm, ModalityKind, TrainConfig};
+use taco_trainer::config::{Algorithm, ConfigError, ModalityKind, TrainConfig};
 use taco_trainer::models::{CONTINUOUS_DIMS, Obs, ObsDims};
 use taco_trainer::policy::PolicyNet;
 use taco_trainer::rng::Rng;
@@ -24,6 +24,18 @@ use tch::{Device, Kind, Tensor};
 pub enum LoadError {
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    #[error("checkpoint {id}: {source}")]
+    Algorithm {
+        id: String,
+        #[source]
+        source: taco_trainer::UnknownAlgorithm,
+    },
+    #[error("checkpoint {id}: config: {source}")]
+    Config {
+        id: String,
+        #[source]
+        source: ConfigError,
+    },
     #[error("checkpoint {id}: {reason}")]
     Invalid { id: String, reason: String },
 }
@@ -100,12 +112,14 @@ impl LoadedPolicy {
     pub fn load(ckpt: &Checkpoint, device: Device) -> Result<Self, LoadError> {
         let meta = &ckpt.meta;
         let id = meta.id.clone();
-        let algorithm: Algorithm = meta
-            .model
-            .parse()
-            .map_err(|e: taco_trainer::UnknownAlgorithm| invalid(&id, e.to_string()))?;
-        let cfg = TrainConfig::from_json(&meta.config)
-            .map_err(|e| invalid(&id, format!("config: {e}")))?;
+        let algorithm: Algorithm = meta.model.parse().map_err(|source| LoadError::Algorithm {
+            id: id.clone(),
+            source,
+        })?;
+        let cfg = TrainConfig::from_json(&meta.config).map_err(|source| LoadError::Config {
+            id: id.clone(),
+            source,
+        })?;
         let spec = meta
             .observation
             .as_ref()

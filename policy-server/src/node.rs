@@ -120,9 +120,33 @@ pub enum ServeError {
     #[error("{0}")]
     Usage(String),
     #[error(transparent)]
+    Device(#[from] taco_trainer::DeviceError),
+    #[error(transparent)]
+    Goal(#[from] crate::goals::GoalError),
+    #[error(transparent)]
+    Safety(#[from] taco_teleop::safety::SafetyConfigError),
+    /// A camera sample of a closed loop did not fit the model's camera.
+    #[error("{what}: {source}")]
+    Frame {
+        what: String,
+        #[source]
+        source: crate::goals::FitError,
+    },
+    /// The latest sample of a closed loop's input did not decode.
+    #[error("{what}: {source}")]
+    Decode {
+        what: String,
+        #[source]
+        source: taco_proto::DecodeError,
+    },
+    #[error(transparent)]
     Flag(#[from] taco_bus::node::FlagError),
     #[error("inference thread: {0}")]
     Thread(String),
+    #[error("inference thread: {0}")]
+    Spawn(#[source] std::io::Error),
+    #[error("inference thread: {0}")]
+    Join(#[source] tokio::task::JoinError),
 }
 
 /// What a finished server did.
@@ -162,7 +186,7 @@ async fn load_initial(
     };
     tokio::task::spawn_blocking(move || LoadedPolicy::load(&ckpt, device))
         .await
-        .map_err(|e| ServeError::Thread(e.to_string()))?
+        .map_err(ServeError::Join)?
         .map_err(ServeError::from)
 }
 
@@ -172,8 +196,7 @@ pub async fn run(
     shutdown: impl Future<Output = ()>,
 ) -> Result<ServeReport, ServeError> {
     taco_bus::node::check_duration_s(args.duration_s)?;
-    let device =
-        taco_trainer::select_device(args.device).map_err(|e| ServeError::Usage(e.to_string()))?;
+    let device = taco_trainer::select_device(args.device)?;
     let bus = Bus::open(&args.bus).await?;
     let policy = load_initial(&bus, &args, device).await?;
     let name = args
@@ -202,7 +225,7 @@ pub async fn serve_policy(
     let window = Duration::from_secs_f64(args.batch_window_ms.clamp(0.0, 1000.0) / 1e3);
     let (handle, join) =
         EngineHandle::spawn_with_window(Engine::new(policy, args.seed), name, args.threads, window)
-            .map_err(|e| ServeError::Thread(e.to_string()))?;
+            .map_err(ServeError::Spawn)?;
     let report = serve(bus, &handle, &info, args, shutdown).await;
     drop(handle);
     let _ = tokio::task::spawn_blocking(move || join.join()).await;

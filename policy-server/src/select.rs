@@ -26,8 +26,8 @@ pub enum CheckError {
     Spec(#[from] taco_eval::rollout::UnknownFrame),
     #[error("a goal state does not restore: {0}")]
     Restore(#[from] taco_eval::RestoreError),
-    #[error("the policy refused a rollout's request: {0}")]
-    Act(String),
+    #[error("the policy refused a rollout's request: {}", .0.message)]
+    Act(#[source] crate::engine::ActError),
     #[error("the held-out play ({minutes} min, seed {seed}) holds no single-task goal")]
     NoCases { seed: u64, minutes: f64 },
     #[error("the checkpoint runs at {got} Hz, the goal set was made for {want} Hz")]
@@ -144,7 +144,7 @@ impl RolloutCheck {
                 .into_iter()
                 .map(|r| r.map(|reply| Some(reply.action)))
                 .collect::<Result<Vec<_>, _>>()
-                .map_err(|e| CheckError::Act(e.message))?;
+                .map_err(CheckError::Act)?;
             batch.apply(actions);
         }
         let s = score(Protocol::Single, &batch.into_results());

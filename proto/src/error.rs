@@ -55,16 +55,18 @@ pub enum DecodeError {
         len: usize,
         max: usize,
     },
-    #[error("truncated {schema} payload ({len} bytes): {reason}")]
+    #[error("truncated {schema} payload ({len} bytes): {source}")]
     Truncated {
         schema: &'static str,
         len: usize,
-        reason: String,
+        #[source]
+        source: FormatError,
     },
-    #[error("malformed {schema} payload: {reason}")]
+    #[error("malformed {schema} payload: {source}")]
     Malformed {
         schema: &'static str,
-        reason: String,
+        #[source]
+        source: FormatError,
     },
     #[error("invalid {schema}: {source}")]
     Invalid {
@@ -90,11 +92,33 @@ pub enum EncodeError {
         len: usize,
         max: usize,
     },
-    #[error("could not serialize {schema}: {reason}")]
+    #[error("could not serialize {schema}: {source}")]
     Serialize {
         schema: &'static str,
-        reason: String,
+        #[source]
+        source: FormatError,
     },
+}
+
+/// What the serialization library of a message's format reported, kept as its own error; it
+/// shows as that error does.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum FormatError {
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+    #[error(transparent)]
+    CborDecode(#[from] ciborium::de::Error<std::io::Error>),
+    #[error(transparent)]
+    CborEncode(#[from] ciborium::ser::Error<std::io::Error>),
+    /// The reader gave out before the message ended (CBOR reports a cut payload this way).
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    #[error(transparent)]
+    Protobuf(#[from] prost::DecodeError),
+    /// The message parsed, but bytes are left after it.
+    #[error("{0} trailing bytes after the message")]
+    TrailingBytes(usize),
 }
 
 /// An id that cannot be used as a key-expression segment.

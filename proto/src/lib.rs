@@ -36,7 +36,7 @@ pub use collector::{
     EpisodeEventKind, EpisodeSummary, FileRange, LiveCadence, ManifestFile,
 };
 pub use derived::{ACTION_DIM, DerivedStep};
-pub use error::{DecodeError, EncodeError, Invalid, KeyError};
+pub use error::{DecodeError, EncodeError, FormatError, Invalid, KeyError};
 pub use keys::{Keys, validate_id};
 pub use policy::{
     ActReply, ActRequest, ActionSpec, Blob, CameraSpec, CheckpointAnnouncement, ErrorCode,

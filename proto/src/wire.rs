@@ -16,7 +16,7 @@ use std::fmt;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use crate::error::{DecodeError, EncodeError};
+use crate::error::{DecodeError, EncodeError, FormatError};
 use crate::validate::Validate;
 
 /// The serialization of a message on the wire and in MCAP.
@@ -138,7 +138,7 @@ pub(crate) fn json_encode<T: Serialize + Validate>(
     invalid_for_encode(schema, msg)?;
     let bytes = serde_json::to_vec(msg).map_err(|e| EncodeError::Serialize {
         schema,
-        reason: e.to_string(),
+        source: e.into(),
     })?;
     check_encoded(schema, bytes, max)
 }
@@ -154,12 +154,12 @@ pub(crate) fn json_decode<T: DeserializeOwned + Validate>(
             DecodeError::Truncated {
                 schema,
                 len: bytes.len(),
-                reason: e.to_string(),
+                source: e.into(),
             }
         } else {
             DecodeError::Malformed {
                 schema,
-                reason: e.to_string(),
+                source: e.into(),
             }
         }
     })?;
@@ -177,7 +177,7 @@ pub(crate) fn cbor_encode<T: Serialize + Validate>(
     let mut bytes = Vec::new();
     ciborium::into_writer(msg, &mut bytes).map_err(|e| EncodeError::Serialize {
         schema,
-        reason: e.to_string(),
+        source: e.into(),
     })?;
     check_encoded(schema, bytes, max)
 }
@@ -194,17 +194,17 @@ pub(crate) fn cbor_decode<T: DeserializeOwned + Validate>(
         E::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => DecodeError::Truncated {
             schema,
             len: bytes.len(),
-            reason: io.to_string(),
+            source: io.into(),
         },
         other => DecodeError::Malformed {
             schema,
-            reason: other.to_string(),
+            source: other.into(),
         },
     })?;
     if !reader.is_empty() {
         return Err(DecodeError::Malformed {
             schema,
-            reason: format!("{} trailing bytes after the message", reader.len()),
+            source: FormatError::TrailingBytes(reader.len()),
         });
     }
     msg.validate()
@@ -234,10 +234,13 @@ pub(crate) fn protobuf_decode<T: prost::Message + Default + Validate>(
             DecodeError::Truncated {
                 schema,
                 len: bytes.len(),
-                reason,
+                source: e.into(),
             }
         } else {
-            DecodeError::Malformed { schema, reason }
+            DecodeError::Malformed {
+                schema,
+                source: e.into(),
+            }
         }
     })?;
     msg.validate()

@@ -106,8 +106,24 @@ pub enum NodeError {
     Robot(#[from] taco_robot::RunnerError),
     #[error(transparent)]
     Key(#[from] taco_proto::KeyError),
-    #[error("cannot restore {path}: {reason}")]
-    Restore { path: PathBuf, reason: String },
+    #[error("cannot restore {path}: {source}")]
+    RestoreRead {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot restore {path}: {source}")]
+    RestoreDecode {
+        path: PathBuf,
+        #[source]
+        source: taco_proto::DecodeError,
+    },
+    #[error("cannot restore {path}: {source}")]
+    Restore {
+        path: PathBuf,
+        #[source]
+        source: RestoreError,
+    },
     #[error(transparent)]
     Image(#[from] ImageError),
     #[error("cannot create {path}: {source}")]
@@ -360,13 +376,18 @@ pub async fn run(
 
 fn restore(path: &PathBuf) -> Result<Scene, NodeError> {
     use taco_proto::WireMessage as _;
-    let err = |reason: String| NodeError::Restore {
+    let bytes = std::fs::read(path).map_err(|source| NodeError::RestoreRead {
         path: path.clone(),
-        reason,
-    };
-    let bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
-    let state = SceneState::decode(&bytes).map_err(|e| err(e.to_string()))?;
-    Scene::restore(&state, ArmLimits::default()).map_err(|e: RestoreError| err(e.to_string()))
+        source,
+    })?;
+    let state = SceneState::decode(&bytes).map_err(|source| NodeError::RestoreDecode {
+        path: path.clone(),
+        source,
+    })?;
+    Scene::restore(&state, ArmLimits::default()).map_err(|source| NodeError::Restore {
+        path: path.clone(),
+        source,
+    })
 }
 
 /// Renders both cameras of `scene` and writes `<camera>_rgb.png` and `<camera>_depth.png`.

@@ -48,6 +48,13 @@ pub enum CalibrationError {
     },
     #[error("{path} is not a calibration file: {reason}")]
     Corrupt { path: PathBuf, reason: String },
+    /// The calibration's JSON did not parse (or, when saving, did not serialize).
+    #[error("{path} is not a calibration file: {source}")]
+    Json {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
 }
 
 impl Calibration {
@@ -104,9 +111,9 @@ impl Calibration {
         std::fs::create_dir_all(dir).map_err(io("creating", dir))?;
         let path = Self::path(dir, &self.robot);
         let tmp = path.with_extension("json.tmp");
-        let json = serde_json::to_vec_pretty(self).map_err(|e| CalibrationError::Corrupt {
+        let json = serde_json::to_vec_pretty(self).map_err(|source| CalibrationError::Json {
             path: path.clone(),
-            reason: e.to_string(),
+            source,
         })?;
         {
             use std::io::Write as _;
@@ -132,10 +139,11 @@ impl Calibration {
                 });
             }
         };
-        let cal: Self = serde_json::from_slice(&bytes).map_err(|e| CalibrationError::Corrupt {
-            path: path.clone(),
-            reason: e.to_string(),
-        })?;
+        let cal: Self =
+            serde_json::from_slice(&bytes).map_err(|source| CalibrationError::Json {
+                path: path.clone(),
+                source,
+            })?;
         let q = cal.base_from_tracking_xyzw;
         let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
         if !(q.iter().all(|v| v.is_finite()) && (norm - 1.0).abs() < 1e-6) {

@@ -41,20 +41,106 @@ const CACHE_VERSION: u32 = 2;
 pub enum CacheError {
     #[error("{0} has no stats.json: derive the dataset first (`taco derive`)")]
     NotDerived(PathBuf),
-    #[error("{path}: {reason}")]
-    Io { path: PathBuf, reason: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// `stats.json` of the derived dataset does not read.
+    #[error("{path}: {source}")]
+    Stats {
+        path: PathBuf,
+        #[source]
+        source: Box<derived::DerivedError>,
+    },
+    /// An array did not copy out of libtorch.
+    #[error("{path}: {source}")]
+    Tch {
+        path: PathBuf,
+        #[source]
+        source: tch::TchError,
+    },
+    /// The cache's `meta.json` did not serialize.
+    #[error("{path}: {source}")]
+    Json {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
     #[error("episode {episode}: {reason}")]
     Episode { episode: String, reason: String },
+    /// A derived episode did not read (or a frame of it did not fit the cache).
+    #[error("episode {episode}: {source}")]
+    EpisodeRead {
+        episode: String,
+        #[source]
+        source: Box<derived::DerivedError>,
+    },
     #[error("the dataset has no usable episodes: {0}")]
     Empty(String),
     #[error("cache {path} is damaged ({reason}); delete it to rebuild")]
     Damaged { path: PathBuf, reason: String },
+    #[error("cache {path} is damaged ({source}); delete it to rebuild")]
+    DamagedMeta {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("cache {path} is damaged ({source}); delete it to rebuild")]
+    DamagedArray {
+        path: PathBuf,
+        #[source]
+        source: ArrayError,
+    },
+}
+
+/// Why an array of a cache cannot be mapped.
+#[derive(Debug, thiserror::Error)]
+pub enum ArrayError {
+    #[error("unknown dtype {0}")]
+    UnknownDtype(String),
+    #[error("{file}: {source}")]
+    Stat {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{file} has {len} bytes, expected {expected}")]
+    Size {
+        file: String,
+        len: u64,
+        expected: u64,
+    },
+    #[error("{} is not UTF-8", .0.display())]
+    NotUtf8(PathBuf),
+    #[error(transparent)]
+    Tch(#[from] tch::TchError),
+}
+
+/// Why a camera frame of a derived episode did not go into the cache (the source of the
+/// episode's [`CacheError::EpisodeRead`]).
+#[derive(Debug, thiserror::Error)]
+pub enum FrameSinkError {
+    #[error("{stream} frame {seq}: {source}")]
+    Decode {
+        stream: String,
+        seq: u64,
+        #[source]
+        source: taco_dataset::frames::FrameError,
+    },
+    #[error("writing {}: {source}", .path.display())]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
 }
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> CacheError + '_ {
-    move |e| CacheError::Io {
+    move |source| CacheError::Io {
         path: path.to_owned(),
-        reason: e.to_string(),
+        source,
     }
 }
 
@@ -169,9 +255,9 @@ impl Cache {
             return Self::open(&dir);
         }
         let stats = DerivedStats::read(&stats_path)
-            .map_err(|e| CacheError::Io {
+            .map_err(|source| CacheError::Stats {
                 path: stats_path.clone(),
-                reason: e.to_string(),
+                source: Box::new(source),
             })?
             .ok_or_else(|| CacheError::NotDerived(derived.to_owned()))?;
         std::fs::create_dir_all(root).map_err(io(root))?;
@@ -205,23 +291,25 @@ impl Cache {
     pub fn open(dir: &Path) -> Result<Self, CacheError> {
         let meta_path = dir.join("meta.json");
         let bytes = std::fs::read(&meta_path).map_err(io(&meta_path))?;
-        let damaged = |reason: String| CacheError::Damaged {
-            path: dir.to_owned(),
-            reason,
-        };
-        let meta: CacheMeta = serde_json::from_slice(&bytes).map_err(|e| damaged(e.to_string()))?;
+        let meta: CacheMeta =
+            serde_json::from_slice(&bytes).map_err(|source| CacheError::DamagedMeta {
+                path: dir.to_owned(),
+                source,
+            })?;
         if meta.version != CACHE_VERSION {
-            return Err(damaged(format!(
-                "version {} (expected {CACHE_VERSION})",
-                meta.version
-            )));
+            return Err(CacheError::Damaged {
+                path: dir.to_owned(),
+                reason: format!("version {} (expected {CACHE_VERSION})", meta.version),
+            });
         }
         let mut arrays = BTreeMap::new();
         for (name, a) in &meta.arrays {
-            arrays.insert(
-                name.clone(),
-                map_array(dir, a, meta.frames).map_err(damaged)?,
-            );
+            let array =
+                map_array(dir, a, meta.frames).map_err(|source| CacheError::DamagedArray {
+                    path: dir.to_owned(),
+                    source,
+                })?;
+            arrays.insert(name.clone(), array);
         }
         let spans = Spans {
             spans: meta.episodes.iter().map(|e| (e.start, e.frames)).collect(),
@@ -289,9 +377,9 @@ impl Cache {
         let path = self.dir.join(&file);
         let tmp = self.dir.join(format!(".{file}.tmp"));
         let values: Vec<i64> =
-            Vec::<i64>::try_from(table.view([-1])).map_err(|e| CacheError::Io {
+            Vec::<i64>::try_from(table.view([-1])).map_err(|source| CacheError::Tch {
                 path: path.clone(),
-                reason: e.to_string(),
+                source,
             })?;
         let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
         std::fs::write(&tmp, bytes)
@@ -319,26 +407,29 @@ fn kind_of(dtype: &str) -> Option<(Kind, usize)> {
     })
 }
 
-fn map_array(dir: &Path, a: &CacheArray, frames: usize) -> Result<Tensor, String> {
-    let (kind, bytes) = kind_of(&a.dtype).ok_or_else(|| format!("unknown dtype {}", a.dtype))?;
+fn map_array(dir: &Path, a: &CacheArray, frames: usize) -> Result<Tensor, ArrayError> {
+    let (kind, bytes) =
+        kind_of(&a.dtype).ok_or_else(|| ArrayError::UnknownDtype(a.dtype.clone()))?;
     let per_frame: i64 = a.shape.iter().product();
     let numel = per_frame * frames as i64;
     let path = dir.join(&a.file);
     let len = std::fs::metadata(&path)
-        .map_err(|e| format!("{}: {e}", a.file))?
+        .map_err(|source| ArrayError::Stat {
+            file: a.file.clone(),
+            source,
+        })?
         .len();
     if len != numel as u64 * bytes as u64 {
-        return Err(format!(
-            "{} has {len} bytes, expected {}",
-            a.file,
-            numel as u64 * bytes as u64
-        ));
+        return Err(ArrayError::Size {
+            file: a.file.clone(),
+            len,
+            expected: numel as u64 * bytes as u64,
+        });
     }
     let path_str = path
         .to_str()
-        .ok_or_else(|| format!("{} is not UTF-8", path.display()))?;
-    let t = Tensor::f_from_file(path_str, false, numel, (kind, Device::Cpu))
-        .map_err(|e| e.to_string())?;
+        .ok_or_else(|| ArrayError::NotUtf8(path.clone()))?;
+    let t = Tensor::f_from_file(path_str, false, numel, (kind, Device::Cpu))?;
     let mut shape = vec![frames as i64];
     shape.extend(&a.shape);
     Ok(t.view(shape.as_slice()))
@@ -347,9 +438,9 @@ fn map_array(dir: &Path, a: &CacheArray, frames: usize) -> Result<Tensor, String
 fn write_meta(dir: &Path, meta: &CacheMeta) -> Result<(), CacheError> {
     let path = dir.join("meta.json");
     let tmp = dir.join(".meta.json.tmp");
-    let json = serde_json::to_vec_pretty(meta).map_err(|e| CacheError::Io {
+    let json = serde_json::to_vec_pretty(meta).map_err(|source| CacheError::Json {
         path: path.clone(),
-        reason: e.to_string(),
+        source,
     })?;
     std::fs::write(&tmp, json)
         .and_then(|()| std::fs::rename(&tmp, &path))
@@ -441,11 +532,18 @@ fn build(
                 } => {
                     for s in sinks.iter_mut().filter(|s| s.stream == stream) {
                         let bytes = decode_frame(encoding, data, s.depth, s.width, s.height)
-                            .map_err(|e| format!("{stream} frame {seq}: {e}"))?;
+                            .map_err(|source| FrameSinkError::Decode {
+                                stream: stream.to_owned(),
+                                seq,
+                                source,
+                            })?;
                         let offset = (start as u64 + seq) * s.frame_bytes;
-                        s.file
-                            .write_all_at(&bytes, offset)
-                            .map_err(|e| format!("writing {}: {e}", s.path.display()))?;
+                        s.file.write_all_at(&bytes, offset).map_err(|source| {
+                            FrameSinkError::Write {
+                                path: s.path.clone(),
+                                source,
+                            }
+                        })?;
                         let i = seq as usize;
                         if s.written.len() <= i {
                             s.written.resize(i + 1, false);
@@ -456,7 +554,10 @@ fn build(
             }
             Ok(())
         })
-        .map_err(|e| episode_err(e.to_string()))?;
+        .map_err(|source| CacheError::EpisodeRead {
+            episode: id.clone(),
+            source: Box::new(source),
+        })?;
         let n = steps.len();
         if steps.keys().copied().ne(0..n as u64) {
             return Err(episode_err("step sequence numbers are not 0..n".into()));

@@ -403,11 +403,18 @@ pub enum ConfigError {
     #[error("unknown preset {0:?}: use paper, cpu or state")]
     UnknownPreset(String),
     #[error("config override is not valid TOML: {0}")]
-    Toml(String),
+    Toml(#[source] toml::de::Error),
+    /// The preset did not serialize to TOML to be merged with the overrides.
+    #[error("config override is not valid TOML: {0}")]
+    TomlSer(#[source] toml::ser::Error),
     #[error("--set {0:?}: expected key=value (e.g. lmp.lr=3e-4)")]
     BadSet(String),
+    /// The merged TOML does not fit the config's fields.
     #[error("config does not fit the schema: {0}")]
-    Schema(String),
+    Schema(#[source] toml::de::Error),
+    /// A stored (JSON) config does not fit the config's fields.
+    #[error("config does not fit the schema: {0}")]
+    SchemaJson(#[source] serde_json::Error),
     #[error("config is inconsistent: {0}")]
     Invalid(String),
 }
@@ -422,11 +429,9 @@ impl TrainConfig {
         sets: &[String],
     ) -> Result<Self, ConfigError> {
         let base = Self::preset(preset)?;
-        let mut value =
-            toml::Value::try_from(&base).map_err(|e| ConfigError::Toml(e.to_string()))?;
+        let mut value = toml::Value::try_from(&base).map_err(ConfigError::TomlSer)?;
         if let Some(text) = overrides {
-            let patch: toml::Table =
-                toml::from_str(text).map_err(|e| ConfigError::Toml(e.to_string()))?;
+            let patch: toml::Table = toml::from_str(text).map_err(ConfigError::Toml)?;
             merge(&mut value, toml::Value::Table(patch));
         }
         for set in sets {
@@ -444,9 +449,7 @@ impl TrainConfig {
                 .map_err(|_| ConfigError::BadSet(set.clone()))?;
             merge(&mut value, patch);
         }
-        let mut config: Self = value
-            .try_into()
-            .map_err(|e: toml::de::Error| ConfigError::Schema(e.to_string()))?;
+        let mut config: Self = value.try_into().map_err(ConfigError::Schema)?;
         // `depth` is the static camera's depth.
         for m in &mut config.data.modalities {
             if m == "depth" {
@@ -466,8 +469,8 @@ impl TrainConfig {
     }
 
     pub fn from_json(value: &serde_json::Value) -> Result<Self, ConfigError> {
-        let config: Self = serde_json::from_value(value.clone())
-            .map_err(|e| ConfigError::Schema(e.to_string()))?;
+        let config: Self =
+            serde_json::from_value(value.clone()).map_err(ConfigError::SchemaJson)?;
         config.validate()?;
         Ok(config)
     }

@@ -31,6 +31,9 @@ pub enum NodeError {
     Key(#[from] KeyError),
     #[error("the checkpoint service answered: {0}")]
     Remote(String),
+    /// The checkpoint service refused a request, or its reply did not decode.
+    #[error("the checkpoint service answered: {0}")]
+    Reply(#[source] taco_bus::QueryError),
     #[error("{path}: {source}")]
     Io {
         path: PathBuf,
@@ -244,7 +247,7 @@ pub async fn fetch(
     let ann: CheckpointAnnouncement = bus
         .get_one::<FileRange, CheckpointAnnouncement>(&selector, None, timeout)
         .await?
-        .map_err(|e| NodeError::Remote(e.to_string()))?;
+        .map_err(NodeError::Reply)?;
     let id = ann.checkpoint_id.clone();
     let io = |path: &Path| {
         let path = path.to_owned();
@@ -266,7 +269,7 @@ pub async fn fetch(
             let bytes = bus
                 .get_bytes::<FileRange>(&sel, None, timeout)
                 .await?
-                .map_err(|e| NodeError::Remote(e.to_string()))?;
+                .map_err(NodeError::Reply)?;
             if bytes.is_empty() {
                 return Err(NodeError::Remote(format!(
                     "weights end at {offset}, announced {}",
@@ -291,7 +294,7 @@ pub async fn fetch(
     let meta = bus
         .get_bytes::<FileRange>(&format!("{key}?id={id};file=meta"), None, timeout)
         .await?
-        .map_err(|e| NodeError::Remote(e.to_string()))?;
+        .map_err(NodeError::Reply)?;
     let meta_path = dest.join(format!("{id}.json"));
     let tmp = dest.join(format!(".{id}.json.tmp"));
     std::fs::write(&tmp, meta)

@@ -22,8 +22,12 @@ use crate::checkpoint::{Checkpoint, CheckpointError};
 /// Why a checkpoint's judgement could not be recorded.
 #[derive(Debug, thiserror::Error)]
 pub enum SelectError {
-    #[error("judging checkpoint {checkpoint} by rollouts failed: {message}")]
-    Judge { checkpoint: String, message: String },
+    #[error("judging checkpoint {checkpoint} by rollouts failed: {source}")]
+    Judge {
+        checkpoint: String,
+        #[source]
+        source: JudgeError,
+    },
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
 }
@@ -144,9 +148,9 @@ impl Selection {
         dir: &Path,
     ) -> Result<std::collections::BTreeMap<String, f64>, SelectError> {
         let t0 = std::time::Instant::now();
-        let verdict = judge.judge(ck).map_err(|e| SelectError::Judge {
+        let verdict = judge.judge(ck).map_err(|source| SelectError::Judge {
             checkpoint: ck.meta.id.clone(),
-            message: e.to_string(),
+            source,
         })?;
         let figures = [
             ("success".to_owned(), verdict.score),

@@ -20,7 +20,7 @@ use tch::{Device, Tensor};
 
 use crate::cache::{Cache, CacheError};
 use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointMeta, DatasetRef};
-use crate::config::{Algorithm, TrainConfig};
+use crate::config::{Algorithm, ConfigError, TrainConfig};
 use crate::knn::KnnSpec;
 use crate::learner::{Learner, Metrics, build_learner, main_loss, mean_metrics};
 use crate::loader::{Batch, BatchBuilder, FinishOn, Loader, LoaderError, split_episodes};
@@ -51,8 +51,21 @@ pub enum TrainError {
         "run {run} was started with another config ({reason}); resume with the same settings or use a new --name"
     )]
     ConfigChanged { run: PathBuf, reason: String },
+    /// The latest checkpoint's stored config does not read back.
+    #[error(
+        "run {run} was started with another config ({source}); resume with the same settings or use a new --name"
+    )]
+    SavedConfig {
+        run: PathBuf,
+        #[source]
+        source: ConfigError,
+    },
     #[error("TACO-RL needs a trained LMP: {0}")]
     Lmp(String),
+    #[error("TACO-RL needs a trained LMP: {0}")]
+    LmpCheckpoint(#[source] CheckpointError),
+    #[error("TACO-RL needs a trained LMP: {0}")]
+    LmpConfig(#[source] ConfigError),
     #[error("TACO-RL cannot start from this LMP: {0}")]
     LmpWeights(#[from] crate::cql::CopyError),
     #[error("{path}: {source}")]
@@ -168,7 +181,7 @@ fn adopt_lmp(
 ) -> Result<Option<Checkpoint>, TrainError> {
     Ok(match (algorithm, lmp) {
         (Algorithm::Tacorl, Some(path)) => {
-            let ck = resolve_checkpoint(path).map_err(|e| TrainError::Lmp(e.to_string()))?;
+            let ck = resolve_checkpoint(path).map_err(TrainError::LmpCheckpoint)?;
             if ck.meta.model != "lmp" {
                 return Err(TrainError::Lmp(format!(
                     "{} is a {} checkpoint",
@@ -176,8 +189,7 @@ fn adopt_lmp(
                     ck.meta.model
                 )));
             }
-            let lmp_cfg = TrainConfig::from_json(&ck.meta.config)
-                .map_err(|e| TrainError::Lmp(e.to_string()))?;
+            let lmp_cfg = TrainConfig::from_json(&ck.meta.config).map_err(TrainError::LmpConfig)?;
             cfg.model = lmp_cfg.model;
             cfg.data.modalities = lmp_cfg.data.modalities;
             cfg.data.images = lmp_cfg.data.images;
@@ -211,9 +223,9 @@ fn open_run(
         .transpose()?;
     if let Some(ck) = &latest {
         let saved =
-            TrainConfig::from_json(&ck.meta.config).map_err(|e| TrainError::ConfigChanged {
+            TrainConfig::from_json(&ck.meta.config).map_err(|source| TrainError::SavedConfig {
                 run: run_dir.to_owned(),
-                reason: e.to_string(),
+                source,
             })?;
         if saved != *cfg || ck.meta.model != algorithm.name() {
             return Err(TrainError::ConfigChanged {

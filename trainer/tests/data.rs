@@ -61,7 +61,7 @@ fn cache_holds_the_derived_steps_and_frames() {
             if seq % 50 != 0 {
                 return Ok(());
             }
-            let img = taco_proto::decode::<RawImage>(encoding, data).map_err(|e| e.to_string())?;
+            let img = taco_proto::decode::<RawImage>(encoding, data)?;
             let f = ep.start as i64 + seq as i64;
             if stream == "static/rgb" {
                 let cached: Vec<u8> = Vec::try_from(rgb.get(f).view([-1])).unwrap();

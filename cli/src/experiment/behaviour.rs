@@ -137,8 +137,7 @@ fn read_episode(
             } => {
                 let seq = usize::try_from(seq).unwrap_or(usize::MAX);
                 if let Some(spec) = streams.get(stream).filter(|_| wanted(seq)) {
-                    let mut img =
-                        fit_wire_image(encoding, data, spec).map_err(|e| e.to_string())?;
+                    let mut img = fit_wire_image(encoding, data, spec)?;
                     spec.camera.clone_into(&mut img.camera);
                     frames.insert((seq, stream.to_owned()), img);
                 }

@@ -87,9 +87,9 @@ pub fn derive_episode(
     let mut pending: BTreeMap<u64, BTreeMap<String, Frame>> = BTreeMap::new();
     let mut next_step = 0u64;
     let mut ordinals: BTreeMap<String, u64> = BTreeMap::new();
-    let read_err = |e: mcap::McapError| DeriveError::Read {
+    let read_err = |source: mcap::McapError| DeriveError::Read {
         path: raw.to_owned(),
-        reason: e.to_string(),
+        source,
     };
     let emit = |writer: &mut EpisodeWriter,
                 pending: &mut BTreeMap<u64, BTreeMap<String, Frame>>,

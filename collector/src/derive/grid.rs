@@ -93,9 +93,9 @@ pub(super) fn scan(path: &Path) -> Result<Scan, DeriveError> {
     let mut out = Scan::default();
     let reader = mcap::io::MessageReader::new(&mut hashing);
     for m in reader {
-        let m = m.map_err(|e| DeriveError::Read {
+        let m = m.map_err(|source| DeriveError::Read {
             path: path.to_owned(),
-            reason: e.to_string(),
+            source,
         })?;
         let topic = m.channel.topic.as_str();
         let encoding = encoding_of(&m.channel);

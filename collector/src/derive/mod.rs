@@ -77,8 +77,7 @@ impl DeriveArgs {
     /// The dataset's layout, after checking every flag.
     pub fn layout(&self) -> Result<DatasetLayout, DeriveError> {
         self.config().validate()?;
-        DatasetLayout::new(&self.root, &self.dataset)
-            .map_err(|e| DeriveError::Config(e.to_string()))
+        DatasetLayout::new(&self.root, &self.dataset).map_err(DeriveError::Dataset)
     }
 }
 
@@ -110,14 +109,21 @@ impl Default for DeriveConfig {
 pub enum DeriveError {
     #[error("invalid settings: {0}")]
     Config(String),
+    /// `--dataset` cannot name a dataset.
+    #[error("invalid settings: {0}")]
+    Dataset(#[source] taco_proto::KeyError),
     #[error("{op} {path}: {source}")]
     Io {
         op: &'static str,
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("{path}: {reason}")]
-    Read { path: PathBuf, reason: String },
+    #[error("{path}: {source}")]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: mcap::McapError,
+    },
     #[error("{0} has no robot state: nothing to put on a time grid")]
     NoStates(PathBuf),
     #[error("resizing {stream}: {source}")]
@@ -141,15 +147,21 @@ pub(super) fn io_err(op: &'static str, path: &Path) -> impl FnOnce(std::io::Erro
 
 /// A `--resize` value that is not `CAMERA=WIDTHxHEIGHT`.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{flag:?}: {reason}")]
-pub struct ResizeFlagError {
-    pub flag: String,
-    pub reason: String,
+pub enum ResizeFlagError {
+    #[error("{flag:?}: {reason}")]
+    Format { flag: String, reason: String },
+    /// The camera name cannot be one.
+    #[error("{flag:?}: {source}")]
+    Camera {
+        flag: String,
+        #[source]
+        source: taco_proto::KeyError,
+    },
 }
 
 /// Parses `static=128x128` (a camera and the size to resize its frames to).
 pub fn parse_resize(s: &str) -> Result<(String, (u32, u32)), ResizeFlagError> {
-    let bad = |reason: String| ResizeFlagError {
+    let bad = |reason: String| ResizeFlagError::Format {
         flag: s.to_owned(),
         reason,
     };
@@ -168,7 +180,10 @@ pub fn parse_resize(s: &str) -> Result<(String, (u32, u32)), ResizeFlagError> {
             ))),
         }
     };
-    taco_proto::validate_id("camera", camera).map_err(|e| bad(e.to_string()))?;
+    taco_proto::validate_id("camera", camera).map_err(|source| ResizeFlagError::Camera {
+        flag: s.to_owned(),
+        source,
+    })?;
     Ok((camera.to_owned(), (parse(w)?, parse(h)?)))
 }
 

@@ -94,8 +94,7 @@ pub(super) async fn drive(
         &info.cameras,
         ctx.datasets.as_deref(),
         info.rate_hz as u32,
-    )
-    .map_err(|e| ServeError::Usage(e.to_string()))?;
+    )?;
     let mut state = Latest::new(&ctx.bus, &keys.robot_state(), "robot/state".into()).await?;
     let mut scene = match info.scene_obs_dim {
         0 => None,
@@ -117,8 +116,7 @@ pub(super) async fn drive(
         info.action.pos_scale_m,
         info.action.rot_scale_rad,
         policy_safety(info.rate_hz),
-    )
-    .map_err(|e| ServeError::Usage(e.to_string()))?;
+    )?;
     let period = Duration::from_secs_f64(1.0 / info.rate_hz.max(0.1));
     let mut tick = tokio::time::interval(period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -200,7 +198,10 @@ pub(super) async fn drive(
                 .as_ref()
                 .ok_or_else(|| ServeError::Usage("camera vanished".into()))?;
             let img = goals::fit_wire_image(&sample.encoding, &sample.payload.to_bytes(), spec)
-                .map_err(|e| ServeError::Usage(format!("{}: {e}", l.what)))?;
+                .map_err(|source| ServeError::Frame {
+                    what: l.what.clone(),
+                    source,
+                })?;
             obs.images.push(img);
         }
         let request = ActRequest {
@@ -255,6 +256,10 @@ pub(super) fn decode_latest<M: WireMessage>(l: &Latest) -> Result<M, ServeError>
         .last
         .as_ref()
         .ok_or_else(|| ServeError::Usage(format!("no {} yet", l.what)))?;
-    taco_proto::decode::<M>(&s.encoding, &s.payload.to_bytes())
-        .map_err(|e| ServeError::Usage(format!("{}: {e}", l.what)))
+    taco_proto::decode::<M>(&s.encoding, &s.payload.to_bytes()).map_err(|source| {
+        ServeError::Decode {
+            what: l.what.clone(),
+            source,
+        }
+    })
 }

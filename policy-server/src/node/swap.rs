@@ -74,7 +74,7 @@ pub(super) async fn swap_in(
         taco_trainer::node::fetch(bus, &ann.name, Some(&ann.checkpoint_id), dest, timeout).await?;
     let policy = tokio::task::spawn_blocking(move || LoadedPolicy::load(&ckpt, device))
         .await
-        .map_err(|e| ServeError::Thread(e.to_string()))??;
+        .map_err(ServeError::Join)??;
     handle
         .swap(policy)
         .await

@@ -26,7 +26,10 @@ pub enum CheckError {
     #[error("no robot/state from robot {robot} within {timeout_s} s: is its robot node running?")]
     NoState { robot: String, timeout_s: f64 },
     #[error("cannot encode a check command: {0}")]
-    Encode(String),
+    Encode(#[source] taco_proto::EncodeError),
+    /// A valid command's JSON did not parse back for tampering.
+    #[error("cannot encode a check command: {0}")]
+    Tamper(#[source] serde_json::Error),
 }
 
 /// A bad command: its name, its payload, and the counters that must count it.
@@ -215,11 +218,9 @@ fn settle_time(samples: &[Sample]) -> Option<f64> {
 
 /// A `robot/cmd` payload with `field` set to a raw JSON `value` no encoder would write.
 fn tampered(cmd: &EeCommand, field: &str, value: &str) -> Result<Vec<u8>, CheckError> {
-    let mut json: serde_json::Value = serde_json::from_slice(
-        &cmd.encode()
-            .map_err(|e| CheckError::Encode(e.to_string()))?,
-    )
-    .map_err(|e| CheckError::Encode(e.to_string()))?;
+    let mut json: serde_json::Value =
+        serde_json::from_slice(&cmd.encode().map_err(CheckError::Encode)?)
+            .map_err(CheckError::Tamper)?;
     let marker = "__taco_check__";
     match field {
         "pos_m[0]" => json["base_from_tcp"]["pos_m"][0] = marker.into(),
@@ -512,9 +513,7 @@ async fn check_bad_commands(
         }),
         (
             "non-unit quaternion",
-            off_unit
-                .encode()
-                .map_err(|e| CheckError::Encode(e.to_string()))?,
+            off_unit.encode().map_err(CheckError::Encode)?,
             |c| c.rejected_quaternion + c.malformed,
         ),
         (
