@@ -64,6 +64,7 @@ async fn typed_pub_sub_skips_malformed_samples() {
                 .put(&key, payload)
                 .encoding(encoding)
                 .priority(zenoh::qos::Priority::InteractiveHigh)
+                .congestion_control(zenoh::qos::CongestionControl::Block)
                 .express(true)
                 .await
                 .unwrap();
@@ -74,16 +75,24 @@ async fn typed_pub_sub_skips_malformed_samples() {
             msg.seq = seq;
             publ.put(&msg).await.unwrap();
         }
-        for seq in 0..20 {
-            let got = sub.recv().await.unwrap();
-            assert_eq!(got.msg.seq, seq);
+        // robot/state is put drop-when-congested (a late state is worthless), and a loaded
+        // `make test` once lost one of the 20: read until the last or a quiet 2 s, in order.
+        let mut seqs = Vec::new();
+        while let Ok(got) = timeout(Duration::from_secs(2), sub.recv()).await {
+            let got = got.unwrap();
             assert_eq!(got.raw.key, key);
             assert_eq!(got.raw.encoding, RobotState::ENCODING);
             assert!(got.raw.received_ns > 0);
+            seqs.push(got.msg.seq);
+            if got.msg.seq == 19 {
+                break;
+            }
         }
+        assert!(seqs.windows(2).all(|w| w[0] < w[1]), "{seqs:?}");
+        assert!(seqs.len() >= 18, "{seqs:?}");
         let stats = sub.stats();
         assert_eq!(stats.malformed, 3);
-        assert_eq!(stats.received, 23);
+        assert_eq!(stats.received, 3 + seqs.len() as u64);
         assert_eq!(stats.overflowed, 0);
 
         // The publisher refuses what would not decode.
