@@ -93,8 +93,10 @@ if [ ! -f .cargo/config.toml ] || [ "$(cat .cargo/config.toml)" != "$config" ]; 
 fi
 # The real-robot tests' peers, each in a venv of its own (their pins clash with .venv's):
 # franka-sim (the libfranka protocol's simulator) and pyrealsense2 (the RealSense bridge);
-# and OGBench (the external benchmark's environments, bridges/ogbench/).
+# OGBench (the external benchmark's environments, bridges/ogbench/); and rerun-sdk (the
+# viewer whose MCAP import the episodes' transforms are checked against).
 scripts/setup-franka.sh
 scripts/setup-realsense.sh
 scripts/setup-ogbench.sh
+scripts/setup-rerun.sh
 echo "setup: done"

@@ -98,8 +98,9 @@ fn is_camera_rgb(topic: &str) -> bool {
 }
 
 /// The target rate of a topic of DESIGN.md §4, from its key (`taco/r1/robot/state` → 30 Hz).
-/// Commands (sent only while engaged), controller samples (the headset's rate), events and
-/// slow streams have none: they are reported, never flagged.
+/// Commands (sent only while engaged), controller samples (the headset's rate), events,
+/// slow streams and the viewers' transforms (`tf/*`, which follow the state and the commands)
+/// have none: they are reported, never flagged.
 pub fn default_target_hz(topic: &str) -> Option<f64> {
     let camera_stream =
         topic.contains("/camera/") && (topic.ends_with("/rgb") || topic.ends_with("/depth"));

@@ -131,6 +131,13 @@ impl Keys {
         Ok(self.robot_key(&format!("camera/{camera}/extrinsics")))
     }
 
+    /// A pose as `foxglove.FrameTransform` from the base frame to `child` (`tcp`, `target`,
+    /// `controller`; see [`crate::frames`]): `taco/r1/tf/<child>`.
+    pub fn transform(&self, child: &str) -> Result<String, KeyError> {
+        validate_id("frame", child)?;
+        Ok(self.robot_key(&format!("tf/{child}")))
+    }
+
     pub fn sim_scene(&self) -> String {
         self.robot_key("sim/scene")
     }

@@ -9,6 +9,7 @@
 //! - message modules, by who produces them: [`teleop`], [`robot`], [`camera`], [`scene`],
 //!   [`collector`], [`policy`]; [`derived`] for the steps of derived datasets;
 //! - [`conventions`]: the Euler convention and the `robot_obs` layout;
+//! - [`frames`]: frame names and poses as `foxglove.FrameTransform` for viewers;
 //! - [`any`]: decoding by encoding string when the type is not known in advance;
 //! - [`examples`]: a valid instance of every message, for tests, benchmarks and docs.
 
@@ -19,6 +20,7 @@ pub mod conventions;
 pub mod derived;
 mod error;
 pub mod examples;
+pub mod frames;
 pub mod keys;
 #[cfg(feature = "nalgebra")]
 pub mod na;

@@ -6,7 +6,11 @@
 //! to the driver, applies the staleness rule (no command for `stale_after_ms` → the driver
 //! holds its last target and the mode says `holding`), steps the driver and publishes its
 //! `robot/state` and extra outputs, and publishes `robot/status` at 10 Hz and on every mode
-//! change. A liveliness token `taco/alive/robot/<robot>` lives as long as the node.
+//! change. A liveliness token `taco/alive/robot/<robot>` lives as long as the node. Beside
+//! each state it publishes the measured pose as `tf/tcp`, and beside each accepted command the
+//! pose handed to the driver (after the guard's clamping) as `tf/target`, both as
+//! `foxglove.FrameTransform` for viewers ([`taco_proto::frames`]); the runner, not the
+//! drivers, does it so that every robot, simulated or real, has them.
 //!
 //! Bad input never stops the node: undecodable payloads are counted by the subscription and
 //! reported as `malformed`; a message a driver produced that does not encode (a NaN) is
@@ -19,7 +23,8 @@ use std::time::{Duration, Instant};
 
 use taco_bus::{Bus, BusError, Delivery, RawPublisher, RawSubscriber};
 use taco_proto::{
-    EeCommand, RobotCommandCounters, RobotMode, RobotState, RobotStatus, decode_any, now_ns,
+    EeCommand, FrameTransform, RobotCommandCounters, RobotMode, RobotState, RobotStatus,
+    decode_any, frames, now_ns,
 };
 
 use crate::driver::{DriverHealth, Output, RobotDriver};
@@ -56,6 +61,8 @@ pub enum RunnerError {
     Bus(#[from] BusError),
     #[error(transparent)]
     Workspace(#[from] EmptyWorkspace),
+    #[error(transparent)]
+    Key(#[from] taco_proto::KeyError),
     #[error("invalid runner settings: {0}")]
     Settings(String),
     #[error("invalid runner settings: {0}")]
@@ -100,6 +107,12 @@ pub async fn run<D: RobotDriver + ?Sized>(
         .await?;
     let state_pub = bus.publisher::<RobotState>(&keys.robot_state()).await?;
     let status_pub = bus.publisher::<RobotStatus>(&keys.robot_status()).await?;
+    let tcp_pub = bus
+        .publisher::<FrameTransform>(&keys.transform(frames::TCP_FRAME)?)
+        .await?;
+    let target_pub = bus
+        .publisher::<FrameTransform>(&keys.transform(frames::TARGET_FRAME)?)
+        .await?;
     let mut inputs: Vec<RawSubscriber> = Vec::new();
     for key in driver.inputs(&keys) {
         inputs.push(bus.raw_subscriber(&key, Delivery::Queue(64)).await?);
@@ -178,6 +191,14 @@ pub async fn run<D: RobotDriver + ?Sized>(
         if let Some(g) = newest {
             let resumed = command_mode != RobotMode::Following;
             driver.command(&g, resumed);
+            // Stamped when the driver got it, on the robot's clock like its states.
+            let target = frames::frame_transform(
+                frames::BASE_FRAME,
+                frames::TARGET_FRAME,
+                now,
+                &g.base_from_tcp,
+            );
+            put_transform(&target_pub, &target).await?;
             last_command_ns = Some(now);
             command_mode = RobotMode::Following;
         } else if command_mode == RobotMode::Following
@@ -211,6 +232,7 @@ pub async fn run<D: RobotDriver + ?Sized>(
                 }
                 Err(e) => return Err(e.into()),
             }
+            put_transform(&tcp_pub, &state.tcp_transform()).await?;
         }
         outputs.publish(bus, &mut out).await?;
         report.ticks += 1;
@@ -256,6 +278,21 @@ pub async fn run<D: RobotDriver + ?Sized>(
         "robot node stopped"
     );
     Ok(report)
+}
+
+/// Publishes a pose for viewers; one that does not encode (a pose the driver or guard let
+/// through with a zero quaternion) is logged and skipped, like a state that does not encode.
+async fn put_transform(
+    publisher: &taco_bus::Publisher<FrameTransform>,
+    transform: &FrameTransform,
+) -> Result<(), BusError> {
+    match publisher.put(transform).await {
+        Err(BusError::Encode(e)) => {
+            tracing::debug!(child = %transform.child_frame_id, error = %e, "transform not published");
+            Ok(())
+        }
+        other => other,
+    }
 }
 
 /// Publishers for a driver's extra outputs, declared on first use of each key.

@@ -9,7 +9,7 @@
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use taco_proto::camera::{Quaternion as FgQuaternion, Vector3 as FgVector3};
-use taco_proto::{CameraCalibration, FrameTransform, RawImage, Timestamp};
+use taco_proto::{CameraCalibration, FrameTransform, RawImage};
 
 use crate::ik;
 use crate::layout as l;
@@ -19,8 +19,7 @@ use crate::scene::Scene;
 pub const STATIC: &str = "static";
 pub const GRIPPER: &str = "gripper";
 /// The parent frames of the extrinsics.
-pub const BASE_FRAME: &str = "base";
-pub const TCP_FRAME: &str = "tcp";
+pub use taco_proto::frames::{BASE_FRAME, TCP_FRAME, timestamp};
 
 const BACKGROUND_RGB: [u8; 3] = [70, 72, 80];
 
@@ -142,11 +141,6 @@ impl CameraRig {
             }),
         }
     }
-}
-
-pub fn timestamp(stamp_ns: u64) -> Timestamp {
-    let secs = u32::try_from(stamp_ns / 1_000_000_000).unwrap_or(u32::MAX);
-    Timestamp::new(secs, (stamp_ns % 1_000_000_000) as u32)
 }
 
 fn raw_image(

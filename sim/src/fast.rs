@@ -5,9 +5,13 @@
 //! Stamps come from the simulated clock: `stamp_ns = start_stamp_ns + sim_time`. Nothing
 //! travels over a network, so a recorder's receive time equals the stamp. The operator's
 //! targets drive the robot directly (source `script`); once the teleop service exists its
-//! mapping can sit between the VR samples and the robot instead.
+//! mapping can sit between the VR samples and the robot instead. What the live robot node's
+//! runner adds is added here too: `tf/tcp` beside each state and `tf/target` beside each
+//! command.
 
-use taco_proto::{EeCommand, EncodeError, Keys, VrControllerState, WireMessage};
+use taco_proto::{
+    EeCommand, EncodeError, FrameTransform, Keys, VrControllerState, WireMessage, frames,
+};
 
 use crate::arm::CommandRejected;
 use crate::cameras::Cameras;
@@ -84,6 +88,8 @@ pub fn run<E: std::error::Error + 'static>(
     let total = (config.duration_s.max(0.0) * 1e9 / TICK_NS as f64).round() as u64;
     let vr_key = keys.vr_controller();
     let cmd_key = keys.robot_cmd();
+    let tcp_key = keys.transform(frames::TCP_FRAME)?;
+    let target_key = keys.transform(frames::TARGET_FRAME)?;
     let mut report = FastReport::default();
     let mut outgoing = Vec::new();
     for tick in 0..total {
@@ -113,6 +119,15 @@ pub fn run<E: std::error::Error + 'static>(
                     &bytes,
                 );
                 emit(&mut sink, &mut report, item)?;
+                let target = cmd.target_transform().encode()?;
+                let item = wire(
+                    &target_key,
+                    FrameTransform::ENCODING,
+                    stamp_ns,
+                    None,
+                    &target,
+                );
+                emit(&mut sink, &mut report, item)?;
                 scene.command(cmd)?;
             }
         }
@@ -138,6 +153,11 @@ pub fn run<E: std::error::Error + 'static>(
                 &mut report,
                 wire(&key, msg.encoding(), stamp_ns, seq, &bytes),
             )?;
+            if let Outgoing::State(state) = msg {
+                let tcp = state.tcp_transform().encode()?;
+                let item = wire(&tcp_key, FrameTransform::ENCODING, stamp_ns, None, &tcp);
+                emit(&mut sink, &mut report, item)?;
+            }
         }
         report.ticks += 1;
         progress(tick + 1, total);

@@ -1,7 +1,9 @@
 //! `taco teleop`: the state machine of [`crate::service`] on the bus. Controller samples and
 //! robot states are fed in as they arrive (stamped with their receive time); a 30 Hz timer
 //! sends `robot/cmd` while engaged; `teleop/status` goes out at 10 Hz and on every change,
-//! `teleop/event` on every event. A new calibration is saved to `--calibration-dir` and
+//! `teleop/event` on every event, and at the timer's rate the controller in the base frame as
+//! `tf/controller` (`foxglove.FrameTransform`, for viewers) once a clutch has placed it. A new
+//! calibration is saved to `--calibration-dir` and
 //! reloaded on restart.
 
 use std::collections::HashMap;
@@ -11,7 +13,8 @@ use std::time::Duration;
 
 use taco_bus::{Bus, BusError, Delivery};
 use taco_proto::{
-    EeCommand, RobotState, TeleopEvent, TeleopEventKind, TeleopStatus, VrControllerState, now_ns,
+    EeCommand, FrameTransform, RobotState, TeleopEvent, TeleopEventKind, TeleopStatus,
+    VrControllerState, frames, now_ns,
 };
 
 use crate::calibration::{Calibration, CalibrationError};
@@ -80,6 +83,8 @@ pub enum NodeError {
     Flag(#[from] taco_bus::node::FlagError),
     #[error("invalid flags: {0}")]
     Safety(#[from] SafetyConfigError),
+    #[error(transparent)]
+    Key(#[from] taco_proto::KeyError),
 }
 
 /// What the node did.
@@ -173,6 +178,9 @@ pub async fn run(
     let cmd_pub = bus.publisher::<EeCommand>(&keys.robot_cmd()).await?;
     let status_pub = bus.publisher::<TeleopStatus>(&keys.teleop_status()).await?;
     let event_pub = bus.publisher::<TeleopEvent>(&keys.teleop_event()).await?;
+    let controller_pub = bus
+        .publisher::<FrameTransform>(&keys.transform(frames::CONTROLLER_FRAME)?)
+        .await?;
     // Record events from others (the dashboard's buttons) keep `recording` in step.
     let mut others = bus
         .subscriber::<TeleopEvent>(&keys.teleop_event(), Delivery::Queue(64))
@@ -214,6 +222,21 @@ pub async fn run(
                 if let Some(cmd) = teleop.tick(now) {
                     cmd_pub.put(&cmd).await?;
                     report.commands += 1;
+                }
+                if let Some(controller) = teleop.base_from_controller() {
+                    let pose = taco_proto::na::pose(&controller);
+                    let transform = frames::frame_transform(
+                        frames::BASE_FRAME,
+                        frames::CONTROLLER_FRAME,
+                        now,
+                        &pose,
+                    );
+                    match controller_pub.put(&transform).await {
+                        Err(BusError::Encode(e)) => {
+                            tracing::debug!(error = %e, "controller transform not published");
+                        }
+                        other => other?,
+                    }
                 }
                 if teleop.status_changed() || ticks.is_multiple_of(status_every) {
                     status_pub.put(&teleop.status(now)).await?;

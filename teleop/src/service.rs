@@ -71,6 +71,10 @@ pub struct Teleop {
     /// so lost tracking under a held grip still disengages.
     last_accepted_ns: Option<u64>,
     last_hand: Option<Isometry3<f64>>,
+    /// Tracking space placed in the base frame: the calibration's rotation, with the origin
+    /// put where the latest clutch made the controller and the measured TCP coincide (the
+    /// calibration has no origin of its own). For showing the controller, never for control.
+    base_from_tracking: Option<Isometry3<f64>>,
     /// Whether the last command was clamped: `Clamped` events mark the start of a streak.
     clamping: bool,
     robot: Option<(Isometry3<f64>, u64)>,
@@ -111,6 +115,7 @@ impl Teleop {
             last_sample: None,
             last_accepted_ns: None,
             last_hand: None,
+            base_from_tracking: None,
             clamping: false,
             robot: None,
             clutch: None,
@@ -132,6 +137,21 @@ impl Teleop {
 
     pub fn state(&self) -> TeleopState {
         self.state
+    }
+
+    /// The controller in the robot base frame, for viewers: `None` before the first clutch
+    /// after a calibration, or while the controller is not tracked. Between clutches it keeps
+    /// the latest clutch's placement, so it drifts from the TCP only as the hand moves
+    /// disengaged.
+    pub fn base_from_controller(&self) -> Option<Isometry3<f64>> {
+        let tracked = self
+            .last_sample
+            .as_ref()
+            .is_some_and(|(s, _)| s.tracking_valid);
+        match (self.base_from_tracking, self.last_hand) {
+            (Some(base_from_tracking), Some(hand)) if tracked => Some(base_from_tracking * hand),
+            _ => None,
+        }
     }
 
     pub fn calibration(&self) -> Option<&Calibration> {
@@ -340,6 +360,7 @@ impl Teleop {
         match Calibration::from_gesture(&self.config.robot, start, [t.x, t.y, t.z], now_ns) {
             Ok(cal) => {
                 let id = cal.id.clone();
+                self.base_from_tracking = None;
                 let yaw = format!("{:.4}", cal.yaw_rad);
                 self.calibration = Some(cal);
                 self.message = Some(format!("calibrated ({id})"));
@@ -364,6 +385,15 @@ impl Teleop {
         match (hand, fresh) {
             (Some(h), Some((tcp, _))) => {
                 self.clutch = Some(Clutch { hand: h, tcp });
+                if let Some(r) = self
+                    .calibration
+                    .as_ref()
+                    .map(Calibration::base_from_tracking)
+                {
+                    let origin = tcp.translation.vector - r * h.translation.vector;
+                    self.base_from_tracking =
+                        Some(Isometry3::from_parts(Translation3::from(origin), r));
+                }
                 // Jumps are measured from the engaging sample, not from before the clutch.
                 self.last_hand = Some(h);
                 self.target = Some(tcp);

@@ -224,6 +224,51 @@ fn the_clutch_maps_motion_and_reengaging_never_jumps() {
 }
 
 #[test]
+fn the_controller_is_placed_in_the_base_frame_by_the_clutch() {
+    let (mut t, mut seq, t_b) = calibrated(0.7);
+    let mut now = seq * 11 * MS;
+    assert!(
+        t.base_from_controller().is_none(),
+        "no clutch yet: no origin"
+    );
+    let tcp0 = [0.4, -0.1, 0.25];
+    t.on_robot_state(&robot_state(tcp0), now);
+    let hand0 = Isometry3::from_parts(
+        Translation3::new(0.2, 1.0, 0.1),
+        UnitQuaternion::from_euler_angles(0.3, -0.2, 0.1),
+    );
+    t.on_controller(&sample(seq, &hand0, true, false, 0.0), now);
+    seq += 1;
+    let at_clutch = t.base_from_controller().unwrap();
+    assert!((at_clutch.translation.vector - Vector3::from(tcp0)).norm() < 1e-12);
+    // Its axes are the controller's, turned into base axes by the calibration.
+    let expected = t_b.inverse() * hand0.rotation;
+    assert!(at_clutch.rotation.angle_to(&expected) < 1e-12);
+
+    // Released, the hand moves 10 cm along the robot's +z: the controller follows, the
+    // placement stays the clutch's.
+    now += 11 * MS;
+    t.on_controller(&sample(seq, &hand0, false, false, 0.0), now);
+    seq += 1;
+    let up = Isometry3::from_parts(
+        Translation3::from(hand0.translation.vector + t_b * Vector3::new(0.0, 0.0, 0.1)),
+        hand0.rotation,
+    );
+    now += 11 * MS;
+    t.on_controller(&sample(seq, &up, false, false, 0.0), now);
+    seq += 1;
+    let moved = t.base_from_controller().unwrap();
+    let d = moved.translation.vector - at_clutch.translation.vector;
+    assert!((d - Vector3::new(0.0, 0.0, 0.1)).norm() < 1e-12, "{d:?}");
+
+    // Lost tracking: nothing to show.
+    let mut lost = sample(seq, &up, false, false, 0.0);
+    lost.tracking_valid = false;
+    t.on_controller(&lost, now + 11 * MS);
+    assert!(t.base_from_controller().is_none());
+}
+
+#[test]
 fn a_grip_already_held_at_start_is_not_a_press() {
     let cal = Calibration::from_gesture("r1", [0.0; 3], [0.2, 0.0, 0.0], 1).unwrap();
     let mut t = Teleop::new(TeleopConfig::default(), Some(cal)).expect("default safety config");

@@ -104,6 +104,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/episodes/{dataset}/{id}/series", get(series))
         .route("/api/episodes/{dataset}/{id}/events", get(events))
         .route("/api/episodes/{dataset}/{id}/frame", get(frame))
+        .route("/api/episodes/{dataset}/{id}/raw.mcap", get(raw_file))
         .route("/api/episodes/{dataset}/{id}/curation", patch(curate))
         .route("/api/curation/bulk", post(bulk))
         .route("/api/live", get(live))
@@ -360,6 +361,28 @@ async fn frame(
         .into_response();
     if let Ok(v) = HeaderValue::from_str(&format!("{:.6}", f.t_s)) {
         resp.headers_mut().insert("x-frame-t-s", v);
+    }
+    Ok(resp)
+}
+
+async fn raw_file(
+    State(st): State<AppState>,
+    Path((dataset, id)): Path<(String, String)>,
+) -> Result<Response, ApiError> {
+    let e = Arc::clone(&st.episodes);
+    let raw = blocking(move || e.raw_file(&dataset, &id)).await?;
+    let disposition = format!("attachment; filename=\"{}\"", raw.name);
+    let bytes = raw.bytes;
+    let mut resp = Body::from_stream(raw.pieces()).into_response();
+    let headers = resp.headers_mut();
+    headers.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/octet-stream"),
+    );
+    headers.insert(header::CONTENT_LENGTH, HeaderValue::from(bytes));
+    headers.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    if let Ok(v) = HeaderValue::from_str(&disposition) {
+        headers.insert(header::CONTENT_DISPOSITION, v);
     }
     Ok(resp)
 }

@@ -391,6 +391,43 @@ async fn frames_are_jpegs_at_or_before_the_time_asked() {
 }
 
 #[tokio::test]
+async fn the_raw_file_downloads_whole_with_the_viewers_transforms() {
+    let root = recorded();
+    let a = api(root, vec![], vec![]).await;
+    let id = &episode_ids(root)[0];
+    let r = a.get(&format!("/api/episodes/play/{id}/raw.mcap")).await;
+    assert_eq!(r.status, StatusCode::OK);
+    let on_disk = std::fs::read(root.join(format!("play/raw/{id}.mcap"))).unwrap();
+    assert!(
+        on_disk.len() as u64 > taco_web::episodes::download::PIECE_BYTES,
+        "more than one piece"
+    );
+    assert!(r.body == on_disk, "the download is the file, byte for byte");
+    assert_eq!(r.headers[header::CONTENT_LENGTH], on_disk.len().to_string());
+    assert_eq!(
+        r.headers[header::CONTENT_DISPOSITION],
+        format!("attachment; filename=\"{id}.mcap\"")
+    );
+    // What the 3D viewers place: the TCP and the target beside the cameras' extrinsics.
+    let d = a.get(&format!("/api/episodes/play/{id}")).await.json();
+    let schema_of = |topic: &str| {
+        d["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["topic"] == json!(topic))
+            .map(|c| c["schema"].clone())
+    };
+    for topic in ["taco/r1/tf/tcp", "taco/r1/tf/target"] {
+        assert_eq!(
+            schema_of(topic),
+            Some(json!("foxglove.FrameTransform")),
+            "{topic}"
+        );
+    }
+}
+
+#[tokio::test]
 async fn bad_ids_missing_and_broken_files_get_clear_errors() {
     let dir = scratch();
     let root = dir.path();
@@ -479,6 +516,16 @@ async fn bad_ids_missing_and_broken_files_get_clear_errors() {
             "not_found",
         ),
         ("/api/nothing/here".to_owned(), 404, "not_found"),
+        (
+            format!("/api/episodes/play/{partial}/raw.mcap"),
+            422,
+            "broken",
+        ),
+        (
+            "/api/episodes/play/20261216T100000Z-r1-0999/raw.mcap".to_owned(),
+            404,
+            "not_found",
+        ),
     ] {
         let r = a.get(&uri).await;
         assert_eq!(

@@ -8,7 +8,8 @@
 //! - [`series`]: time series of a view over a window, thinned; `scan` reads a whole file once
 //!   in the background when a window is too big to read at once;
 //! - [`camera`]: the frame of a camera stream at a time (decoded to JPEG by [`crate::frames`]);
-//! - [`curation`]: edits written to the sidecar, one episode or many.
+//! - [`curation`]: edits written to the sidecar, one episode or many;
+//! - [`download`]: the raw file, streamed, for Foxglove and Rerun.
 //!
 //! This module holds [`Episodes`] itself, the views, and what every concern needs: files opened
 //! with their index, messages of a window, time origins and clock offsets.
@@ -31,6 +32,7 @@ use crate::store::{Listed, Opened, Store, check_dataset, parse_id};
 pub mod camera;
 pub mod curation;
 pub mod detail;
+pub mod download;
 pub mod events;
 pub mod list;
 pub mod motion;

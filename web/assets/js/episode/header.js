@@ -1,5 +1,6 @@
 // The episode view's header (back link, title, dataset, flag badges) and its facts panel
-// (robot, start, rates, channels, cadence, salvage).
+// (robot, start, rates, channels, cadence, salvage, and how to open the file in Foxglove or
+// Rerun).
 
 import { badge, fill, h, kvTable, section } from '../dom.js';
 import { rowFlags } from '../episode-fields.js';
@@ -20,8 +21,22 @@ export function makeHeader(ep, back, dataset, id) {
   return { el, render: renderHead };
 }
 
-/** The facts panel beside the player. */
-export function infoPanel(ep) {
+/** Where the raw file is and how a 3D viewer opens it: the arm's `tf/tcp`, `tf/target` and
+ * `tf/controller` transforms and the cameras' extrinsics place everything under `base`. */
+function viewerNote(ep, base) {
+  if (ep.incomplete || ep.error) return null;
+  const name = `${ep.id}.mcap`;
+  return h('details', { 'data-testid': 'open-in-viewer' }, h('summary', null, 'Open in Foxglove / Rerun'),
+    h('p', null, h('a', { href: `${base}/raw.mcap`, download: name, 'data-testid': 'download-raw' }, `Download ${name}`),
+      ` (${fmtBytes(ep.bytes)}, the raw recording).`),
+    h('ul', { class: 'viewer-note' },
+      h('li', null, 'Foxglove: Open local file, then a 3D panel with display frame ', h('code', null, 'base'),
+        ': the TCP, the commanded target, the VR controller and both cameras move with the arm.'),
+      h('li', null, 'Rerun: ', h('code', null, `rerun ${name}`), ', or ', h('code', null, `rerun mcap convert ${name} -o ${ep.id}.rrd`), '.')));
+}
+
+/** The facts panel beside the player; `base` is the episode's API path. */
+export function infoPanel(ep, base) {
   const rows = [
     ['robot', ep.robot || '—'],
     ['start', fmtStart(ep.start_utc)],
@@ -47,5 +62,6 @@ export function infoPanel(ep) {
         h('thead', null, h('tr', null, h('th', null, 'topic'), h('th', { class: 'num' }, 'msgs'), h('th', { class: 'num' }, 'Hz'), h('th', null, 'schema'))),
         h('tbody', null, channels.map((c) => h('tr', null, h('td', { class: 'mono' }, c.topic), h('td', { class: 'num' }, fmtInt(c.messages)), h('td', { class: 'num' }, fmtNum(c.hz, 1)), h('td', { class: 'muted' }, c.schema || '')))))) : null,
     ep.cadence ? h('details', null, h('summary', null, 'Cadence (sidecar)'), h('pre', { class: 'json' }, JSON.stringify(ep.cadence, null, 1))) : null,
-    ep.salvage ? h('details', null, h('summary', null, 'Salvage'), h('pre', { class: 'json' }, JSON.stringify(ep.salvage, null, 1))) : null);
+    ep.salvage ? h('details', null, h('summary', null, 'Salvage'), h('pre', { class: 'json' }, JSON.stringify(ep.salvage, null, 1))) : null,
+    viewerNote(ep, base));
 }

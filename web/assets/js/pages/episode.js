@@ -48,7 +48,7 @@ function buildEpisode(root, scope, ep, base, back, dataset, id) {
       h('div', { class: 'ep-main' }, player.el,
         section('Time series', { class: 'panel plots-panel' }, series.note, series.el,
           h('div', { class: 'lane-row' }, h('span', { class: 'lane-label' }, 'events'), events.lane))),
-      h('div', { class: 'ep-side' }, curation.el, infoPanel(ep), events.panel))));
+      h('div', { class: 'ep-side' }, curation.el, infoPanel(ep, base), events.panel))));
   header.render(ep);
 
   function setView(v) {
