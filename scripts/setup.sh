@@ -61,11 +61,13 @@ for c in node npm; do
   have_cmd "$c" || { echo "setup: '$c' is not on PATH; install Node.js (the browser tests need it)" >&2; exit 1; }
 done
 browser=$root/web/tests/browser
-# Each pinned package (playwright-core; iwer, the emulated headset of the XR page's test): npm ci
+# Each pinned package (playwright-core; iwer, the emulated headset of the XR page's test;
+# @foxglove/ws-protocol with ws and protobufjs, Foxglove's own client for the live bridge's
+# test, decoding with the schemas the bridge advertises): npm ci
 # when any installed version differs from package.json's pin.
 stale=""
-for pkg in playwright-core iwer; do
-  want=$(sed -n 's/.*"'"$pkg"'": *"\([^"]*\)".*/\1/p' "$browser/package.json")
+for pkg in playwright-core iwer @foxglove/ws-protocol ws protobufjs; do
+  want=$(sed -n 's|.*"'"$pkg"'": *"\([^"]*\)".*|\1|p' "$browser/package.json")
   have=$(sed -n 's/.*"version": *"\([^"]*\)".*/\1/p' "$browser/node_modules/$pkg/package.json" 2>/dev/null | head -1 || true)
   [ "$want" = "$have" ] || stale="$stale $pkg@$want"
 done

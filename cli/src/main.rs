@@ -82,6 +82,9 @@ enum Command {
     Experiment(Pending),
     /// Browser dashboard.
     Web(Box<taco_web::WebArgs>),
+    /// Live view in Foxglove: the robot's topics (cameras, transforms, states) bridged from
+    /// Zenoh to a Foxglove WebSocket server.
+    Foxglove(Box<FoxgloveCommand>),
     /// Run the whole pipeline on this machine, with progress, and report what it measured.
     Demo(demo::DemoArgs),
     /// Run a benchmark against its baseline in the same run.
@@ -103,6 +106,14 @@ struct SimCommand {
     bus: taco_bus::BusArgs,
     #[command(flatten)]
     sim: taco_sim::node::SimArgs,
+}
+
+#[derive(Debug, clap::Args)]
+struct FoxgloveCommand {
+    #[command(flatten)]
+    bus: taco_bus::BusArgs,
+    #[command(flatten)]
+    foxglove: taco_web::foxglove::FoxgloveArgs,
 }
 
 #[derive(Debug, clap::Args)]
@@ -214,6 +225,7 @@ fn main() -> ExitCode {
             return ExitCode::from(EXIT_NOT_BUILT);
         }
         Command::Web(args) => run_async(|| web(*args)),
+        Command::Foxglove(cmd) => run_async(|| foxglove(*cmd)),
         Command::Demo(args) => run_async(|| demo::run(args)),
         Command::Bench(args) => run_async(|| bench::run(args)),
         Command::Schemas { out } => write_schemas(&out),
@@ -365,6 +377,17 @@ async fn teleop(cmd: TeleopCommand) -> anyhow::Result<()> {
     cmd.teleop.config(&cmd.bus.robot)?;
     let bus = open_bus(&cmd.bus).await?;
     taco_teleop::node::run(&bus, &cmd.teleop, ctrl_c()).await?;
+    bus.close().await?;
+    Ok(())
+}
+
+async fn foxglove(cmd: FoxgloveCommand) -> anyhow::Result<()> {
+    taco_web::foxglove::check(&cmd.foxglove)?;
+    let bus = open_bus(&cmd.bus).await?;
+    taco_web::foxglove::run(&bus, &cmd.foxglove, ctrl_c(), |addr| {
+        eprintln!("foxglove: open ws://{addr}/ in Foxglove (Open connection → Foxglove WebSocket)");
+    })
+    .await?;
     bus.close().await?;
     Ok(())
 }

@@ -24,6 +24,7 @@ fn help_lists_every_subcommand() {
         "eval",
         "experiment",
         "web",
+        "foxglove",
         "demo",
         "bench",
     ] {
@@ -44,6 +45,11 @@ fn web_refuses_unsafe_or_impossible_flags() {
         ),
         (&["web", "--remote"][..], "--dataset"),
         (&["web", "--remote", "--dataset", "../x"][..], "dataset"),
+        (&["foxglove", "--listen", "0.0.0.0:0"][..], "--token"),
+        (
+            &["foxglove", "--listen", "0.0.0.0:0", "--token", "short"][..],
+            "at least 8",
+        ),
     ] {
         let out = taco().args(args).env("RUST_LOG", "error").output().unwrap();
         assert!(!out.status.success(), "{args:?}");

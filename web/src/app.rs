@@ -156,18 +156,20 @@ fn asset(content_type: &'static str, body: &'static str) -> Response {
         .into_response()
 }
 
-fn equal_time(a: &[u8], b: &[u8]) -> bool {
+pub(crate) fn equal_time(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// The token of an `Authorization: Bearer` header.
+pub(crate) fn bearer(headers: &HeaderMap) -> Option<String> {
+    let v = headers.get(header::AUTHORIZATION)?.to_str().ok()?;
+    v.strip_prefix("Bearer ").map(|t| t.trim().to_owned())
 }
 
 /// The token a request carries, from its Authorization header or its cookie.
 fn presented(headers: &HeaderMap) -> Option<String> {
-    if let Some(v) = headers
-        .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        && let Some(t) = v.strip_prefix("Bearer ")
-    {
-        return Some(t.trim().to_owned());
+    if let Some(t) = bearer(headers) {
+        return Some(t);
     }
     headers
         .get_all(header::COOKIE)
@@ -185,7 +187,7 @@ pub(crate) fn token_presented(auth: &Auth, headers: &HeaderMap) -> bool {
     presented(headers).is_some_and(|t| equal_time(t.as_bytes(), auth.token.as_bytes()))
 }
 
-fn loopback_host(headers: &HeaderMap) -> bool {
+pub(crate) fn loopback_host(headers: &HeaderMap) -> bool {
     let Some(host) = headers.get(header::HOST).and_then(|h| h.to_str().ok()) else {
         // HTTP/1.0 without Host: only a local tool does that.
         return true;

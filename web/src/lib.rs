@@ -17,6 +17,7 @@
 pub mod app;
 pub mod episodes;
 pub mod error;
+pub mod foxglove;
 pub mod frames;
 pub mod live;
 pub mod mcap_index;

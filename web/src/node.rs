@@ -149,23 +149,28 @@ impl Dashboard {
     }
 }
 
+/// The rule of every server here (the dashboard, the Foxglove bridge): an address other than
+/// loopback needs a token, and a token is at least 8 characters without spaces, `;` or `,`
+/// (it travels in cookies, headers and URLs).
+pub(crate) fn check_listen_token(listen: SocketAddr, token: Option<&str>) -> Result<(), String> {
+    if !listen.ip().is_loopback() && token.is_none_or(str::is_empty) {
+        return Err(format!(
+            "--listen {listen} is reachable from other machines: give --token so that only \
+             people with it can read and edit"
+        ));
+    }
+    if let Some(t) = token
+        && (t.len() < 8 || t.chars().any(|c| c.is_whitespace() || c == ';' || c == ','))
+    {
+        return Err("--token must be at least 8 characters, without spaces, ';' or ','".into());
+    }
+    Ok(())
+}
+
 /// Checks the flags: another address than loopback needs a token; --remote needs datasets.
 pub fn check(args: &WebArgs) -> Result<(), WebError> {
     taco_bus::node::check_duration_s(args.duration_s)?;
-    if !args.listen.ip().is_loopback() && args.token.as_deref().is_none_or(str::is_empty) {
-        return Err(WebError::Usage(format!(
-            "--listen {} is reachable from other machines: give --token (or TACO_WEB_TOKEN) so \
-             that only people with it can read and edit",
-            args.listen
-        )));
-    }
-    if let Some(t) = &args.token
-        && (t.len() < 8 || t.chars().any(|c| c.is_whitespace() || c == ';' || c == ','))
-    {
-        return Err(WebError::Usage(
-            "--token must be at least 8 characters, without spaces, ';' or ','".into(),
-        ));
-    }
+    check_listen_token(args.listen, args.token.as_deref()).map_err(WebError::Usage)?;
     if args.remote && args.datasets.is_empty() {
         return Err(WebError::Usage(
             "--remote reads datasets from their dataset services: name them with --dataset".into(),
