@@ -95,10 +95,12 @@ if [ ! -f .cargo/config.toml ] || [ "$(cat .cargo/config.toml)" != "$config" ]; 
 fi
 # The real-robot tests' peers, each in a venv of its own (their pins clash with .venv's):
 # franka-sim (the libfranka protocol's simulator) and pyrealsense2 (the RealSense bridge);
-# OGBench (the external benchmark's environments, bridges/ogbench/); and rerun-sdk (the
-# viewer whose MCAP import the episodes' transforms are checked against).
+# OGBench (the external benchmark's environments, bridges/ogbench/); rerun-sdk (the viewer
+# whose MCAP import the episodes' transforms are checked against); openpi-client (the robot
+# runtimes' client the WebSocket endpoint is checked against).
 scripts/setup-franka.sh
 scripts/setup-realsense.sh
 scripts/setup-ogbench.sh
 scripts/setup-rerun.sh
+scripts/setup-openpi.sh
 echo "setup: done"

@@ -10,6 +10,8 @@
 //! - [`goals`]: closed-loop goals (a sim state, a recorded frame, an observation) as inputs.
 //! - [`select`]: checkpoints judged by rollouts in process (a fixed held-out single-task goal
 //!   set through the same engine), for the trainer's checkpoint selection.
+//! - [`openpi`]: the openpi-compatible WebSocket endpoint (`--websocket`): msgpack-NumPy
+//!   observation dicts in, action dicts out, through the same inference thread.
 //! - [`node`]: `taco serve` on the bus — info/act queryables, status, liveliness, checkpoint
 //!   following, closed loops (the only module that knows the bus).
 
@@ -19,6 +21,7 @@ pub mod goals;
 pub mod handle;
 pub mod model;
 pub mod node;
+pub mod openpi;
 pub mod select;
 
 pub use engine::{ActError, Engine, Pending};

@@ -77,6 +77,14 @@ pub struct ServeArgs {
     /// Seconds to wait for a checkpoint over the bus.
     #[arg(long, default_value_t = 30.0)]
     pub fetch_timeout_s: f64,
+    /// Also serve the openpi WebSocket protocol here (e.g. 127.0.0.1:8000), for robot
+    /// runtimes written against openpi's `WebsocketClientPolicy`.
+    #[arg(long, value_name = "ADDR")]
+    pub websocket: Option<std::net::SocketAddr>,
+    /// Key the WebSocket clients must send (`Authorization: Api-Key KEY`); needed for any
+    /// address but loopback.
+    #[arg(long, env = "TACO_WEBSOCKET_API_KEY", hide_env_values = true)]
+    pub websocket_api_key: Option<String>,
     /// Stop after this many seconds (tests, demos) [default: until Ctrl-C].
     #[arg(long)]
     pub duration_s: Option<f64>,
@@ -100,6 +108,8 @@ impl ServeArgs {
             seed: 0,
             datasets: None,
             fetch_timeout_s: 10.0,
+            websocket: None,
+            websocket_api_key: None,
             duration_s: None,
             bus: BusArgs::loopback(None, &[]),
         }
@@ -196,6 +206,9 @@ pub async fn run(
     shutdown: impl Future<Output = ()>,
 ) -> Result<ServeReport, ServeError> {
     taco_bus::node::check_duration_s(args.duration_s)?;
+    if let Some(addr) = args.websocket {
+        crate::openpi::check(addr, args.websocket_api_key.as_deref()).map_err(ServeError::Usage)?;
+    }
     let device = taco_trainer::select_device(args.device)?;
     let bus = Bus::open(&args.bus).await?;
     let policy = load_initial(&bus, &args, device).await?;
@@ -230,6 +243,28 @@ pub async fn serve_policy(
     drop(handle);
     let _ = tokio::task::spawn_blocking(move || join.join()).await;
     report
+}
+
+/// Starts the openpi WebSocket endpoint on `addr` (checked first).
+async fn websocket(
+    addr: std::net::SocketAddr,
+    handle: &EngineHandle,
+    info: &Arc<Mutex<PolicyInfo>>,
+    args: &ServeArgs,
+) -> Result<tokio::task::JoinHandle<()>, ServeError> {
+    let key = args.websocket_api_key.clone().filter(|k| !k.is_empty());
+    crate::openpi::check(addr, key.as_deref()).map_err(ServeError::Usage)?;
+    let listener = tokio::net::TcpListener::bind(addr)
+        .await
+        .map_err(|e| ServeError::Usage(format!("--websocket {addr}: {e}")))?;
+    let bound = listener.local_addr().unwrap_or(addr);
+    tracing::info!(addr = %bound, policy = handle.name(), "openpi websocket serving");
+    let endpoint = crate::openpi::Endpoint {
+        handle: handle.clone(),
+        info: info.clone(),
+        api_key: key,
+    };
+    Ok(tokio::spawn(crate::openpi::serve(listener, endpoint)))
 }
 
 /// The bus side of a server whose inference thread is `handle`.
@@ -267,6 +302,10 @@ async fn serve(
     };
     let mut follow = follow;
     let _alive = bus.alive("policy", &name).await?;
+    let websocket = match args.websocket {
+        Some(addr) => Some(websocket(addr, handle, info, args).await?),
+        None => None,
+    };
     let mut loops: HashMap<String, watch::Sender<bool>> = HashMap::new();
     let robots: Arc<Mutex<Vec<String>>> = Arc::default();
     let mut closed_loops = 0u64;
@@ -415,6 +454,9 @@ async fn serve(
         }
     }
     status_task.abort();
+    if let Some(w) = websocket {
+        w.abort();
+    }
     for (_, stop) in loops.drain() {
         let _ = stop.send(true);
     }

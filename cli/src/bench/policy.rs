@@ -2,6 +2,8 @@
 //! (one client) and with 8 concurrent clients, side by side with (a) the bare model forward of
 //! the same requests in process (the serving overhead as a ratio) and (b) a bare Zenoh round
 //! trip of the same payload bytes to a queryable that only answers (the transport's share).
+//! The same server's openpi WebSocket endpoint (`--websocket`) is timed in the same run, one
+//! client and 8, against the Zenoh path: the same requests as msgpack-NumPy dicts.
 //! The model is the cpu preset's TACO-RL (64² static camera) with initial weights: the
 //! latency does not depend on what the weights learned.
 
@@ -138,6 +140,46 @@ async fn served_clients(
     .await
 }
 
+/// Act requests through the openpi WebSocket endpoint at `addr`, one connection (and session)
+/// per client.
+async fn websocket_clients(
+    addr: std::net::SocketAddr,
+    info: &PolicyInfo,
+    clients: usize,
+    n: u64,
+) -> anyhow::Result<Vec<u64>> {
+    use futures_util::{SinkExt as _, StreamExt as _};
+    use taco_policy_server::openpi::{codec, mapping};
+    use tokio_tungstenite::tungstenite::Message;
+    type Socket = tokio_tungstenite::WebSocketStream<
+        tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
+    >;
+    let mut sockets: Vec<tokio::sync::Mutex<Socket>> = Vec::new();
+    for _ in 0..clients {
+        let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}")).await?;
+        ws.next().await.context("no metadata on connect")??;
+        sockets.push(tokio::sync::Mutex::new(ws));
+    }
+    let sockets = std::sync::Arc::new(sockets);
+    let (info, run) = (info.clone(), now_ns());
+    concurrent(clients, n, move |c, step| {
+        let sockets = sockets.clone();
+        let req = request(&info, &format!("ws-{c}-{run}"), step);
+        let dict =
+            mapping::observation_dict(&req.observation, req.goal.as_ref(), Some(&req.session_id));
+        let bytes = codec::encode(&dict);
+        async move {
+            let mut ws = sockets[c].lock().await;
+            ws.send(Message::Binary(bytes.into())).await?;
+            match ws.next().await.context("the server closed")?? {
+                Message::Binary(_) => Ok(()),
+                other => anyhow::bail!("the server answered {other:?}"),
+            }
+        }
+    })
+    .await
+}
+
 /// The same payload bytes to a raw Zenoh queryable that answers with reply-sized bytes.
 async fn echo_clients(
     client: &Bus,
@@ -195,7 +237,9 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
 
     // Served, over loopback Zenoh.
     let (server_bus, client) = Bus::loopback_pair().await?;
-    let args = ServeArgs::in_process(dir.path().join("cache"));
+    let mut args = ServeArgs::in_process(dir.path().join("cache"));
+    let ws_addr = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?;
+    args.websocket = Some(ws_addr);
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let (sb, policy) = (server_bus.clone(), load()?);
     let server = tokio::spawn(async move {
@@ -209,6 +253,8 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
         .context("the policy server did not answer its handshake")?;
     let act1 = p50_p99_ms(served_clients(&client, &info, 1, n).await?);
     let act8 = p50_p99_ms(served_clients(&client, &info, CLIENTS, n).await?);
+    let ws1 = p50_p99_ms(websocket_clients(ws_addr, &info, 1, n).await?);
+    let ws8 = p50_p99_ms(websocket_clients(ws_addr, &info, CLIENTS, n).await?);
     stop.send(()).ok();
     server.await??;
 
@@ -310,6 +356,30 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
                 act8.1,
                 "bare Zenoh round trip p99, 8 clients",
                 echo8.1,
+            ),
+            case(
+                "websocket act p50, 1 client",
+                ws1.0,
+                "Zenoh act p50, 1 client",
+                act1.0,
+            ),
+            case(
+                "websocket act p99, 1 client",
+                ws1.1,
+                "Zenoh act p99, 1 client",
+                act1.1,
+            ),
+            case(
+                "websocket act p50, 8 clients",
+                ws8.0,
+                "Zenoh act p50, 8 clients",
+                act8.0,
+            ),
+            case(
+                "websocket act p99, 8 clients",
+                ws8.1,
+                "Zenoh act p99, 8 clients",
+                act8.1,
             ),
         ],
     ))
