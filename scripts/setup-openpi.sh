@@ -8,29 +8,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
 
-python=${PYTHON:-python3}
-venv=$root/.venv-openpi
+# shellcheck source=scripts/pinned-venv.sh
+. scripts/pinned-venv.sh
 # Everything pip installs, pinned (the resolution of openpi-client==0.1.2 on 2026-12-21), plus
 # typing_extensions, which its websocket client imports but its metadata does not declare.
 # Changing this list changes the stamp and re-runs pip.
 op_pkgs=(openpi-client==0.1.2 absl-py==2.5.1 attrs==26.1.0 dm-tree==0.1.10 msgpack==1.2.4 numpy==1.26.4 pillow==13.0.0 websockets==17.4 wrapt==2.5.2 typing_extensions==4.16.0)
-stamp_text="openpi: ${op_pkgs[*]}"
-stamp=$venv/.taco-setup-stamp
-
-command -v "$python" >/dev/null 2>&1 || { echo "setup-openpi: '$python' is not on PATH; install it first" >&2; exit 1; }
-
-if [ ! -x "$venv/bin/python" ]; then
-  echo "setup-openpi: creating $venv"
-  "$python" -m venv "$venv"
-fi
-
-if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$stamp_text" ]; then
-  echo "setup-openpi: .venv-openpi is up to date"
-else
-  echo "setup-openpi: installing openpi-client (~20 MB download)"
-  "$venv/bin/pip" install --disable-pip-version-check --no-deps "${op_pkgs[@]}"
-  printf '%s' "$stamp_text" > "$stamp"
-fi
+pinned_venv openpi "openpi-client (~20 MB download)" "${op_pkgs[@]}"
+venv=$root/.venv-openpi
 
 "$venv/bin/python" -c 'from openpi_client.websocket_client_policy import WebsocketClientPolicy; from openpi_client import msgpack_numpy' \
   || { echo "setup-openpi: openpi-client does not import; delete .venv-openpi and re-run" >&2; exit 1; }

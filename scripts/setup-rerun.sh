@@ -8,28 +8,13 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
 
-python=${PYTHON:-python3}
-venv=$root/.venv-rerun
+# shellcheck source=scripts/pinned-venv.sh
+. scripts/pinned-venv.sh
 # Everything pip installs, pinned (the resolution of rerun-sdk==0.47.0 on 2026-12-21).
 # Changing this list changes the stamp and re-runs pip.
 rr_pkgs=(rerun-sdk==0.47.0 attrs==26.1.0 numpy==2.4.6 pillow==13.0.0 psutil==7.2.2 pyarrow==26.0.1 typing_extensions==4.16.0)
-stamp_text="rerun: ${rr_pkgs[*]}"
-stamp=$venv/.taco-setup-stamp
-
-command -v "$python" >/dev/null 2>&1 || { echo "setup-rerun: '$python' is not on PATH; install it first" >&2; exit 1; }
-
-if [ ! -x "$venv/bin/python" ]; then
-  echo "setup-rerun: creating $venv"
-  "$python" -m venv "$venv"
-fi
-
-if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$stamp_text" ]; then
-  echo "setup-rerun: .venv-rerun is up to date"
-else
-  echo "setup-rerun: installing rerun-sdk (~230 MB download)"
-  "$venv/bin/pip" install --disable-pip-version-check --no-deps "${rr_pkgs[@]}"
-  printf '%s' "$stamp_text" > "$stamp"
-fi
+pinned_venv rerun "rerun-sdk (~230 MB download)" "${rr_pkgs[@]}"
+venv=$root/.venv-rerun
 
 # Never phone home: tests reach nothing beyond 127.0.0.1.
 RERUN_ANALYTICS=false "$venv/bin/rerun" --version >/dev/null \

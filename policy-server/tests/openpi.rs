@@ -8,16 +8,17 @@
 
 #![allow(clippy::unwrap_used)] // a test fails loudly by design
 
+mod common;
+
 use std::io::{BufRead as _, BufReader, Write as _};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use base64::Engine as _;
-use taco_bus::Bus;
 use taco_eval::{GoalSetConfig, InputSpec, RolloutBatch, goal_sets, record_play};
 use taco_policy_server::model::{LoadedPolicy, fresh_checkpoint};
-use taco_policy_server::node::{ServeArgs, serve_policy};
+use taco_policy_server::node::ServeArgs;
 use taco_proto::{ActReply, ActRequest, Observation};
 use taco_trainer::config::{Algorithm, TrainConfig};
 
@@ -27,13 +28,6 @@ fn openpi_python() -> PathBuf {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.venv-openpi/bin/python");
     assert!(p.exists(), "{} is missing: run `make setup`", p.display());
     p
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .unwrap()
 }
 
 fn observation_json(o: &Observation) -> serde_json::Value {
@@ -76,46 +70,32 @@ where
     steps
 }
 
-async fn server(
-    name: &str,
-    websocket: Option<u16>,
-) -> (
-    Bus,
-    tokio::sync::oneshot::Sender<()>,
-    tokio::task::JoinHandle<taco_policy_server::ServeReport>,
-    taco_proto::PolicyInfo,
-    tempfile::TempDir,
-) {
+/// A fresh TACO-RL checkpoint served as `name`, with the WebSocket endpoint on `websocket`.
+async fn server(name: &str, websocket: Option<u16>) -> (common::Served, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
     let cfg = TrainConfig::resolve("cpu", None, &[]).unwrap();
     let ck = fresh_checkpoint(dir.path(), "tacorl-00000007", Algorithm::Tacorl, &cfg, 0).unwrap();
     let policy = LoadedPolicy::load(&ck, tch::Device::Cpu).unwrap();
-    let info = policy.info(name);
-    let (server_bus, client) = Bus::loopback_pair().await.unwrap();
     let mut args = ServeArgs::in_process(dir.path().join("cache"));
     args.threads = Some(1);
     args.websocket = websocket.map(|p| std::net::SocketAddr::from(([127, 0, 0, 1], p)));
     args.websocket_api_key = websocket.map(|_| API_KEY.to_owned());
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let served = name.to_owned();
-    let task = tokio::spawn(async move {
-        serve_policy(&server_bus, policy, &served, &args, async {
-            let _ = stopped.await;
-        })
-        .await
-        .unwrap()
-    });
-    taco_eval::node::handshake(&client, name, Duration::from_secs(10))
-        .await
-        .unwrap();
-    (client, stop, task, info, dir)
+    (common::serve(policy, name, args).await, dir)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn openpi_s_client_plays_an_episode_as_the_zenoh_path_does() {
     let python = openpi_python();
     // Over Zenoh.
-    let (bus, stop, task, info, _dir) = server("tacorl", None).await;
+    let (
+        common::Served {
+            client: bus,
+            stop,
+            task,
+            info,
+        },
+        _dir,
+    ) = server("tacorl", None).await;
     let input = InputSpec::from_info(&info).unwrap();
     let key = bus.keys().policy_act("tacorl").unwrap();
     let zenoh = episode(&input, |req| {
@@ -135,8 +115,16 @@ async fn openpi_s_client_plays_an_episode_as_the_zenoh_path_does() {
     bus.close().await.unwrap();
 
     // Through openpi's client, on a server started the same way.
-    let port = free_port();
-    let (bus, stop, task, info, _dir) = server("tacorl", Some(port)).await;
+    let port = common::free_port();
+    let (
+        common::Served {
+            client: bus,
+            stop,
+            task,
+            info,
+        },
+        _dir,
+    ) = server("tacorl", Some(port)).await;
     let script =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/python/openpi_episode.py");
     let mut child = Command::new(python)

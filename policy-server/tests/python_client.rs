@@ -5,6 +5,8 @@
 
 #![allow(clippy::unwrap_used)] // a test fails loudly by design
 
+mod common;
+
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -22,13 +24,6 @@ fn python() -> PathBuf {
     p
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .unwrap()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_python_client_acts_through_the_documented_wire_format() {
     let python = python();
@@ -36,7 +31,7 @@ async fn a_python_client_acts_through_the_documented_wire_format() {
     let cfg = TrainConfig::resolve("cpu", None, &[]).unwrap();
     let ck = fresh_checkpoint(dir.path(), "lmp-00000042", Algorithm::Lmp, &cfg, 0).unwrap();
     let policy = LoadedPolicy::load(&ck, tch::Device::Cpu).unwrap();
-    let port = free_port();
+    let port = common::free_port();
     let bus = Bus::open(&BusArgs::loopback(Some(port), &[]))
         .await
         .unwrap();

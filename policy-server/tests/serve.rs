@@ -5,14 +5,17 @@
 
 #![allow(clippy::unwrap_used)] // a test fails loudly by design
 
+mod common;
+
 use std::path::Path;
 use std::time::Duration;
 
+use common::Served;
 use taco_bus::{Bus, Delivery};
 use taco_policy_server::engine::{Engine, Pending};
 use taco_policy_server::handle::EngineHandle;
 use taco_policy_server::model::{LoadedPolicy, fresh_checkpoint};
-use taco_policy_server::node::{ServeArgs, serve_policy};
+use taco_policy_server::node::ServeArgs;
 use taco_proto::{
     ActReply, ActRequest, Blob, EeCommand, ErrorCode, Goal, ImageFrame, Observation, PolicyCommand,
     PolicyControl, PolicyInfo, PolicyStatus, now_ns,
@@ -207,40 +210,13 @@ fn each_goal_of_a_session_draws_its_own_noise() {
     );
 }
 
-struct Served {
-    client: Bus,
-    stop: tokio::sync::oneshot::Sender<()>,
-    task: tokio::task::JoinHandle<taco_policy_server::ServeReport>,
-    info: PolicyInfo,
-}
-
 async fn start(ck: &Checkpoint, name: &str, model: Option<&str>, cache: &Path) -> Served {
-    let (server_bus, client) = Bus::loopback_pair().await.unwrap();
     let policy = LoadedPolicy::load(ck, tch::Device::Cpu).unwrap();
-    let info = policy.info(name);
     let mut args = ServeArgs::in_process(cache.to_owned());
     args.model = model.map(str::to_owned);
     args.no_follow = model.is_none();
     args.threads = Some(1);
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let served = name.to_owned();
-    let task = tokio::spawn(async move {
-        serve_policy(&server_bus, policy, &served, &args, async {
-            let _ = stopped.await;
-        })
-        .await
-        .unwrap()
-    });
-    // Wait until the handshake answers.
-    taco_eval::node::handshake(&client, name, Duration::from_secs(10))
-        .await
-        .unwrap();
-    Served {
-        client,
-        stop,
-        task,
-        info,
-    }
+    common::serve(policy, name, args).await
 }
 
 async fn act(bus: &Bus, name: &str, req: &ActRequest) -> Result<ActReply, taco_bus::QueryError> {

@@ -9,7 +9,6 @@
 
 use std::process::Command;
 
-use taco_bus::Bus;
 use taco_collector::derive::{self, DeriveConfig, Outcome};
 use taco_dataset::{DatasetLayout, Sidecar};
 
@@ -22,45 +21,11 @@ const SESSION_S: f64 = 45.0;
 async fn a_teleoperated_session_is_recorded_derived_and_read_by_python() {
     let python = taco_tests::require_python();
     let dir = tempfile::tempdir().unwrap();
-    let (sim_bus, services) = Bus::loopback_pair().await.unwrap();
-
-    let collect_args = taco_collector::CollectArgs {
-        root: dir.path().to_owned(),
-        dataset: "play".into(),
-        operator: Some("scripted".into()),
-        flush_ms: 200,
-        duration_s: Some(SESSION_S + 2.0),
-        ..taco_collector::CollectArgs::default()
-    };
-    let collector_bus = services.clone();
-    let collector = tokio::spawn(async move {
-        taco_collector::node::run(&collector_bus, &collect_args, std::future::pending()).await
-    });
-    let teleop_args = taco_teleop::node::TeleopArgs {
-        calibration_dir: dir.path().join("calibration"),
-        recalibrate: true,
-        duration_s: Some(SESSION_S + 1.0),
-        ..taco_teleop::node::TeleopArgs::default()
-    };
-    let teleop_bus = services.clone();
-    let teleop = tokio::spawn(async move {
-        taco_teleop::node::run(&teleop_bus, &teleop_args, std::future::pending()).await
-    });
-    let sim_args = taco_sim::node::SimArgs {
-        operator: true,
-        seed: 4,
-        duration_s: Some(SESSION_S),
-        episode_s: vec![6.0, 9.0],
-        ..taco_sim::node::SimArgs::default()
-    };
-    let sim = taco_sim::node::run(&sim_bus, &sim_args, std::future::pending())
-        .await
-        .unwrap();
+    let taco_tests::Session {
+        sim,
+        collected: recorded,
+    } = taco_tests::record_teleoperated_session(dir.path(), SESSION_S, [6.0, 9.0]).await;
     assert!(sim.operator_tasks_started >= 2, "{sim:?}");
-    teleop.await.unwrap().unwrap();
-    let recorded = collector.await.unwrap().unwrap();
-    sim_bus.close().await.unwrap();
-    services.close().await.unwrap();
     assert!(
         recorded.finalized.len() >= 2,
         "several episodes expected: {recorded:?}"

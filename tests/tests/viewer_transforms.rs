@@ -12,7 +12,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use taco_bus::Bus;
 use taco_dataset::DatasetLayout;
 use taco_proto::{RobotState, WireMessage};
 
@@ -115,43 +114,9 @@ fn spread(positions: impl Iterator<Item = [f64; 3]>) -> f64 {
 async fn rerun_places_the_tcp_target_controller_and_cameras_of_a_recorded_episode() {
     let venv = rerun_venv();
     let dir = tempfile::tempdir().unwrap();
-    let (sim_bus, services) = Bus::loopback_pair().await.unwrap();
-    let collect_args = taco_collector::CollectArgs {
-        root: dir.path().to_owned(),
-        dataset: "play".into(),
-        operator: Some("scripted".into()),
-        flush_ms: 200,
-        duration_s: Some(SESSION_S + 2.0),
-        ..taco_collector::CollectArgs::default()
-    };
-    let collector_bus = services.clone();
-    let collector = tokio::spawn(async move {
-        taco_collector::node::run(&collector_bus, &collect_args, std::future::pending()).await
-    });
-    let teleop_args = taco_teleop::node::TeleopArgs {
-        calibration_dir: dir.path().join("calibration"),
-        recalibrate: true,
-        duration_s: Some(SESSION_S + 1.0),
-        ..taco_teleop::node::TeleopArgs::default()
-    };
-    let teleop_bus = services.clone();
-    let teleop = tokio::spawn(async move {
-        taco_teleop::node::run(&teleop_bus, &teleop_args, std::future::pending()).await
-    });
-    let sim_args = taco_sim::node::SimArgs {
-        operator: true,
-        seed: 4,
-        duration_s: Some(SESSION_S),
-        episode_s: vec![6.0, 9.0],
-        ..taco_sim::node::SimArgs::default()
-    };
-    taco_sim::node::run(&sim_bus, &sim_args, std::future::pending())
+    let recorded = taco_tests::record_teleoperated_session(dir.path(), SESSION_S, [6.0, 9.0])
         .await
-        .unwrap();
-    teleop.await.unwrap().unwrap();
-    let recorded = collector.await.unwrap().unwrap();
-    sim_bus.close().await.unwrap();
-    services.close().await.unwrap();
+        .collected;
     assert!(!recorded.finalized.is_empty(), "{recorded:?}");
 
     // The episode in which the arm moved most.

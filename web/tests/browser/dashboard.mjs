@@ -130,6 +130,22 @@ async function main() {
   let t0 = 0;
   let c0 = 0;
   let f0 = [];
+  await step('"Open in Foxglove / Rerun" downloads the raw MCAP', async () => {
+    await page.click('[data-testid="open-in-viewer"] summary');
+    const link = page.locator('[data-testid="download-raw"]');
+    const href = await link.getAttribute('href');
+    assert(href.endsWith(`/${firstId}/raw.mcap`), `download link ${href}`);
+    assert((await link.getAttribute('download')) === `${firstId}.mcap`, 'the link names the file');
+    const got = await page.evaluate(async (u) => {
+      const r = await fetch(u);
+      const b = new Uint8Array(await r.arrayBuffer());
+      return { status: r.status, bytes: b.length, magic: Array.from(b.slice(0, 8)) };
+    }, href);
+    assert(got.status === 200 && got.bytes > 1000, `download: ${JSON.stringify(got)}`);
+    // MCAP's magic: 0x89 "MCAP0" \r \n.
+    assert(JSON.stringify(got.magic) === JSON.stringify([0x89, 77, 67, 65, 80, 48, 13, 10]), `not an MCAP file: ${got.magic}`);
+  });
+
   await step('play advances time, cursor and frames', async () => {
     t0 = await playerT();
     c0 = await cursorT();
