@@ -18,7 +18,7 @@ pub const MIN_RATE_FRACTION: f64 = 0.95;
 pub const MAX_GAP_PERIODS: f64 = 2.0;
 
 /// The cadence of one channel over an episode.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct ChannelCadence {
     pub messages: u64,
     /// The rate the producer is meant to run at, when the channel has one.

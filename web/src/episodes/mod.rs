@@ -185,16 +185,21 @@ fn origin_of(sidecar: Option<&Sidecar>, raw: &McapIndex) -> u64 {
         .unwrap_or(raw.start_ns)
 }
 
-/// The rate of the raw cameras: the first camera channel's target in the cadence report,
-/// else 30 Hz.
+/// The rate of the raw recording: the first camera channel's target in the cadence report;
+/// for a recording without cameras (an OGBench episode at 20 Hz), the robot state's target;
+/// else 30 Hz, the collector's default.
 fn raw_camera_hz(cadence: Option<&taco_dataset::cadence::Cadence>) -> f64 {
-    cadence
-        .and_then(|c| {
-            c.channels
-                .iter()
-                .filter(|(t, _)| View::Raw.stream_of(t).is_some())
-                .find_map(|(_, ch)| ch.target_hz)
-        })
+    let Some(c) = cadence else {
+        return 30.0;
+    };
+    let target_of = |wanted: &dyn Fn(&str) -> bool| {
+        c.channels
+            .iter()
+            .filter(|(t, _)| wanted(t))
+            .find_map(|(_, ch)| ch.target_hz)
+    };
+    target_of(&|t| View::Raw.stream_of(t).is_some())
+        .or_else(|| target_of(&|t| t.ends_with("/robot/state")))
         .unwrap_or(30.0)
 }
 
@@ -384,5 +389,23 @@ mod tests {
                 .as_deref(),
             Some("gripper/depth")
         );
+    }
+
+    #[test]
+    fn the_raw_rate_is_the_cameras_else_the_states_else_30_hz() {
+        use taco_dataset::cadence::{Cadence, ChannelCadence};
+        let channel = |hz| ChannelCadence {
+            target_hz: Some(hz),
+            ..ChannelCadence::default()
+        };
+        let mut c = Cadence::default();
+        c.channels
+            .insert("taco/r1/robot/state".into(), channel(20.0));
+        assert_eq!(raw_camera_hz(Some(&c)), 20.0, "no camera: the state's rate");
+        c.channels
+            .insert("taco/r1/camera/static/rgb".into(), channel(15.0));
+        assert_eq!(raw_camera_hz(Some(&c)), 15.0);
+        assert_eq!(raw_camera_hz(None), 30.0);
+        assert_eq!(raw_camera_hz(Some(&Cadence::default())), 30.0);
     }
 }
