@@ -16,7 +16,9 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use base64::Engine as _;
-use taco_eval::{GoalSetConfig, InputSpec, RolloutBatch, goal_sets, record_play};
+use taco_eval::{
+    GoalCase, GoalSetConfig, InputSpec, PlayLog, RolloutBatch, goal_sets, record_play,
+};
 use taco_policy_server::model::{LoadedPolicy, fresh_checkpoint};
 use taco_policy_server::node::ServeArgs;
 use taco_proto::{ActReply, ActRequest, Observation};
@@ -45,29 +47,42 @@ fn observation_json(o: &Observation) -> serde_json::Value {
 /// One step's action and plan, from either path.
 type Step = ([f32; 7], u64);
 
-/// Plays three single-task episodes of held-out play, one after the other (a session each, to
-/// its end: success or the time limit): `act` answers each request.
-async fn episode<F, Fut>(input: &InputSpec, mut act: F) -> Vec<Step>
-where
-    F: FnMut(ActRequest) -> Fut,
-    Fut: Future<Output = Step>,
-{
-    let log = record_play(11, 3.0, 15, |_, _| {});
-    let cfg = GoalSetConfig::default();
-    let cases = goal_sets(&log, &cfg).single;
-    let case = &cases[..cases.len().min(3)];
-    let mut batch = RolloutBatch::new(&log, case, &cfg, input, 1, "episode");
-    let mut steps = Vec::new();
-    loop {
-        let requests = batch.requests().unwrap();
-        let Some(request) = requests.into_iter().next() else {
-            break;
-        };
-        let step = act(request).await;
-        steps.push(step);
-        batch.apply(vec![Some(step.0)]);
+/// Three single-task episodes of held-out play, played the same way on both paths.
+struct Episodes {
+    log: PlayLog,
+    cfg: GoalSetConfig,
+    cases: Vec<GoalCase>,
+}
+
+impl Episodes {
+    fn new() -> Self {
+        let log = record_play(11, 3.0, 15, |_, _| {});
+        let cfg = GoalSetConfig::default();
+        let mut cases = goal_sets(&log, &cfg).single;
+        cases.truncate(3);
+        Self { log, cfg, cases }
     }
-    steps
+
+    /// Plays them one after the other (a session each, to its end: success or the time
+    /// limit): `act` answers each request.
+    async fn play<F, Fut>(&self, input: &InputSpec, mut act: F) -> Vec<Step>
+    where
+        F: FnMut(ActRequest) -> Fut,
+        Fut: Future<Output = Step>,
+    {
+        let mut batch = RolloutBatch::new(&self.log, &self.cases, &self.cfg, input, 1, "episode");
+        let mut steps = Vec::new();
+        loop {
+            let requests = batch.requests().unwrap();
+            let Some(request) = requests.into_iter().next() else {
+                break;
+            };
+            let step = act(request).await;
+            steps.push(step);
+            batch.apply(vec![Some(step.0)]);
+        }
+        steps
+    }
 }
 
 /// A fresh TACO-RL checkpoint served as `name`, with the WebSocket endpoint on `websocket`.
@@ -86,45 +101,33 @@ async fn server(name: &str, websocket: Option<u16>) -> (common::Served, tempfile
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn openpi_s_client_plays_an_episode_as_the_zenoh_path_does() {
     let python = openpi_python();
+    let episodes = Episodes::new();
     // Over Zenoh.
-    let (
-        common::Served {
-            client: bus,
-            stop,
-            task,
-            info,
-        },
-        _dir,
-    ) = server("tacorl", None).await;
+    let (served, _dir) = server("tacorl", None).await;
+    let info = served.info.clone();
     let input = InputSpec::from_info(&info).unwrap();
+    let bus = served.client.clone();
     let key = bus.keys().policy_act("tacorl").unwrap();
-    let zenoh = episode(&input, |req| {
-        let (bus, key) = (bus.clone(), key.clone());
-        async move {
-            let reply: ActReply = bus
-                .get_one::<ActRequest, ActReply>(&key, Some(&req), Duration::from_secs(10))
-                .await
-                .unwrap()
-                .unwrap();
-            (reply.action, reply.plan_id)
-        }
-    })
-    .await;
-    stop.send(()).unwrap();
-    task.await.unwrap();
+    let zenoh = episodes
+        .play(&input, |req| {
+            let (bus, key) = (bus.clone(), key.clone());
+            async move {
+                let reply: ActReply = bus
+                    .get_one::<ActRequest, ActReply>(&key, Some(&req), Duration::from_secs(10))
+                    .await
+                    .unwrap()
+                    .unwrap();
+                (reply.action, reply.plan_id)
+            }
+        })
+        .await;
+    served.stop.send(()).unwrap();
+    served.task.await.unwrap();
     bus.close().await.unwrap();
 
     // Through openpi's client, on a server started the same way.
     let port = common::free_port();
-    let (
-        common::Served {
-            client: bus,
-            stop,
-            task,
-            info,
-        },
-        _dir,
-    ) = server("tacorl", Some(port)).await;
+    let (served, _dir) = server("tacorl", Some(port)).await;
     let script =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/python/openpi_episode.py");
     let mut child = Command::new(python)
@@ -139,31 +142,32 @@ async fn openpi_s_client_plays_an_episode_as_the_zenoh_path_does() {
     let mut to_py = child.stdin.take().unwrap();
     let mut from_py = BufReader::new(child.stdout.take().unwrap());
     let mut infer_ms = Vec::new();
-    let via_openpi = episode(&input, |req| {
-        let line = serde_json::json!({
-            "session_id": req.session_id,
-            "observation": observation_json(&req.observation),
-            "goal": req.goal.as_ref().map(observation_json),
-        });
-        writeln!(to_py, "{line}").unwrap();
-        let mut answer = String::new();
-        from_py.read_line(&mut answer).unwrap();
-        let v: serde_json::Value =
-            serde_json::from_str(&answer).unwrap_or_else(|e| panic!("{e}: {answer:?}"));
-        infer_ms.push(v["infer_ms"].as_f64().unwrap());
-        let a: Vec<f32> = v["actions"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|x| x.as_f64().unwrap() as f32)
-            .collect();
-        let step = (
-            <[f32; 7]>::try_from(a).unwrap(),
-            v["plan_id"].as_u64().unwrap(),
-        );
-        async move { step }
-    })
-    .await;
+    let via_openpi = episodes
+        .play(&input, |req| {
+            let line = serde_json::json!({
+                "session_id": req.session_id,
+                "observation": observation_json(&req.observation),
+                "goal": req.goal.as_ref().map(observation_json),
+            });
+            writeln!(to_py, "{line}").unwrap();
+            let mut answer = String::new();
+            from_py.read_line(&mut answer).unwrap();
+            let v: serde_json::Value =
+                serde_json::from_str(&answer).unwrap_or_else(|e| panic!("{e}: {answer:?}"));
+            infer_ms.push(v["infer_ms"].as_f64().unwrap());
+            let a: Vec<f32> = v["actions"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap() as f32)
+                .collect();
+            let step = (
+                <[f32; 7]>::try_from(a).unwrap(),
+                v["plan_id"].as_u64().unwrap(),
+            );
+            async move { step }
+        })
+        .await;
     writeln!(to_py, "{}", serde_json::json!({"end": true})).unwrap();
     let mut last = String::new();
     from_py.read_line(&mut last).unwrap();
@@ -216,11 +220,15 @@ async fn openpi_s_client_plays_an_episode_as_the_zenoh_path_does() {
         other => panic!("a client without the key got {other:?}"),
     }
 
-    stop.send(()).unwrap();
-    let served = task.await.unwrap();
+    served.stop.send(()).unwrap();
+    let served_report = served.task.await.unwrap();
     // The episodes and the good request after the refusals (those never reach the engine).
-    assert_eq!(served.requests as usize, steps + 1, "{served:?}");
-    bus.close().await.unwrap();
+    assert_eq!(
+        served_report.requests as usize,
+        steps + 1,
+        "{served_report:?}"
+    );
+    served.client.close().await.unwrap();
 }
 
 #[test]

@@ -339,6 +339,19 @@ pub enum ErrorCode {
     Internal,
 }
 
+impl ErrorCode {
+    /// The code as it is spelled on the wire (`bad_request`, …), for replies that are text.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::BadRequest => "bad_request",
+            Self::WrongShape => "wrong_shape",
+            Self::NotFound => "not_found",
+            Self::NotReady => "not_ready",
+            Self::Internal => "internal",
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ErrorReply {
     pub code: ErrorCode,

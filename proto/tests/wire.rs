@@ -338,3 +338,17 @@ fn floats_round_trip_bit_exactly() {
         assert_eq!(a.to_bits(), b.to_bits());
     }
 }
+
+#[test]
+fn error_codes_are_named_as_serde_spells_them() {
+    use taco_proto::ErrorCode;
+    for code in [
+        ErrorCode::BadRequest,
+        ErrorCode::WrongShape,
+        ErrorCode::NotFound,
+        ErrorCode::NotReady,
+        ErrorCode::Internal,
+    ] {
+        assert_eq!(serde_json::to_value(code).unwrap(), code.name());
+    }
+}

@@ -14,7 +14,6 @@ import sys
 import time
 
 import numpy as np
-from openpi_client import msgpack_numpy
 from openpi_client.websocket_client_policy import WebsocketClientPolicy
 
 DTYPES = {"rgb8": np.uint8, "16UC1": np.dtype("<u2")}
@@ -75,7 +74,6 @@ def main(uri, api_key):
     again = policy.infer(last)
     report["errors"] = errors
     report["after_errors"] = [float(a) for a in again["actions"][0]]
-    report["packed_by"] = msgpack_numpy.__name__
     print(json.dumps(report, default=str), flush=True)
 
 

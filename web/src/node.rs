@@ -156,7 +156,7 @@ pub(crate) fn check_listen_token(listen: SocketAddr, token: Option<&str>) -> Res
     if !listen.ip().is_loopback() && token.is_none_or(str::is_empty) {
         return Err(format!(
             "--listen {listen} is reachable from other machines: give --token so that only \
-             people with it can read and edit"
+             people with it get in"
         ));
     }
     if let Some(t) = token

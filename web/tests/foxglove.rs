@@ -111,6 +111,8 @@ async fn foxglove_s_client_subscribes_decodes_and_is_told_what_is_refused() {
     let r: serde_json::Value = serde_json::from_slice(&out.stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)));
     assert!(r["error"].is_null(), "{r}");
+    // The client parsed every server message (a frame it cannot parse is an `error` event).
+    assert!(r["errors"].is_null(), "{}", r["errors"]);
     assert_eq!(r["serverInfo"]["metadata"]["robot"], "r1", "{r}");
 
     // Advertised with the schemas proto holds.

@@ -181,26 +181,19 @@ fn observation(
 
 /// Reads an openpi observation dict for the policy `info` describes.
 pub fn asked(dict: &BTreeMap<String, Item>, info: &PolicyInfo) -> Result<Asked, MappingError> {
-    let observation = observation(dict, info, "observation", true)?
+    let current = observation(dict, info, "observation", true)?
         .ok_or_else(|| MappingError::Missing("observation/state".into()))?;
-    let goal = observation_goal(dict, info)?;
+    let goal = observation(dict, info, "goal", false)?;
     let session_id = match dict.get("session_id") {
         None => None,
         Some(Item::Text(s)) if !s.is_empty() && s.len() <= 200 => Some(s.clone()),
         Some(_) => return Err(wrong("session_id", "must be a string of 1 to 200 bytes")),
     };
     Ok(Asked {
-        observation,
+        observation: current,
         goal,
         session_id,
     })
-}
-
-fn observation_goal(
-    dict: &BTreeMap<String, Item>,
-    info: &PolicyInfo,
-) -> Result<Option<Observation>, MappingError> {
-    observation(dict, info, "goal", false)
 }
 
 fn put_observation(prefix: &str, o: &Observation, out: &mut Vec<(String, Value)>) {

@@ -44,6 +44,15 @@ pub struct Endpoint {
     pub api_key: Option<String>,
 }
 
+impl Endpoint {
+    fn current_info(&self) -> PolicyInfo {
+        match self.info.lock() {
+            Ok(i) => i.clone(),
+            Err(poisoned) => poisoned.into_inner().clone(),
+        }
+    }
+}
+
 /// Checks `--websocket` and its key: an address other than loopback needs a key.
 pub fn check(addr: SocketAddr, api_key: Option<&str>) -> Result<(), String> {
     if !addr.ip().is_loopback() && api_key.is_none_or(str::is_empty) {
@@ -125,12 +134,7 @@ async fn connection(
         .max_frame_size(Some(codec::MAX_MESSAGE_BYTES));
     let mut ws =
         tokio_tungstenite::accept_hdr_async_with_config(stream, check_key, Some(config)).await?;
-    let info = endpoint
-        .info
-        .lock()
-        .map(|i| i.clone())
-        .unwrap_or_else(|p| p.into_inner().clone());
-    let metadata = codec::encode(&mapping::metadata(&info));
+    let metadata = codec::encode(&mapping::metadata(&endpoint.current_info()));
     ws.send(Message::Binary(Bytes::from(metadata))).await?;
     let default_session = format!("openpi-{}-{n}", now_ns());
     let mut seq: u64 = 0;
@@ -141,18 +145,18 @@ async fn connection(
             Message::Close(_) => break,
             Message::Ping(_) | Message::Pong(_) | Message::Frame(_) => continue,
             Message::Text(_) => {
-                let e = "bad_request: send observations as binary msgpack messages";
+                let e = format!(
+                    "{}: send observations as binary msgpack messages",
+                    ErrorCode::BadRequest.name()
+                );
                 ws.send(Message::text(e)).await?;
                 continue;
             }
         };
         let received_ns = now_ns();
         seq += 1;
-        let info = endpoint
-            .info
-            .lock()
-            .map(|i| i.clone())
-            .unwrap_or_else(|p| p.into_inner().clone());
+        // The handshake in force now: a checkpoint swap may have changed it.
+        let info = endpoint.current_info();
         let answer = match request(&bytes, &info, &default_session, seq, received_ns) {
             Ok(request) => endpoint
                 .handle
@@ -171,22 +175,12 @@ async fn connection(
                 ws.send(Message::Binary(Bytes::from(reply))).await?;
             }
             Err((code, message)) => {
-                let text = format!("{}: {message}", code_name(code));
+                let text = format!("{}: {message}", code.name());
                 ws.send(Message::text(text)).await?;
             }
         }
     }
     Ok(served)
-}
-
-fn code_name(code: ErrorCode) -> &'static str {
-    match code {
-        ErrorCode::BadRequest => "bad_request",
-        ErrorCode::WrongShape => "wrong_shape",
-        ErrorCode::NotFound => "not_found",
-        ErrorCode::NotReady => "not_ready",
-        ErrorCode::Internal => "internal",
-    }
 }
 
 /// The taco request of one openpi message.

@@ -57,10 +57,11 @@ pub enum ChannelError {
     UnknownEncoding(String),
 }
 
-/// The channels seen so far, by `(key, encoding)`; ids count from 1 and are never reused.
+/// The channels seen so far, by key and encoding; ids count from 1 and are never reused.
 #[derive(Debug, Default)]
 pub struct Channels {
-    by_key: HashMap<(String, String), u32>,
+    /// Key → (Zenoh encoding, id): looked up with the sample's own strings, every sample.
+    by_key: HashMap<String, Vec<(String, u32)>>,
     list: Vec<Channel>,
 }
 
@@ -71,7 +72,11 @@ impl Channels {
         key: &str,
         encoding: &str,
     ) -> Result<(u32, Option<Channel>), ChannelError> {
-        if let Some(id) = self.by_key.get(&(key.to_owned(), encoding.to_owned())) {
+        let known = self
+            .by_key
+            .get(key)
+            .and_then(|encodings| encodings.iter().find(|(e, _)| e == encoding));
+        if let Some((_, id)) = known {
             return Ok((*id, None));
         }
         let unknown = || ChannelError::UnknownEncoding(encoding.to_owned());
@@ -97,7 +102,9 @@ impl Channels {
             schema: schema_text,
         };
         self.by_key
-            .insert((key.to_owned(), encoding.to_owned()), id);
+            .entry(key.to_owned())
+            .or_default()
+            .push((encoding.to_owned(), id));
         self.list.push(channel.clone());
         Ok((id, Some(channel)))
     }

@@ -75,13 +75,13 @@ async fn run(mut socket: WebSocket, hub: &Hub, session: u64) -> Result<u64, axum
                 };
                 let reply = match protocol::parse_client(text.as_str()) {
                     Ok(ClientOp::Subscribe(pairs)) => {
-                        let unknown: Vec<u32> = pairs
-                            .iter()
-                            .filter(|(_, ch)| !hub.has_channel(*ch))
-                            .map(|(_, ch)| *ch)
-                            .collect();
-                        for (sub, ch) in pairs.into_iter().filter(|(_, ch)| hub.has_channel(*ch)) {
-                            subscriptions.insert(sub, ch);
+                        let mut unknown = Vec::new();
+                        for (sub, ch) in pairs {
+                            if hub.has_channel(ch) {
+                                subscriptions.insert(sub, ch);
+                            } else {
+                                unknown.push(ch);
+                            }
                         }
                         (!unknown.is_empty()).then(|| {
                             protocol::status(
