@@ -153,14 +153,6 @@ async fn loop_rate_hz(bus: &Bus) -> f64 {
     rates[rates.len() / 2]
 }
 
-/// The check's rise limit and settle time for a loop at `loop_hz`: 2 s and 3 s at 1 kHz
-/// (franka-sim's 30° turns take 0.8–1.2 s there, and the loop's rate varies over a check),
-/// stretched by how far the loop falls short.
-fn time_limits(loop_hz: f64) -> (f64, f64) {
-    let stretch = (1000.0 / loop_hz).clamp(1.0, 4.0);
-    (2.0 * stretch, 3.0 * stretch)
-}
-
 #[test]
 fn the_franka_driver_on_franka_sim() {
     let Some(bin) = franka_bin() else {
@@ -204,19 +196,17 @@ fn the_franka_driver_on_franka_sim() {
     // 1. The conformance check, over the bus only.
     // The check's clock is the wall's, franka-sim's is its own: MuJoCo in Python steps the
     // arm once per command cycle and on a shared 2-core machine runs below real time (it logs
-    // "simulation running at 0.6x real time"), which stretches every motion by the inverse.
-    // The driver reports the loop's achieved rate, so the time limits are scaled by it: 30°
-    // turns rise in 0.8–1.2 s at 1 kHz (the rotation budget, per axis, of the target control
-    // and the impedance lag), 1.0–2.3 s at 550–750 Hz. A real arm is judged at the defaults.
+    // "simulation running at 0.6x real time"), which stretches every motion by the inverse,
+    // and by how much changes within a check (996 Hz at the start and a 30° turn twice as slow
+    // later, in CI). So the check judges each step in the robot's time (`--loop-nominal-hz`,
+    // from the loop rate the driver reports during that step). At 1 kHz franka-sim's 30°
+    // turns rise in 0.8–1.2 s (the rotation budget, per axis, of the target control and the
+    // impedance lag): limits of 2 s and a 3 s hold. A real arm is judged at the defaults.
     let loop_hz = rt.block_on(loop_rate_hz(&bus));
-    let (max_rise_s, settle_s) = time_limits(loop_hz);
-    eprintln!(
-        "franka-sim's loop at {loop_hz:.0} Hz: rise limit {max_rise_s:.2} s, settle {settle_s:.2} s"
-    );
+    eprintln!("franka-sim's loop at {loop_hz:.0} Hz before the check");
     let out = taco()
-        .args(["robot", "check", "--json"])
-        .args(["--max-rise-s", &format!("{max_rise_s:.2}")])
-        .args(["--settle-s", &format!("{settle_s:.2}")])
+        .args(["robot", "check", "--json", "--loop-nominal-hz", "1000"])
+        .args(["--max-rise-s", "2", "--settle-s", "3"])
         .args(["--zenoh-connect", &endpoint])
         .output()
         .unwrap();
@@ -240,6 +230,10 @@ fn the_franka_driver_on_franka_sim() {
         "failed rules: {failed:#?}"
     );
     assert_eq!(report["driver"], "franka");
+    for step in report["steps"].as_array().unwrap() {
+        let stretch = step["time_stretch"].as_f64().unwrap();
+        assert!((1.0..=4.0).contains(&stretch), "{step}");
+    }
 
     // 2. Operator → teleop → the Franka, recorded and derived.
     let data = dir.path().join("data");

@@ -14,6 +14,7 @@
 
 pub mod analysis;
 mod procedure;
+mod samples;
 
 use serde::Serialize;
 
@@ -53,6 +54,12 @@ pub struct CheckArgs {
     /// Largest accepted motion while holding (silence, refused commands), mm.
     #[arg(long, default_value_t = 1.0)]
     pub hold_mm: f64,
+    /// For a simulator that runs below real time: its control loop's nominal rate, Hz. Each
+    /// step is then held, and its rise time judged, in the robot's own time: stretched by
+    /// this over the loop rate `robot/status` reports during the step (at most 4×). Leave it
+    /// off for a real arm, whose loop either keeps its rate or stops.
+    #[arg(long)]
+    pub loop_nominal_hz: Option<f64>,
 }
 
 impl Default for CheckArgs {
@@ -68,6 +75,7 @@ impl Default for CheckArgs {
             max_error_mm: 2.0,
             max_error_deg: 1.0,
             hold_mm: 1.0,
+            loop_nominal_hz: None,
         }
     }
 }
@@ -86,6 +94,7 @@ impl CheckArgs {
             ("--max-error-mm", self.max_error_mm),
             ("--max-error-deg", self.max_error_deg),
             ("--hold-mm", self.hold_mm),
+            ("--loop-nominal-hz", self.loop_nominal_hz.unwrap_or(1.0)),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(CheckError::Flags(format!(
@@ -124,6 +133,9 @@ pub struct StepResult {
     pub figures: StepFigures,
     /// The unit of `final_error`: `mm` or `deg`.
     pub unit: &'static str,
+    /// How much slower than real time the robot's loop ran during the step (1 unless
+    /// `--loop-nominal-hz`); the rise limit was multiplied by it.
+    pub time_stretch: f64,
 }
 
 /// The gripper's answer to close and open.

@@ -11,6 +11,7 @@ use taco_proto::{
 };
 
 use super::analysis::{rate_figures, step_figures};
+use super::samples::{Sample, max_distance_mm, pos, rotation_step, settle_time, translation_step};
 use super::{
     BadCommandResult, CheckArgs, CheckReport, GripperFigures, Rule, StepResult, at_least, at_most,
     holds,
@@ -38,8 +39,8 @@ type BadCase = (&'static str, Vec<u8>, fn(&RobotCommandCounters) -> u64);
 /// How far inside the workspace the check's home lies, m.
 const HOME_MARGIN_M: f64 = 0.03;
 
-/// A state as recorded: seconds since the phase began, the message.
-type Sample = (f64, RobotState);
+/// The most `--loop-nominal-hz` stretches a time limit.
+pub const MAX_TIME_STRETCH: f64 = 4.0;
 
 /// The check's end of the bus and what it has seen.
 struct Probe {
@@ -54,6 +55,10 @@ struct Probe {
     last_status: Option<RobotStatus>,
     statuses: u64,
     modes: Vec<RobotMode>,
+    /// `--loop-nominal-hz`: judge time in the robot's own (see [`CheckArgs::loop_nominal_hz`]).
+    loop_nominal_hz: Option<f64>,
+    /// Nominal over achieved loop rate, from each status since the current hold began.
+    stretches: Vec<f64>,
 }
 
 impl Probe {
@@ -67,6 +72,13 @@ impl Probe {
         while let Some(s) = self.status.try_recv() {
             self.statuses += 1;
             self.modes.push(s.msg.mode);
+            if let (Some(nominal), Some(cl)) = (self.loop_nominal_hz, &s.msg.control_loop)
+                && cl.rate_hz.is_finite()
+                && cl.rate_hz > 0.0
+            {
+                self.stretches
+                    .push((nominal / cl.rate_hz).clamp(1.0, MAX_TIME_STRETCH));
+            }
             self.last_status = Some(s.msg);
         }
     }
@@ -82,7 +94,17 @@ impl Probe {
         }
     }
 
-    /// Streams `target` at the robot's rate for `duration`, recording the states.
+    /// How much slower than real time the robot's clock ran during the current hold: the
+    /// mean of the statuses' stretches (1 without `--loop-nominal-hz` or a loop rate).
+    fn time_stretch(&self) -> f64 {
+        if self.stretches.is_empty() {
+            return 1.0;
+        }
+        self.stretches.iter().sum::<f64>() / self.stretches.len() as f64
+    }
+
+    /// Streams `target` at the robot's rate for `duration` (of the robot's time: longer on the
+    /// wall's clock when its loop falls behind), recording the states.
     async fn hold(
         &mut self,
         target: &Pose,
@@ -91,7 +113,8 @@ impl Probe {
     ) -> Result<Vec<Sample>, CheckError> {
         let t0 = Instant::now();
         let mut got = Vec::new();
-        while t0.elapsed() < duration {
+        self.stretches.clear();
+        while t0.elapsed() < duration.mul_f64(self.stretches.iter().copied().fold(1.0, f64::max)) {
             let cmd = self.command(target, gripper_action);
             self.cmd.put(&cmd).await?;
             tokio::time::sleep(self.period).await;
@@ -136,86 +159,6 @@ impl Probe {
     }
 }
 
-fn pos(s: &RobotState) -> Vector3<f64> {
-    Vector3::from(s.base_from_tcp.pos_m)
-}
-
-fn max_distance_mm(samples: &[Sample], from: &Vector3<f64>) -> f64 {
-    samples
-        .iter()
-        .map(|(_, s)| (pos(s) - from).norm() * 1e3)
-        .fold(0.0, f64::max)
-}
-
-/// Mean of the last few samples' positions (the settled end of a step).
-fn end_position(samples: &[Sample]) -> Option<Vector3<f64>> {
-    let tail = &samples[samples.len().saturating_sub(5)..];
-    if tail.is_empty() {
-        return None;
-    }
-    Some(tail.iter().map(|(_, s)| pos(s)).sum::<Vector3<f64>>() / tail.len() as f64)
-}
-
-fn translation_step(
-    samples: &[Sample],
-    home: &Isometry3<f64>,
-    target: &Isometry3<f64>,
-) -> Option<(Vec<(f64, f64)>, f64)> {
-    let delta = target.translation.vector - home.translation.vector;
-    let step = delta.norm();
-    if step <= 0.0 {
-        return None;
-    }
-    let dir = delta / step;
-    let progress = samples
-        .iter()
-        .map(|(t, s)| (*t, (pos(s) - home.translation.vector).dot(&dir) / step))
-        .collect();
-    let end = end_position(samples)?;
-    Some((progress, (end - target.translation.vector).norm() * 1e3))
-}
-
-fn rotation_step(
-    samples: &[Sample],
-    home: &Isometry3<f64>,
-    axis: &Vector3<f64>,
-    step_rad: f64,
-    target: &Isometry3<f64>,
-) -> Option<(Vec<(f64, f64)>, f64)> {
-    let progress = samples
-        .iter()
-        .map(|(t, s)| {
-            let r = isometry(&s.base_from_tcp).rotation * home.rotation.inverse();
-            (*t, r.scaled_axis().dot(axis) / step_rad)
-        })
-        .collect();
-    let tail = &samples[samples.len().saturating_sub(5)..];
-    let err = tail
-        .iter()
-        .map(|(_, s)| {
-            isometry(&s.base_from_tcp)
-                .rotation
-                .angle_to(&target.rotation)
-        })
-        .sum::<f64>()
-        / tail.len().max(1) as f64;
-    (!tail.is_empty()).then_some((progress, err.to_degrees()))
-}
-
-/// When the gripper width stopped changing (within 1 mm of its final value), s.
-fn settle_time(samples: &[Sample]) -> Option<f64> {
-    let last = samples.last()?.1.gripper_width_m;
-    let mut settled_at = None;
-    for (t, s) in samples {
-        if (s.gripper_width_m - last).abs() < 1e-3 {
-            settled_at.get_or_insert(*t);
-        } else {
-            settled_at = None;
-        }
-    }
-    settled_at
-}
-
 /// A `robot/cmd` payload with `field` set to a raw JSON `value` no encoder would write.
 fn tampered(cmd: &EeCommand, field: &str, value: &str) -> Result<Vec<u8>, CheckError> {
     let mut json: serde_json::Value =
@@ -253,6 +196,8 @@ pub async fn run_check(bus: &Bus, args: &CheckArgs) -> Result<CheckReport, Check
         last_status: None,
         statuses: 0,
         modes: Vec::new(),
+        loop_nominal_hz: args.loop_nominal_hz,
+        stretches: Vec::new(),
     };
     let deadline = Instant::now() + Duration::from_secs_f64(args.timeout_s);
     let mut sink = Vec::new();
@@ -339,11 +284,13 @@ pub async fn run_check(bus: &Bus, args: &CheckArgs) -> Result<CheckReport, Check
             if sign > 0.0 { "+" } else { "-" },
             args.step_m * 1e3
         );
+        let stretch = p.time_stretch();
         steps.push(judge_step(
             &mut rules,
             name,
             translation_step(&samples, &home, &target).as_ref(),
             "mm",
+            stretch,
             args,
         ));
         p.hold(&home_pose, -1, back).await?;
@@ -354,11 +301,13 @@ pub async fn run_check(bus: &Bus, args: &CheckArgs) -> Result<CheckReport, Check
         let target = Isometry3::from_parts(home.translation, rotation * home.rotation);
         let samples = p.hold(&to_pose(&target), -1, settle).await?;
         let label = ["x", "y", "z"][axis.iamax()];
+        let stretch = p.time_stretch();
         steps.push(judge_step(
             &mut rules,
             format!("about {label} {:.0}°", args.step_deg),
             rotation_step(&samples, &home, &axis, step_rad, &target).as_ref(),
             "deg",
+            stretch,
             args,
         ));
         p.hold(&home_pose, -1, back).await?;
@@ -395,11 +344,13 @@ pub async fn run_check(bus: &Bus, args: &CheckArgs) -> Result<CheckReport, Check
     };
     target.translation.vector[0] += sign * args.step_m;
     let samples = p.hold(&to_pose(&target), -1, settle).await?;
+    let stretch = p.time_stretch();
     let after_pause = Some(judge_step(
         &mut rules,
         "after pause: x step".into(),
         translation_step(&samples, &home, &target).as_ref(),
         "mm",
+        stretch,
         args,
     ));
     p.hold(&home_pose, -1, back).await?;
@@ -425,6 +376,7 @@ fn judge_step(
     name: String,
     measured: Option<&(Vec<(f64, f64)>, f64)>,
     unit: &'static str,
+    time_stretch: f64,
     args: &CheckArgs,
 ) -> StepResult {
     let figures = measured.map(|(progress, err)| step_figures(progress, *err));
@@ -436,7 +388,7 @@ fn judge_step(
     rules.push(at_most(
         &format!("{name}: rise time"),
         figures.and_then(|f| f.rise_time_s),
-        args.max_rise_s,
+        args.max_rise_s * time_stretch,
         "s",
     ));
     rules.push(at_most(
@@ -455,6 +407,7 @@ fn judge_step(
         name,
         figures: figures.unwrap_or_default(),
         unit,
+        time_stretch,
     }
 }
 
