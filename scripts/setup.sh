@@ -97,10 +97,12 @@ fi
 # franka-sim (the libfranka protocol's simulator) and pyrealsense2 (the RealSense bridge);
 # OGBench (the external benchmark's environments, bridges/ogbench/); rerun-sdk (the viewer
 # whose MCAP import the episodes' transforms are checked against); openpi-client (the robot
-# runtimes' client the WebSocket endpoint is checked against).
+# runtimes' client the WebSocket endpoint is checked against); lerobot (the dataset reader
+# `taco export lerobot` is checked against) with Debian's ffmpeg.
 scripts/setup-franka.sh
 scripts/setup-realsense.sh
 scripts/setup-ogbench.sh
 scripts/setup-rerun.sh
 scripts/setup-openpi.sh
+scripts/setup-lerobot.sh
 echo "setup: done"

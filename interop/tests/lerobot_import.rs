@@ -1,0 +1,181 @@
+//! `taco import lerobot` on a dataset LeRobot itself wrote: `tests/python/lerobot_write.py`
+//! makes one with the released `lerobot` package's writer (pyarrow parquet with snappy, its
+//! AV1 encoding, two episodes concatenated in one video file) and records what LeRobot reads
+//! back; the import, derived at the dataset's rate, must hold the same values, episode
+//! boundaries, tasks and frames (within what two AV1 decoders' colour conversions differ by).
+//! Also: a dataset whose state has no TCP pose is refused with its names, and nothing is
+//! written.
+#![allow(clippy::unwrap_used)]
+
+mod support;
+
+use std::path::Path;
+
+use serde_json::Value;
+use taco_dataset::derived::{DerivedItem, DerivedStats, STATS_FILE, for_each_item};
+use taco_dataset::frames::{Pixels, decode_wire};
+use taco_dataset::{DatasetLayout, EpisodeId, Sidecar};
+use taco_interop::lerobot::import::{ImportArgs, ImportError, import};
+
+use support::run_lerobot_script;
+
+fn import_args(from: &Path, root: &Path) -> ImportArgs {
+    ImportArgs {
+        from: from.to_owned(),
+        root: root.to_owned(),
+        dataset: "imported".into(),
+        robot: "panda".into(),
+        action: None,
+        pos_scale_m: None,
+        rot_scale_rad: None,
+        start_unix_s: Some(1_767_000_000),
+        ffmpeg: "ffmpeg".into(),
+    }
+}
+
+#[test]
+fn a_dataset_lerobot_wrote_imports_with_its_values_frames_and_tasks() {
+    let dir = tempfile::tempdir().unwrap();
+    let written = dir.path().join("written");
+    let expected_dir = dir.path().join("expected");
+    std::fs::create_dir_all(&expected_dir).unwrap();
+    run_lerobot_script(
+        "lerobot_write.py",
+        &[&written, &expected_dir],
+        &expected_dir,
+    );
+    let expected: Value =
+        serde_json::from_slice(&std::fs::read(expected_dir.join("expected.json")).unwrap())
+            .unwrap();
+    // LeRobot put both episodes in one video file: the second starts mid-file.
+    assert_eq!(
+        expected["video_files"].as_array().unwrap().len(),
+        1,
+        "{expected}"
+    );
+
+    let root = dir.path().join("taco");
+    let report = import(&import_args(&written, &root), |_, _| {}).unwrap();
+    assert_eq!(report.episodes.len(), 2);
+    assert_eq!(report.frames, 54);
+    assert_eq!(report.fps, 10);
+    assert_eq!(report.cameras, ["front"]);
+
+    let layout = DatasetLayout::new(&root, "imported").unwrap();
+    let config = taco_collector::derive::DeriveConfig {
+        rate_hz: 10,
+        ..Default::default()
+    };
+    taco_collector::derive::derive_dataset(&layout, &config, |_, _, _| {}).unwrap();
+    let stats = DerivedStats::read(&layout.derived_dir(10).join(STATS_FILE))
+        .unwrap()
+        .unwrap();
+    assert_eq!(stats.episodes.len(), 2);
+
+    let (w, h) = (64usize, 48usize);
+    let lerobot_pixels = std::fs::read(expected_dir.join("observation.images.front.rgb")).unwrap();
+    let frames = expected["frames"].as_array().unwrap();
+    let mut at = 0;
+    let (mut abs_sum, mut abs_max, mut px) = (0u64, 0u8, 0u64);
+    for (e, id) in report.episodes.iter().enumerate() {
+        let id: EpisodeId = id.parse().unwrap();
+        let sidecar = Sidecar::read(&layout.sidecar(&id)).unwrap().unwrap();
+        assert_eq!(sidecar.notes, expected["tasks"][e], "episode {e}");
+        let mut steps = Vec::new();
+        let mut images = Vec::new();
+        for_each_item(&layout.derived(10, &id), |item| {
+            match item {
+                DerivedItem::Step(s) => steps.push(s),
+                DerivedItem::Frame {
+                    stream,
+                    seq,
+                    encoding,
+                    data,
+                } => {
+                    assert_eq!(stream, "front/rgb");
+                    let Pixels::Rgb { data, .. } = decode_wire(encoding, data, false)?.0 else {
+                        return Err("depth".into());
+                    };
+                    images.push((seq, data));
+                }
+            }
+            Ok(())
+        })
+        .unwrap();
+        steps.sort_by_key(|s| s.seq);
+        images.sort_by_key(|(seq, _)| *seq);
+        assert_eq!(steps.len() as u64, expected["lengths"][e].as_u64().unwrap());
+        assert_eq!(images.len(), steps.len());
+        for (i, s) in steps.iter().enumerate() {
+            let want = &frames[at];
+            assert_eq!(want["episode_index"], e);
+            assert_eq!(want["frame_index"], i);
+            // Angles (values 3..6) modulo 2π: a float32 roll of π lies just past it, and the
+            // quaternion taco keeps gives it back as −π.
+            let close = |got: &[f64], key: &str, tol: f64| {
+                let want: Vec<f64> = serde_json::from_value(want[key].clone()).unwrap();
+                assert_eq!(got.len(), want.len(), "{key}");
+                for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+                    let mut d = (g - w).abs();
+                    if (3..6).contains(&k) {
+                        d = (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                            - std::f64::consts::PI;
+                        d = d.abs();
+                    }
+                    assert!(d <= tol, "episode {e} frame {i} {key}: {got:?} vs {want:?}");
+                }
+            };
+            // robot_obs from the imported robot state (euler → quaternion → euler).
+            close(&s.robot_obs, "observation.state", 1e-6);
+            // The absolute target tracked from this step: the action, as it was.
+            close(&s.actions, "action", 1e-6);
+            let theirs = &lerobot_pixels[at * w * h * 3..(at + 1) * w * h * 3];
+            for (a, b) in images[i].1.iter().zip(theirs) {
+                let d = a.abs_diff(*b);
+                abs_sum += u64::from(d);
+                abs_max = abs_max.max(d);
+                px += 1;
+            }
+            at += 1;
+        }
+    }
+    assert_eq!(at, frames.len());
+    // Debian's ffmpeg and LeRobot's torchcodec decode the same AV1 frames; they may round the
+    // yuv420p → rgb conversion differently, never by a different picture.
+    let mean = abs_sum as f64 / px as f64;
+    eprintln!("pixels vs LeRobot's decoding: mean abs diff {mean:.3}, max {abs_max}");
+    assert!(mean < 2.0, "mean abs diff {mean}");
+    assert!(abs_max < 40, "max abs diff {abs_max}");
+}
+
+#[test]
+fn a_state_without_a_tcp_pose_is_refused_and_nothing_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let from = dir.path().join("so100");
+    std::fs::create_dir_all(from.join("meta")).unwrap();
+    let info = serde_json::json!({
+        "codebase_version": "v3.0",
+        "fps": 30,
+        "features": {
+            "observation.state": {"dtype": "float32", "shape": [6],
+                "names": ["shoulder_pan.pos", "shoulder_lift.pos", "elbow_flex.pos",
+                          "wrist_flex.pos", "wrist_roll.pos", "gripper.pos"]},
+            "action": {"dtype": "float32", "shape": [6], "names": null},
+        }
+    });
+    std::fs::write(from.join("meta/info.json"), info.to_string()).unwrap();
+    let root = dir.path().join("taco");
+    let err = import(&import_args(&from, &root), |_, _| {}).unwrap_err();
+    assert!(matches!(err, ImportError::StateLayout { .. }), "{err}");
+    assert!(err.to_string().contains("shoulder_pan.pos"), "{err}");
+    assert!(!root.exists());
+
+    // Not a LeRobot directory at all, and an older format: each says so.
+    let err = import(&import_args(dir.path(), &root), |_, _| {}).unwrap_err();
+    assert!(err.to_string().contains("not a LeRobot dataset"), "{err}");
+    let mut old = info.clone();
+    old["codebase_version"] = "v2.1".into();
+    std::fs::write(from.join("meta/info.json"), old.to_string()).unwrap();
+    let err = import(&import_args(&from, &root), |_, _| {}).unwrap_err();
+    assert!(err.to_string().contains("v2.1"), "{err}");
+}

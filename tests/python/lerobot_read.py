@@ -1,0 +1,78 @@
+"""Opens a `taco export lerobot` directory with LeRobot's own reader and compares every frame
+with what taco derived (interop/tests/lerobot.rs writes `expected.json` and one raw rgb file per
+camera: the derived frames in dataset order).
+
+    lerobot_read.py DATASET_DIR EXPECTED_DIR
+
+Prints one JSON report; the Rust test judges it.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+
+def main() -> None:
+    root, expected_dir = Path(sys.argv[1]), Path(sys.argv[2])
+    expected = json.loads((expected_dir / "expected.json").read_text())
+    ds = LeRobotDataset("taco/export", root=root)
+    report = {
+        "num_episodes": ds.num_episodes,
+        "num_frames": ds.num_frames,
+        "fps": ds.fps,
+        "camera_keys": list(ds.meta.camera_keys),
+        "features": sorted(ds.features),
+        "video_backend": ds.video_backend,
+        "value_mismatches": {},
+        "max_value_diff": {},
+        "tasks": [],
+        "indices_ok": True,
+        "images": {},
+    }
+    frames = {
+        cam: np.fromfile(expected_dir / f"{cam}.rgb", dtype=np.uint8).reshape(-1, h, w, 3)
+        for cam, (w, h) in expected["cameras"].items()
+    }
+    diffs = {cam: [] for cam in frames}
+    for i in range(len(ds)):
+        item = ds[i]
+        want = expected["frames"][i]
+        if (
+            int(item["index"]) != i
+            or int(item["episode_index"]) != want["episode_index"]
+            or int(item["frame_index"]) != want["frame_index"]
+        ):
+            report["indices_ok"] = False
+        if want["frame_index"] == 0:
+            report["tasks"].append(item["task"])
+        for key in ("observation.state", "observation.environment_state", "action"):
+            got = item[key].numpy()
+            ref = np.asarray(want[key], dtype=np.float32)
+            if got.dtype != np.float32 or got.shape != ref.shape or not np.array_equal(got, ref):
+                report["value_mismatches"][key] = report["value_mismatches"].get(key, 0) + 1
+            if got.shape == ref.shape:
+                d = float(np.max(np.abs(got.astype(np.float64) - ref)))
+                report["max_value_diff"][key] = max(report["max_value_diff"].get(key, 0.0), d)
+        for cam, ref_frames in frames.items():
+            # LeRobot hands frames over as float32 (C, H, W) in [0, 1].
+            got = item[cam].numpy()
+            got_u8 = np.rint(np.transpose(got, (1, 2, 0)) * 255.0).astype(np.int16)
+            diffs[cam].append(np.abs(got_u8 - ref_frames[i].astype(np.int16)))
+    for cam, ds_ in diffs.items():
+        d = np.stack(ds_)
+        mse = np.mean((d.astype(np.float64)) ** 2, axis=(1, 2, 3))
+        psnr = np.where(mse > 0, 10 * np.log10(255.0**2 / np.maximum(mse, 1e-12)), np.inf)
+        report["images"][cam] = {
+            "frames": int(d.shape[0]),
+            "max_abs_diff": int(d.max()),
+            "mean_abs_diff": float(d.mean()),
+            "min_psnr_db": float(psnr.min()) if np.isfinite(psnr.min()) else None,
+        }
+    print(json.dumps(report))
+
+
+if __name__ == "__main__":
+    main()
