@@ -14,13 +14,13 @@ use parquet::record::Field;
 /// Why a table could not be read, or a value in it is not what the reader needs.
 #[derive(Debug, thiserror::Error)]
 pub enum RowsError {
-    #[error("opening {path}: {source}")]
+    #[error("opening {path}")]
     Io {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
-    #[error("reading {path}: {source}")]
+    #[error("reading {path}")]
     Parquet {
         path: PathBuf,
         #[source]

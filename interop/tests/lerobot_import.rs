@@ -2,7 +2,7 @@
 //! makes one with the released `lerobot` package's writer (pyarrow parquet with snappy, its
 //! AV1 encoding, two episodes concatenated in one video file) and records what LeRobot reads
 //! back; the import, derived at the dataset's rate, must hold the same values, episode
-//! boundaries, tasks and frames (within what two AV1 decoders' colour conversions differ by).
+//! boundaries, tasks and frames (pixel for pixel: both decode with the system's FFmpeg).
 //! Also: a dataset whose state has no TCP pose is refused with its names, and nothing is
 //! written.
 #![allow(clippy::unwrap_used)]
@@ -140,12 +140,11 @@ fn a_dataset_lerobot_wrote_imports_with_its_values_frames_and_tasks() {
         }
     }
     assert_eq!(at, frames.len());
-    // Debian's ffmpeg and LeRobot's torchcodec decode the same AV1 frames; they may round the
-    // yuv420p → rgb conversion differently, never by a different picture.
+    // LeRobot's torchcodec decodes through the system's FFmpeg libraries, the ones Debian's
+    // ffmpeg uses for the import: the same AV1 frames, the same yuv420p → rgb conversion.
     let mean = abs_sum as f64 / px as f64;
     eprintln!("pixels vs LeRobot's decoding: mean abs diff {mean:.3}, max {abs_max}");
-    assert!(mean < 2.0, "mean abs diff {mean}");
-    assert!(abs_max < 40, "max abs diff {abs_max}");
+    assert_eq!(abs_max, 0, "mean abs diff {mean}");
 }
 
 #[test]

@@ -133,7 +133,7 @@ pub enum ExportError {
     OutExists(PathBuf),
     #[error("no derived episode matches the selection ({0})")]
     NothingSelected(String),
-    #[error("{op} {path}: {source}")]
+    #[error("{op} {path}")]
     Io {
         op: &'static str,
         path: PathBuf,
@@ -148,7 +148,7 @@ pub enum ExportError {
     Video(#[from] VideoError),
     #[error("episode {episode}: {what}")]
     Episode { episode: String, what: String },
-    #[error("encoding {path}: {source}")]
+    #[error("encoding {path}")]
     Json {
         path: PathBuf,
         #[source]

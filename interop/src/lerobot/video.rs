@@ -66,7 +66,7 @@ impl VideoCodec {
 /// Why a camera stream could not be encoded.
 #[derive(Debug, thiserror::Error)]
 pub enum VideoError {
-    #[error("cannot start {ffmpeg} ({source}): install ffmpeg (`make setup` installs Debian's)")]
+    #[error("cannot start {ffmpeg}: install ffmpeg (`make setup` installs Debian's)")]
     Spawn {
         ffmpeg: PathBuf,
         #[source]

@@ -96,7 +96,7 @@ pub enum ImportError {
         frame: usize,
         what: String,
     },
-    #[error("episode {index}: {source}")]
+    #[error("episode {index}")]
     Write {
         index: i64,
         #[source]
