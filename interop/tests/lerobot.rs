@@ -3,7 +3,8 @@
 //! export is opened with the released `lerobot` package's `LeRobotDataset(repo_id, root=DIR)`
 //! offline (`.venv-lerobot` from `make setup`, tests/python/lerobot_read.py), every frame
 //! compared with the derived step it came from: state, scene and action exactly (float32),
-//! pixels exactly when lossless and within H.264's error otherwise. Also: the selection flags,
+//! pixels exactly when lossless and within H.264's error otherwise, and action chunks by
+//! `delta_timestamps` as LeRobot's training reads them. Also: the selection flags,
 //! and an export that fails leaves nothing behind.
 #![allow(clippy::unwrap_used)]
 
@@ -195,6 +196,13 @@ fn check_common(report: &Value, episodes: usize, frames: u64) {
     }
     // Every value exactly as taco derived it (rounded to float32 once, by the export).
     assert_eq!(report["value_mismatches"], json!({}), "{report:#}");
+    // Training's view: action chunks and past frames by delta_timestamps, padded at episode
+    // ends, resolve to the right frames.
+    assert_eq!(report["chunks"]["mismatches"], json!([]), "{report:#}");
+    assert!(
+        report["chunks"]["checked"].as_u64().unwrap() >= 4,
+        "{report:#}"
+    );
     // The first episode's task is its note's first line; the second's its tags.
     let tasks = report["tasks"].as_array().unwrap();
     assert_eq!(tasks[0], "open the drawer, then stack the blocks");

@@ -71,7 +71,43 @@ def main() -> None:
             "mean_abs_diff": float(d.mean()),
             "min_psnr_db": float(psnr.min()) if np.isfinite(psnr.min()) else None,
         }
+    report["chunks"] = check_chunks(root, expected, ds.fps, list(frames))
     print(json.dumps(report))
+
+
+def check_chunks(root: Path, expected: dict, fps: int, cameras: list) -> dict:
+    """What a LeRobot policy's training reads: action chunks and past frames by
+    `delta_timestamps` (ACT, Diffusion), which LeRobot resolves from each frame's timestamp
+    within its tolerance and pads at episode ends."""
+    horizon = 8
+    delta = {"action": [k / fps for k in range(horizon)]}
+    for cam in cameras:
+        delta[cam] = [-1 / fps, 0.0]
+    ds = LeRobotDataset("taco/export", root=root, delta_timestamps=delta)
+    frames = expected["frames"]
+    starts = [i for i, f in enumerate(frames) if f["frame_index"] == 0]
+    picks = sorted({0, 1, starts[-1] - 3, starts[-1] - 1, starts[-1], len(frames) - 2})
+    out = {"checked": 0, "mismatches": []}
+    for i in picks:
+        item = ds[i]
+        episode = frames[i]["episode_index"]
+        for k in range(horizon):
+            j = i + k
+            inside = j < len(frames) and frames[j]["episode_index"] == episode
+            if bool(item["action_is_pad"][k]) == inside:
+                out["mismatches"].append(f"frame {i}: action {k} pad flag")
+            elif inside and not np.array_equal(
+                item["action"][k].numpy(), np.asarray(frames[j]["action"], dtype=np.float32)
+            ):
+                out["mismatches"].append(f"frame {i}: action {k} is not frame {j}'s")
+        for cam in cameras:
+            if tuple(item[cam].shape[:2]) != (2, 3):
+                out["mismatches"].append(f"frame {i}: {cam} has shape {tuple(item[cam].shape)}")
+            first = frames[i]["frame_index"] == 0
+            if bool(item[f"{cam}_is_pad"][0]) != first:
+                out["mismatches"].append(f"frame {i}: {cam} past-frame pad flag")
+        out["checked"] += 1
+    return out
 
 
 if __name__ == "__main__":
