@@ -27,6 +27,18 @@ pub enum Column {
         width: usize,
         values: Vec<f32>,
     },
+    /// `width` float64 values per row.
+    Float64List {
+        width: usize,
+        values: Vec<f64>,
+    },
+    /// `width` int64 values per row.
+    Int64List {
+        width: usize,
+        values: Vec<i64>,
+    },
+    /// Three channels per row as a (3, 1, 1) nested list, LeRobot's image statistics.
+    Float64Channels(Vec<[f64; 3]>),
     /// Any number of strings per row.
     TextList(Vec<Vec<String>>),
 }
@@ -39,6 +51,9 @@ impl Column {
             Self::Float64(v) => v.len(),
             Self::Text(v) => v.len(),
             Self::Float32List { width, values } => values.len().checked_div(*width).unwrap_or(0),
+            Self::Float64List { width, values } => values.len().checked_div(*width).unwrap_or(0),
+            Self::Int64List { width, values } => values.len().checked_div(*width).unwrap_or(0),
+            Self::Float64Channels(v) => v.len(),
             Self::TextList(v) => v.len(),
         }
     }
@@ -90,6 +105,12 @@ impl Table {
         for (name, c) in &self.columns {
             let ragged = match c {
                 Column::Float32List { width, values } => {
+                    *width == 0 || values.len() != expected * width
+                }
+                Column::Float64List { width, values } => {
+                    *width == 0 || values.len() != expected * width
+                }
+                Column::Int64List { width, values } => {
                     *width == 0 || values.len() != expected * width
                 }
                 c => c.rows() != expected,
@@ -151,6 +172,16 @@ impl Table {
                 }
                 Column::Float32List { .. } => {
                     list(name, primitive("element", PhysicalType::FLOAT, None)?)?
+                }
+                Column::Float64List { .. } => {
+                    list(name, primitive("element", PhysicalType::DOUBLE, None)?)?
+                }
+                Column::Int64List { .. } => {
+                    list(name, primitive("element", PhysicalType::INT64, None)?)?
+                }
+                Column::Float64Channels(_) => {
+                    let leaf = primitive("element", PhysicalType::DOUBLE, None)?;
+                    list(name, list("element", list("element", leaf)?)?)?
                 }
                 Column::TextList(_) => list(
                     name,
@@ -233,6 +264,26 @@ fn write_column(
             let (def, rep) = list_levels(std::iter::repeat_n(*width, rows));
             w.typed::<FloatType>()
                 .write_batch(values, Some(&def), Some(&rep))?;
+        }
+        Column::Float64List { width, values } => {
+            let (def, rep) = list_levels(std::iter::repeat_n(*width, values.len() / width));
+            w.typed::<DoubleType>()
+                .write_batch(values, Some(&def), Some(&rep))?;
+        }
+        Column::Int64List { width, values } => {
+            let (def, rep) = list_levels(std::iter::repeat_n(*width, values.len() / width));
+            w.typed::<Int64Type>()
+                .write_batch(values, Some(&def), Some(&rep))?;
+        }
+        Column::Float64Channels(v) => {
+            // Three required lists deep, each leaf list and middle list holding one element:
+            // every value is fully defined (3); a row starts at repetition 0, the next
+            // channel repeats the outer list (1).
+            let values: Vec<f64> = v.iter().flatten().copied().collect();
+            let def = vec![3; values.len()];
+            let rep: Vec<i16> = (0..values.len()).map(|i| i16::from(i % 3 != 0)).collect();
+            w.typed::<DoubleType>()
+                .write_batch(&values, Some(&def), Some(&rep))?;
         }
         Column::TextList(v) => {
             let (def, rep) = list_levels(v.iter().map(Vec::len));

@@ -203,6 +203,33 @@ fn check_common(report: &Value, episodes: usize, frames: u64) {
         report["chunks"]["checked"].as_u64().unwrap() >= 4,
         "{report:#}"
     );
+    // LeRobot's dataset tools work on it: deleting an episode aggregates the per-episode
+    // statistics into the remaining frames' own.
+    let del = &report["delete_episodes"];
+    let first_len = report["episode_lengths"][0].as_u64().unwrap();
+    assert_eq!(del["num_episodes"], episodes - 1, "{report:#}");
+    assert_eq!(del["num_frames"], frames - first_len, "{report:#}");
+    assert_eq!(del["state_count"], frames - first_len, "{report:#}");
+    assert!(
+        del["state_mean_error"].as_f64().unwrap() < 1e-9,
+        "{report:#}"
+    );
+    assert_eq!(del["image_mean_shape"], json!([3, 1, 1]), "{report:#}");
+    for f in [
+        "observation.state",
+        "action",
+        "observation.images.static",
+        "timestamp",
+    ] {
+        assert!(
+            del["stats_features"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|x| x == f),
+            "{f}: {report:#}"
+        );
+    }
     // The first episode's task is its note's first line; the second's its tags.
     let tasks = report["tasks"].as_array().unwrap();
     assert_eq!(tasks[0], "open the drawer, then stack the blocks");

@@ -22,6 +22,7 @@ def main() -> None:
     report = {
         "num_episodes": ds.num_episodes,
         "num_frames": ds.num_frames,
+        "episode_lengths": [int(x) for x in ds.meta.episodes["length"]],
         "fps": ds.fps,
         "camera_keys": list(ds.meta.camera_keys),
         "features": sorted(ds.features),
@@ -72,7 +73,33 @@ def main() -> None:
             "min_psnr_db": float(psnr.min()) if np.isfinite(psnr.min()) else None,
         }
     report["chunks"] = check_chunks(root, expected, ds.fps, list(frames))
+    report["delete_episodes"] = check_delete_episodes(ds, expected_dir / "deleted")
     print(json.dumps(report))
+
+
+def check_delete_episodes(ds: LeRobotDataset, out: Path) -> dict:
+    """LeRobot's own dataset tool on the export: deleting the first episode re-aggregates the
+    per-episode statistics (it validates their types and shapes); the result must open, and its
+    stats must be those of the frames that remain."""
+    from lerobot.datasets.dataset_tools import delete_episodes
+
+    kept = delete_episodes(ds, episode_indices=[0], output_dir=out, repo_id="taco/deleted")
+    back = LeRobotDataset("taco/deleted", root=out)
+    stats = back.meta.stats
+    first_len = int(ds.meta.episodes[0]["length"])
+    remaining = np.stack(
+        [ds[i]["observation.state"].numpy().astype(np.float64) for i in range(first_len, len(ds))]
+    )
+    mean_err = float(np.max(np.abs(np.asarray(stats["observation.state"]["mean"]) - remaining.mean(0))))
+    return {
+        "num_episodes": back.num_episodes,
+        "num_frames": back.num_frames,
+        "stats_features": sorted(stats),
+        "state_mean_error": mean_err,
+        "state_count": int(np.asarray(stats["observation.state"]["count"]).reshape(-1)[0]),
+        "image_mean_shape": list(np.asarray(stats[ds.meta.camera_keys[0]]["mean"]).shape),
+        "kept_frames": kept.num_frames,
+    }
 
 
 def check_chunks(root: Path, expected: dict, fps: int, cameras: list) -> dict:

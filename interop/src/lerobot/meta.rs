@@ -129,6 +129,25 @@ impl PixelStats {
         self.frames += 1;
     }
 
+    /// Adds another's pixels (another episode's) to these.
+    pub fn merge(&mut self, other: &Self) {
+        if other.frames == 0 {
+            return;
+        }
+        if self.frames == 0 {
+            *self = other.clone();
+            return;
+        }
+        for c in 0..3 {
+            self.sum[c] += other.sum[c];
+            self.sum_sq[c] += other.sum_sq[c];
+            self.min[c] = self.min[c].min(other.min[c]);
+            self.max[c] = self.max[c].max(other.max[c]);
+        }
+        self.pixels += other.pixels;
+        self.frames += other.frames;
+    }
+
     /// `{min, max, mean, std}` with shape (3, 1, 1) and the frame `count`.
     pub fn to_json(&self) -> Value {
         let n = self.pixels.max(1) as f64;
@@ -244,6 +263,58 @@ pub struct EpisodeRow {
     pub length: u64,
     pub data_file: usize,
     pub from_index: u64,
+    /// Feature → statistic → values, as `stats.json` has them: the `stats/<feature>/<stat>`
+    /// columns.
+    pub stats: serde_json::Map<String, Value>,
+}
+
+/// `stats/<feature>/<stat>` columns from each row's statistics (every row has the same
+/// features): `count` as int64 lists, (3, 1, 1) image statistics as nested lists, the rest as
+/// float64 lists — the types LeRobot's own writer gives them.
+fn stats_columns(t: &mut Table, rows: &[EpisodeRow]) {
+    let Some(first) = rows.first() else {
+        return;
+    };
+    for (feature, stats) in &first.stats {
+        let Some(stats) = stats.as_object() else {
+            continue;
+        };
+        for (stat, sample) in stats {
+            let values = |r: &EpisodeRow| r.stats[feature][stat].clone();
+            let floats = |v: &Value| -> Vec<f64> {
+                v.as_array()
+                    .map(|a| a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect())
+                    .unwrap_or_default()
+            };
+            let name = format!("stats/{feature}/{stat}");
+            let column = if stat == "count" {
+                Column::Int64List {
+                    width: 1,
+                    values: rows
+                        .iter()
+                        .map(|r| values(r)[0].as_i64().unwrap_or(0))
+                        .collect(),
+                }
+            } else if sample[0].is_array() {
+                // [[[r]], [[g]], [[b]]]
+                Column::Float64Channels(
+                    rows.iter()
+                        .map(|r| {
+                            let v = values(r);
+                            std::array::from_fn(|c| v[c][0][0].as_f64().unwrap_or(f64::NAN))
+                        })
+                        .collect(),
+                )
+            } else {
+                let width = sample.as_array().map_or(0, Vec::len);
+                Column::Float64List {
+                    width,
+                    values: rows.iter().flat_map(|r| floats(&values(r))).collect(),
+                }
+            };
+            t.push(name, column);
+        }
+    }
 }
 
 /// The episode table: one row per episode, videos at `chunk_file(episode_index)`, each
@@ -296,6 +367,7 @@ pub fn episodes_table(rows: &[EpisodeRow], cameras: &[CameraFeature], fps: u32) 
             ),
         );
     }
+    stats_columns(&mut t, rows);
     t.push("meta/episodes/chunk_index", Column::Int64(vec![0; n]));
     t.push("meta/episodes/file_index", Column::Int64(vec![0; n]));
     t

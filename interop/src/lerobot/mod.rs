@@ -13,6 +13,7 @@
 //! no directory that looks like a dataset. The way back, a LeRobot dataset into taco's raw
 //! layout, is [`import`] (`taco import lerobot`).
 
+mod episode_rows;
 pub mod import;
 pub mod meta;
 pub mod video;
@@ -23,12 +24,12 @@ use std::time::Instant;
 
 use serde_json::{Value, json};
 use taco_dataset::derived::{self, DerivedItem, DerivedStats, STATS_FILE};
-use taco_dataset::frames::{Pixels, decode_wire};
 use taco_dataset::{DatasetLayout, EpisodeId, Sidecar};
 
-use crate::parquet_table::{Column, Table, TableError};
+use crate::parquet_table::{Table, TableError};
+use episode_rows::{DataColumns, Streams};
 use meta::{CameraFeature, EpisodeRow, PixelStats};
-use video::{Encoder, VideoCodec, VideoError};
+use video::{VideoCodec, VideoError};
 
 /// Which action LeRobot's `action` holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -199,133 +200,6 @@ fn selected(args: &ExportArgs, s: &Sidecar) -> bool {
         }
 }
 
-/// The rows of the data files, column by column.
-#[derive(Debug, Default)]
-struct DataColumns {
-    state: Vec<f32>,
-    env: Vec<f32>,
-    action: Vec<f32>,
-    timestamp: Vec<f32>,
-    frame_index: Vec<i64>,
-    episode_index: Vec<i64>,
-    index: Vec<i64>,
-    task_index: Vec<i64>,
-}
-
-impl DataColumns {
-    fn rows(&self) -> usize {
-        self.index.len()
-    }
-
-    fn table(&mut self, env_dims: usize) -> Table {
-        let mut t = Table::default();
-        t.push(
-            "observation.state",
-            Column::Float32List {
-                width: taco_proto::conventions::ROBOT_OBS_DIM,
-                values: std::mem::take(&mut self.state),
-            },
-        );
-        if env_dims > 0 {
-            t.push(
-                "observation.environment_state",
-                Column::Float32List {
-                    width: env_dims,
-                    values: std::mem::take(&mut self.env),
-                },
-            );
-        }
-        t.push(
-            "action",
-            Column::Float32List {
-                width: 7,
-                values: std::mem::take(&mut self.action),
-            },
-        );
-        t.push(
-            "timestamp",
-            Column::Float32(std::mem::take(&mut self.timestamp)),
-        );
-        for (name, col) in [
-            ("frame_index", &mut self.frame_index),
-            ("episode_index", &mut self.episode_index),
-            ("index", &mut self.index),
-            ("task_index", &mut self.task_index),
-        ] {
-            t.push(name, Column::Int64(std::mem::take(col)));
-        }
-        t
-    }
-}
-
-/// What the derived file's reader takes from its callback.
-type BoxError = Box<dyn std::error::Error + Send + Sync>;
-
-/// One episode's camera streams while its derived file is read.
-struct Streams<'a> {
-    dir: &'a Path,
-    args: &'a ExportArgs,
-    index: usize,
-    encoders: BTreeMap<String, Encoder>,
-    left_out: &'a mut Vec<String>,
-    pixel_stats: &'a mut BTreeMap<String, PixelStats>,
-}
-
-impl Streams<'_> {
-    fn frame(
-        &mut self,
-        stream: &str,
-        seq: u64,
-        encoding: &str,
-        data: &[u8],
-    ) -> Result<Option<(String, u32, u32)>, BoxError> {
-        let Some(camera) = stream.strip_suffix("/rgb") else {
-            if !self.left_out.iter().any(|s| s == stream) {
-                self.left_out.push(stream.to_owned());
-            }
-            return Ok(None);
-        };
-        let key = format!("observation.images.{camera}");
-        let (width, height, rgb) = match decode_wire(encoding, data, false)?.0 {
-            Pixels::Rgb {
-                width,
-                height,
-                data,
-            } => (width, height, data),
-            Pixels::Depth { .. } => return Err(format!("{stream} holds depth").into()),
-        };
-        let mut new = None;
-        if !self.encoders.contains_key(&key) {
-            let rel = meta::chunk_file_path(&format!("videos/{key}"), self.index, "mp4");
-            let path = self.dir.join(rel);
-            if let Some(parent) = path.parent() {
-                std::fs::create_dir_all(parent)?;
-            }
-            let enc = Encoder::start(
-                &self.args.ffmpeg,
-                &path,
-                width,
-                height,
-                self.args.rate_hz,
-                self.args.video,
-            )?;
-            self.encoders.insert(key.clone(), enc);
-            new = Some((key.clone(), width, height));
-        }
-        let enc = self.encoders.get_mut(&key).ok_or("encoder vanished")?;
-        if seq != enc.frames() {
-            return Err(format!(
-                "{stream}: frame of step {seq} where step {} was due",
-                enc.frames()
-            )
-            .into());
-        }
-        enc.push(&rgb)?;
-        self.pixel_stats.entry(key).or_default().add(&rgb);
-        Ok(new)
-    }
-}
-
 /// Exports the derived dataset of `args`; `progress(done, total)` after each episode.
 pub fn export(
     args: &ExportArgs,
@@ -410,13 +284,14 @@ fn write_all(
         let episode = id.to_string();
         let path = layout.derived(args.rate_hz, id);
         let mut steps = Vec::new();
+        let mut episode_pixels = BTreeMap::new();
         let mut streams = Streams {
             dir,
             args,
             index,
             encoders: BTreeMap::new(),
             left_out: &mut report.left_out,
-            pixel_stats: &mut pixel_stats,
+            pixel_stats: &mut episode_pixels,
         };
         let mut seen_cameras = Vec::new();
         derived::for_each_item(&path, |item| {
@@ -474,6 +349,7 @@ fn write_all(
             data_file += 1;
         }
         let from_index = report.frames;
+        let mut episode_columns: BTreeMap<&str, Vec<Vec<f64>>> = BTreeMap::new();
         for (i, s) in steps.iter().enumerate() {
             if s.scene_obs.len() != env_dims {
                 return Err(bad(format!(
@@ -490,12 +366,14 @@ fn write_all(
             data.episode_index.push(index as i64);
             data.index.push((from_index + i as u64) as i64);
             data.task_index.push(task_index as i64);
+            let timestamp = [f64::from(*data.timestamp.last().unwrap_or(&0.0))];
             for (field, xs) in [
                 ("observation.state", &s.robot_obs[..]),
                 ("observation.environment_state", &s.scene_obs[..]),
                 ("action", action),
+                ("timestamp", &timestamp[..]),
             ] {
-                let cols = value_columns
+                let cols = episode_columns
                     .entry(field)
                     .or_insert_with(|| vec![Vec::new(); xs.len()]);
                 for (c, v) in cols.iter_mut().zip(xs) {
@@ -503,11 +381,34 @@ fn write_all(
                 }
             }
         }
+        // The episode's own statistics (LeRobot's dataset tools aggregate them when episodes
+        // are deleted, split or merged), then the dataset's.
+        let mut episode_stats = serde_json::Map::new();
+        for (field, cols) in episode_columns {
+            if cols.is_empty() {
+                continue;
+            }
+            episode_stats.insert(field.to_owned(), meta::vector_stats(&mut cols.clone()));
+            let all = value_columns
+                .entry(field)
+                .or_insert_with(|| vec![Vec::new(); cols.len()]);
+            for (a, c) in all.iter_mut().zip(cols) {
+                a.extend(c);
+            }
+        }
+        for (key, p) in episode_pixels {
+            episode_stats.insert(key.clone(), p.to_json());
+            pixel_stats
+                .entry(key)
+                .or_insert_with(PixelStats::default)
+                .merge(&p);
+        }
         rows.push(EpisodeRow {
             task,
             length: n,
             data_file,
             from_index,
+            stats: episode_stats,
         });
         report.frames += n;
         report.episodes.push(episode);
