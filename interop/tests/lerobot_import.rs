@@ -4,7 +4,8 @@
 //! back; the import, derived at the dataset's rate, must hold the same values, episode
 //! boundaries, tasks and frames (pixel for pixel: both decode with the system's FFmpeg).
 //! Also: a dataset whose state has no TCP pose is refused with its names, and nothing is
-//! written.
+//! written; a NaN in the second episode stops the import there, the first episode complete
+//! and no partial file left.
 #![allow(clippy::unwrap_used)]
 
 mod support;
@@ -177,4 +178,47 @@ fn a_state_without_a_tcp_pose_is_refused_and_nothing_is_written() {
     std::fs::write(from.join("meta/info.json"), old.to_string()).unwrap();
     let err = import(&import_args(&from, &root), |_, _| {}).unwrap_err();
     assert!(err.to_string().contains("v2.1"), "{err}");
+}
+
+#[test]
+fn a_nan_mid_dataset_stops_at_its_episode_and_leaves_no_partial_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let written = dir.path().join("written");
+    let scratch = dir.path().join("scratch");
+    std::fs::create_dir_all(&scratch).unwrap();
+    run_lerobot_script("lerobot_write.py", &[&written, &scratch], &scratch);
+    let r = run_lerobot_script(
+        "lerobot_corrupt.py",
+        &[&written, Path::new("1"), Path::new("5")],
+        &scratch,
+    );
+    assert_eq!(r["corrupted"], 1, "{r}");
+
+    let root = dir.path().join("taco");
+    let err = import(&import_args(&written, &root), |_, _| {}).unwrap_err();
+    let text = err.to_string();
+    assert!(
+        matches!(
+            err,
+            ImportError::Episode {
+                index: 1,
+                frame: 5,
+                ..
+            }
+        ),
+        "{text}"
+    );
+    assert!(text.contains("not finite"), "{text}");
+    // The episode before it is complete and stays; nothing half-written is left.
+    let raw = DatasetLayout::new(&root, "imported").unwrap().raw_dir();
+    let names: Vec<String> = std::fs::read_dir(&raw)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        names.iter().filter(|n| n.ends_with(".mcap")).count(),
+        1,
+        "{names:?}"
+    );
+    assert!(!names.iter().any(|n| n.ends_with(".partial")), "{names:?}");
 }
