@@ -99,13 +99,91 @@ pub enum VideoError {
     },
 }
 
+/// A running ffmpeg: what the encoder and the decoder share — spawning, waiting for a clean
+/// exit, and on failure its own words; never left running when dropped.
+#[derive(Debug)]
+struct Ffmpeg {
+    /// `None` once waited for or failed.
+    child: Option<Child>,
+    /// The file it writes or reads, for errors.
+    path: PathBuf,
+}
+
+impl Ffmpeg {
+    fn spawn(ffmpeg: &Path, cmd: &mut Command, path: &Path) -> Result<Self, VideoError> {
+        let child = cmd
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|source| VideoError::Spawn {
+                ffmpeg: ffmpeg.to_owned(),
+                source,
+            })?;
+        Ok(Self {
+            child: Some(child),
+            path: path.to_owned(),
+        })
+    }
+
+    fn child(&mut self) -> Option<&mut Child> {
+        self.child.as_mut()
+    }
+
+    /// Waits for ffmpeg to exit (its input closed, or its output read) and checks it succeeded.
+    fn wait(&mut self) -> Result<(), VideoError> {
+        let Some(child) = self.child.take() else {
+            return Err(self.fail());
+        };
+        let out = child.wait_with_output().map_err(|e| VideoError::Failed {
+            path: self.path.clone(),
+            status: "not waited for".into(),
+            stderr: e.to_string(),
+        })?;
+        if out.status.success() {
+            return Ok(());
+        }
+        Err(VideoError::Failed {
+            path: self.path.clone(),
+            status: out.status.to_string(),
+            stderr: String::from_utf8_lossy(&out.stderr).trim().to_owned(),
+        })
+    }
+
+    /// Stops ffmpeg and says why it failed, in its own words.
+    fn fail(&mut self) -> VideoError {
+        let (mut stderr, mut status) = (String::new(), "already failed".to_owned());
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            if let Some(mut e) = child.stderr.take() {
+                let _ = std::io::Read::read_to_string(&mut e, &mut stderr);
+            }
+            status = child
+                .wait()
+                .map_or_else(|e| e.to_string(), |s| s.to_string());
+        }
+        VideoError::Failed {
+            path: self.path.clone(),
+            status,
+            stderr: stderr.trim().to_owned(),
+        }
+    }
+}
+
+impl Drop for Ffmpeg {
+    fn drop(&mut self) {
+        // Dropped on an error path: never leave ffmpeg running.
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
 /// One MP4 being written.
 #[derive(Debug)]
 pub struct Encoder {
-    /// `None` once finished or failed.
-    child: Option<Child>,
+    /// Declared first: closed before the process is waited for or killed.
     stdin: Option<ChildStdin>,
-    path: PathBuf,
+    ffmpeg: Ffmpeg,
     width: u32,
     height: u32,
     frames: u64,
@@ -128,8 +206,8 @@ impl Encoder {
                 height,
             });
         }
-        let mut child = Command::new(ffmpeg)
-            .args(["-hide_banner", "-loglevel", "error", "-y"])
+        let mut cmd = Command::new(ffmpeg);
+        cmd.args(["-hide_banner", "-loglevel", "error", "-y"])
             .args(["-f", "rawvideo", "-pix_fmt", "rgb24"])
             .args(["-s", &format!("{width}x{height}")])
             .args(["-framerate", &fps.to_string(), "-i", "pipe:0"])
@@ -137,18 +215,12 @@ impl Encoder {
             .args(["-an", "-f", "mp4"])
             .arg(path)
             .stdin(Stdio::piped())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .map_err(|source| VideoError::Spawn {
-                ffmpeg: ffmpeg.to_owned(),
-                source,
-            })?;
-        let stdin = child.stdin.take();
+            .stdout(Stdio::null());
+        let mut ffmpeg = Ffmpeg::spawn(ffmpeg, &mut cmd, path)?;
+        let stdin = ffmpeg.child().and_then(|c| c.stdin.take());
         Ok(Self {
-            child: Some(child),
             stdin,
-            path: path.to_owned(),
+            ffmpeg,
             width,
             height,
             frames: 0,
@@ -160,7 +232,7 @@ impl Encoder {
         let want = self.width as usize * self.height as usize * 3;
         if rgb.len() != want {
             return Err(VideoError::FrameSize {
-                path: self.path.clone(),
+                path: self.ffmpeg.path.clone(),
                 index: self.frames,
                 got: rgb.len(),
                 want,
@@ -172,7 +244,7 @@ impl Encoder {
         if let Some(Err(_)) | None = written {
             // ffmpeg has gone: its own message says why.
             self.stdin = None;
-            return Err(self.fail());
+            return Err(self.ffmpeg.fail());
         }
         self.frames += 1;
         Ok(())
@@ -186,54 +258,8 @@ impl Encoder {
     /// Ends the stream and waits for ffmpeg to finish the file.
     pub fn finish(mut self) -> Result<u64, VideoError> {
         self.stdin = None;
-        let frames = self.frames;
-        let path = self.path.clone();
-        let Some(child) = self.child.take() else {
-            return Err(self.fail());
-        };
-        let out = child.wait_with_output().map_err(|e| VideoError::Failed {
-            path: path.clone(),
-            status: "not waited for".into(),
-            stderr: e.to_string(),
-        })?;
-        if out.status.success() {
-            Ok(frames)
-        } else {
-            Err(VideoError::Failed {
-                path,
-                status: out.status.to_string(),
-                stderr: String::from_utf8_lossy(&out.stderr).trim().to_owned(),
-            })
-        }
-    }
-
-    fn fail(&mut self) -> VideoError {
-        let (mut stderr, mut status) = (String::new(), "already failed".to_owned());
-        if let Some(mut child) = self.child.take() {
-            let _ = child.kill();
-            if let Some(mut e) = child.stderr.take() {
-                let _ = std::io::Read::read_to_string(&mut e, &mut stderr);
-            }
-            status = child
-                .wait()
-                .map_or_else(|e| e.to_string(), |s| s.to_string());
-        }
-        VideoError::Failed {
-            path: self.path.clone(),
-            status,
-            stderr: stderr.trim().to_owned(),
-        }
-    }
-}
-
-impl Drop for Encoder {
-    fn drop(&mut self) {
-        // An encoder dropped on an error path: never leave ffmpeg running.
-        self.stdin = None;
-        if let Some(mut child) = self.child.take() {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
+        self.ffmpeg.wait()?;
+        Ok(self.frames)
     }
 }
 
@@ -241,9 +267,9 @@ impl Drop for Encoder {
 /// (LeRobot keeps several episodes in one file, each from its `from_timestamp`).
 #[derive(Debug)]
 pub struct Decoder {
-    child: Option<Child>,
+    /// Declared first: closed before the process is waited for or killed.
     stdout: Option<ChildStdout>,
-    path: PathBuf,
+    ffmpeg: Ffmpeg,
     frame_bytes: usize,
     frames: u64,
     read: u64,
@@ -264,8 +290,7 @@ impl Decoder {
             // Before -i with decoding, seeking is frame-exact (decodes from the keyframe before).
             cmd.args(["-ss", &format!("{from_s:.6}")]);
         }
-        let mut child = cmd
-            .arg("-i")
+        cmd.arg("-i")
             .arg(path)
             .args(["-map", "0:v:0", "-frames:v", &frames.to_string()])
             // Every decoded frame once: no duplicates or drops to match a nominal rate.
@@ -279,18 +304,12 @@ impl Decoder {
                 "pipe:1",
             ])
             .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .map_err(|source| VideoError::Spawn {
-                ffmpeg: ffmpeg.to_owned(),
-                source,
-            })?;
-        let stdout = child.stdout.take();
+            .stdout(Stdio::piped());
+        let mut ffmpeg = Ffmpeg::spawn(ffmpeg, &mut cmd, path)?;
+        let stdout = ffmpeg.child().and_then(|c| c.stdout.take());
         Ok(Self {
-            child: Some(child),
             stdout,
-            path: path.to_owned(),
+            ffmpeg,
             frame_bytes: width as usize * height as usize * 3,
             frames,
             read: 0,
@@ -305,10 +324,10 @@ impl Decoder {
             None => false,
         };
         if !got {
-            let e = self.fail();
-            return Err(match e {
+            self.stdout = None;
+            return Err(match self.ffmpeg.fail() {
                 VideoError::Failed { ref stderr, .. } if stderr.is_empty() => VideoError::Decode {
-                    path: self.path.clone(),
+                    path: self.ffmpeg.path.clone(),
                     what: format!(
                         "the video ends after {} of {} frames (or its frames are smaller than the dataset's features say)",
                         self.read, self.frames
@@ -327,24 +346,10 @@ impl Decoder {
         if let Some(mut out) = self.stdout.take() {
             let _ = std::io::Read::read_to_end(&mut out, &mut rest);
         }
-        let Some(child) = self.child.take() else {
-            return Err(self.fail());
-        };
-        let out = child.wait_with_output().map_err(|e| VideoError::Failed {
-            path: self.path.clone(),
-            status: "not waited for".into(),
-            stderr: e.to_string(),
-        })?;
-        if !out.status.success() {
-            return Err(VideoError::Failed {
-                path: self.path.clone(),
-                status: out.status.to_string(),
-                stderr: String::from_utf8_lossy(&out.stderr).trim().to_owned(),
-            });
-        }
+        self.ffmpeg.wait()?;
         if !rest.is_empty() {
             return Err(VideoError::Decode {
-                path: self.path.clone(),
+                path: self.ffmpeg.path.clone(),
                 what: format!(
                     "{} bytes beyond {} frames: its frames are larger than the dataset's features say",
                     rest.len(),
@@ -353,34 +358,5 @@ impl Decoder {
             });
         }
         Ok(())
-    }
-
-    fn fail(&mut self) -> VideoError {
-        self.stdout = None;
-        let (mut stderr, mut status) = (String::new(), "already failed".to_owned());
-        if let Some(mut child) = self.child.take() {
-            let _ = child.kill();
-            if let Some(mut e) = child.stderr.take() {
-                let _ = std::io::Read::read_to_string(&mut e, &mut stderr);
-            }
-            status = child
-                .wait()
-                .map_or_else(|e| e.to_string(), |s| s.to_string());
-        }
-        VideoError::Failed {
-            path: self.path.clone(),
-            status,
-            stderr: stderr.trim().to_owned(),
-        }
-    }
-}
-
-impl Drop for Decoder {
-    fn drop(&mut self) {
-        self.stdout = None;
-        if let Some(mut child) = self.child.take() {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
     }
 }
