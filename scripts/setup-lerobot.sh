@@ -15,16 +15,13 @@
 # well. Idempotent: when the stamp matches, it only checks that the reader imports.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# shellcheck source=scripts/debian-package.sh
+. scripts/debian-package.sh
 root=$PWD
 
 if ! command -v ffmpeg >/dev/null 2>&1; then
   echo "setup-lerobot: installing Debian's ffmpeg"
-  as_root=()
-  [ "$(id -u)" = 0 ] || as_root=(sudo)
-  export DEBIAN_FRONTEND=noninteractive
-  "${as_root[@]}" apt-get install -y --no-install-recommends ffmpeg >/dev/null 2>&1 \
-    || { "${as_root[@]}" apt-get update >/dev/null && "${as_root[@]}" apt-get install -y --no-install-recommends ffmpeg >/dev/null; } \
-    || { echo "setup-lerobot: could not install ffmpeg (apt-get install ffmpeg)" >&2; exit 1; }
+  debian_package setup-lerobot ffmpeg || exit 1
 fi
 
 # shellcheck source=scripts/pinned-venv.sh

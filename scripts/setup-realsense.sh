@@ -5,6 +5,8 @@
 # Idempotent: when the stamp matches, it only checks that the packages still import.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# shellcheck source=scripts/debian-package.sh
+. scripts/debian-package.sh
 root=$PWD
 
 python=${PYTHON:-python3}
@@ -21,12 +23,7 @@ command -v "$python" >/dev/null 2>&1 || { echo "setup-realsense: '$python' is no
 # The wheel's librealsense links libusb-1.0 (its USB backend), which the wheel does not bundle.
 if ! /sbin/ldconfig -p 2>/dev/null | grep -q 'libusb-1\.0\.so\.0'; then
   echo "setup-realsense: installing Debian's libusb-1.0-0 (pyrealsense2 links it)"
-  as_root=()
-  [ "$(id -u)" = 0 ] || as_root=(sudo)
-  export DEBIAN_FRONTEND=noninteractive
-  "${as_root[@]}" apt-get install -y --no-install-recommends libusb-1.0-0 >/dev/null 2>&1 \
-    || { "${as_root[@]}" apt-get update >/dev/null && "${as_root[@]}" apt-get install -y --no-install-recommends libusb-1.0-0 >/dev/null; } \
-    || { echo "setup-realsense: could not install libusb-1.0-0 (apt-get install libusb-1.0-0)" >&2; exit 1; }
+  debian_package setup-realsense libusb-1.0-0 || exit 1
 fi
 
 if [ ! -x "$venv/bin/python" ]; then

@@ -5,6 +5,8 @@
 # Idempotent: when the stamp matches, it only checks that the files are still there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# shellcheck source=scripts/debian-package.sh
+. scripts/debian-package.sh
 root=$PWD
 
 python=${PYTHON:-python3}
@@ -50,12 +52,7 @@ done
 # (never a browser download). Installed only when missing.
 if ! have_cmd chromium; then
   echo "setup: installing Debian's chromium for the dashboard's browser tests"
-  as_root=()
-  [ "$(id -u)" = 0 ] || as_root=(sudo)
-  export DEBIAN_FRONTEND=noninteractive
-  "${as_root[@]}" apt-get install -y --no-install-recommends chromium >/dev/null 2>&1 \
-    || { "${as_root[@]}" apt-get update >/dev/null && "${as_root[@]}" apt-get install -y --no-install-recommends chromium >/dev/null; } \
-    || { echo "setup: could not install chromium (apt-get install chromium)" >&2; exit 1; }
+  debian_package setup chromium || exit 1
 fi
 for c in node npm; do
   have_cmd "$c" || { echo "setup: '$c' is not on PATH; install Node.js (the browser tests need it)" >&2; exit 1; }
