@@ -16,14 +16,12 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use serde_json::{Value, json};
-use taco_dataset::derived::{DerivedItem, for_each_item};
-use taco_dataset::frames::{Pixels, decode_wire};
 use taco_dataset::{DatasetLayout, EpisodeId, Sidecar};
 use taco_interop::lerobot::import::{ImportArgs, import};
 use taco_interop::lerobot::video::VideoCodec;
 use taco_interop::lerobot::{ActionField, ExportArgs, ExportError, export};
 
-use support::run_lerobot_script;
+use support::{DerivedEpisode, read_derived, run_lerobot_script};
 
 /// Two minutes of simulated play in three or four episodes, derived at 15 Hz (64² static,
 /// 48² gripper camera) and curated, made once per test binary.
@@ -111,43 +109,15 @@ fn write_expected(episodes: &[String], dir: &Path) {
     let f32s = |xs: &[f64]| xs.iter().map(|v| f64::from(*v as f32)).collect::<Vec<_>>();
     for (e, id) in episodes.iter().enumerate() {
         let id: EpisodeId = id.parse().unwrap();
-        let mut steps = Vec::new();
-        let mut rgb: BTreeMap<String, Vec<(u64, Vec<u8>)>> = BTreeMap::new();
-        for_each_item(&layout.derived(15, &id), |item| {
-            match item {
-                DerivedItem::Step(s) => steps.push(s),
-                DerivedItem::Frame {
-                    stream,
-                    seq,
-                    encoding,
-                    data,
-                } => {
-                    if let Some(cam) = stream.strip_suffix("/rgb") {
-                        let Pixels::Rgb {
-                            width,
-                            height,
-                            data,
-                        } = decode_wire(encoding, data, false)?.0
-                        else {
-                            return Err("depth in an rgb stream".into());
-                        };
-                        let key = format!("observation.images.{cam}");
-                        cameras.insert(key.clone(), (width, height));
-                        rgb.entry(key).or_default().push((seq, data));
-                    }
-                }
-            }
-            Ok(())
-        })
-        .unwrap();
-        steps.sort_by_key(|s| s.seq);
-        for (key, mut fs) in rgb {
-            fs.sort_by_key(|(seq, _)| *seq);
-            assert_eq!(fs.len(), steps.len(), "{key}");
+        let DerivedEpisode { steps, rgb, .. } = read_derived(&layout.derived(15, &id));
+        for (cam, fs) in rgb {
+            let key = format!("observation.images.{cam}");
+            assert_eq!(fs.frames.len(), steps.len(), "{key}");
+            cameras.insert(key.clone(), (fs.width, fs.height));
             let file = files
                 .entry(key.clone())
                 .or_insert_with(|| std::fs::File::create(dir.join(format!("{key}.rgb"))).unwrap());
-            for (_, px) in fs {
+            for px in fs.frames {
                 file.write_all(&px).unwrap();
             }
         }

@@ -10,15 +10,15 @@
 
 mod support;
 
+use std::collections::BTreeSet;
 use std::path::Path;
 
 use serde_json::Value;
-use taco_dataset::derived::{DerivedItem, DerivedStats, STATS_FILE, for_each_item};
-use taco_dataset::frames::{Pixels, decode_wire};
+use taco_dataset::derived::{DerivedStats, STATS_FILE};
 use taco_dataset::{DatasetLayout, EpisodeId, Sidecar};
 use taco_interop::lerobot::import::{ImportArgs, ImportError, import};
 
-use support::run_lerobot_script;
+use support::{DerivedEpisode, read_derived, run_lerobot_script};
 
 fn import_args(from: &Path, root: &Path) -> ImportArgs {
     ImportArgs {
@@ -82,29 +82,13 @@ fn a_dataset_lerobot_wrote_imports_with_its_values_frames_and_tasks() {
         let id: EpisodeId = id.parse().unwrap();
         let sidecar = Sidecar::read(&layout.sidecar(&id)).unwrap().unwrap();
         assert_eq!(sidecar.notes, expected["tasks"][e], "episode {e}");
-        let mut steps = Vec::new();
-        let mut images = Vec::new();
-        for_each_item(&layout.derived(10, &id), |item| {
-            match item {
-                DerivedItem::Step(s) => steps.push(s),
-                DerivedItem::Frame {
-                    stream,
-                    seq,
-                    encoding,
-                    data,
-                } => {
-                    assert_eq!(stream, "front/rgb");
-                    let Pixels::Rgb { data, .. } = decode_wire(encoding, data, false)?.0 else {
-                        return Err("depth".into());
-                    };
-                    images.push((seq, data));
-                }
-            }
-            Ok(())
-        })
-        .unwrap();
-        steps.sort_by_key(|s| s.seq);
-        images.sort_by_key(|(seq, _)| *seq);
+        let DerivedEpisode {
+            steps,
+            streams,
+            mut rgb,
+        } = read_derived(&layout.derived(10, &id));
+        assert_eq!(streams, BTreeSet::from(["front/rgb".to_owned()]));
+        let images = rgb.remove("front").unwrap().frames;
         assert_eq!(steps.len() as u64, expected["lengths"][e].as_u64().unwrap());
         assert_eq!(images.len(), steps.len());
         for (i, s) in steps.iter().enumerate() {
@@ -131,7 +115,7 @@ fn a_dataset_lerobot_wrote_imports_with_its_values_frames_and_tasks() {
             // The absolute target tracked from this step: the action, as it was.
             close(&s.actions, "action", 1e-6);
             let theirs = &lerobot_pixels[at * w * h * 3..(at + 1) * w * h * 3];
-            for (a, b) in images[i].1.iter().zip(theirs) {
+            for (a, b) in images[i].iter().zip(theirs) {
                 let d = a.abs_diff(*b);
                 abs_sum += u64::from(d);
                 abs_max = abs_max.max(d);

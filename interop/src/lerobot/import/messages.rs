@@ -94,31 +94,23 @@ mod tests {
 
     #[test]
     fn scene_names_invert_taco_s_scene_obs() {
-        let s = SceneState {
-            stamp_ns: 5,
-            seq: 0,
-            sim_time_ns: 0,
-            base_from_tcp: IDENTITY,
-            gripper_width_m: 0.0,
-            gripper_action: -1,
-            arm_joints_rad: Vec::new(),
-            objects: vec![ObjectState {
-                name: "block_red".into(),
-                base_from_object: Pose {
-                    pos_m: [0.1, 0.2, 0.3],
-                    quat_xyzw: quat_from_euler_xyz([0.1, -0.2, 0.3]),
-                },
-            }],
-            joints: vec![JointState {
-                name: "drawer".into(),
-                position: 0.12,
-            }],
-            lights: vec![LightState {
-                name: "led".into(),
-                on: true,
-            }],
-            grasped: None,
-        };
+        // The empty layout is an empty scene; fill it as a simulator would.
+        let mut s = scene_of(&[], &[], 5).unwrap();
+        s.objects = vec![ObjectState {
+            name: "block_red".into(),
+            base_from_object: Pose {
+                pos_m: [0.1, 0.2, 0.3],
+                quat_xyzw: quat_from_euler_xyz([0.1, -0.2, 0.3]),
+            },
+        }];
+        s.joints = vec![JointState {
+            name: "drawer".into(),
+            position: 0.12,
+        }];
+        s.lights = vec![LightState {
+            name: "led".into(),
+            on: true,
+        }];
         let (names, values) = taco_proto::conventions::scene_obs(&s);
         let back = scene_of(&names, &values, 5).unwrap();
         let (names2, values2) = taco_proto::conventions::scene_obs(&back);

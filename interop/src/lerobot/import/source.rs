@@ -55,10 +55,7 @@ pub(super) const KNOWN: [&str; 8] = [
 
 /// The state must be taco's `robot_obs`, by its names.
 pub(super) fn check_state(features: &serde_json::Map<String, Value>) -> Result<(), ImportError> {
-    let f = &features
-        .get("observation.state")
-        .cloned()
-        .unwrap_or(Value::Null);
+    let f = features.get("observation.state").unwrap_or(&Value::Null);
     let names = feature_names(f);
     if names.as_deref() == Some(&ROBOT_OBS_NAMES.map(String::from)[..]) {
         return Ok(());
