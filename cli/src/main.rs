@@ -13,6 +13,7 @@ mod franka_sim;
 mod http;
 #[cfg(feature = "torch")]
 mod in_process;
+mod interop;
 mod machine;
 mod robot;
 #[cfg(feature = "torch")]
@@ -60,9 +61,9 @@ enum Command {
     /// Serve a dataset over Zenoh, mirror one, or list its catalog.
     Dataset(Box<DatasetCommand>),
     /// Export a derived dataset to another project's format.
-    Export(Box<ExportCommand>),
+    Export(Box<interop::ExportCommand>),
     /// Import another project's dataset as taco raw episodes (then `taco derive`).
-    Import(Box<ImportCommand>),
+    Import(Box<interop::ImportCommand>),
     /// Train LMP, TACO-RL or CQL+HER on a derived dataset (checkpoints announced on Zenoh).
     #[cfg(feature = "torch")]
     Train(Box<train::TrainArgs>),
@@ -110,30 +111,6 @@ struct SimCommand {
     bus: taco_bus::BusArgs,
     #[command(flatten)]
     sim: taco_sim::node::SimArgs,
-}
-
-#[derive(Debug, clap::Args)]
-struct ExportCommand {
-    #[command(subcommand)]
-    format: ExportFormat,
-}
-
-#[derive(Debug, Subcommand)]
-enum ExportFormat {
-    /// A LeRobotDataset v3 directory (parquet + MP4) that LeRobot's `LeRobotDataset` opens.
-    Lerobot(taco_interop::lerobot::ExportArgs),
-}
-
-#[derive(Debug, clap::Args)]
-struct ImportCommand {
-    #[command(subcommand)]
-    format: ImportFormat,
-}
-
-#[derive(Debug, Subcommand)]
-enum ImportFormat {
-    /// A LeRobotDataset v3 directory, as raw episodes of `--root/--dataset`.
-    Lerobot(taco_interop::lerobot::import::ImportArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -225,12 +202,8 @@ fn main() -> ExitCode {
         Command::Teleop(cmd) => run_async(|| teleop(*cmd)),
         Command::Collect(cmd) => run_async(|| collect(*cmd)),
         Command::Derive(args) => derive(&args),
-        Command::Export(cmd) => match cmd.format {
-            ExportFormat::Lerobot(args) => export_lerobot(&args),
-        },
-        Command::Import(cmd) => match cmd.format {
-            ImportFormat::Lerobot(args) => import_lerobot(&args),
-        },
+        Command::Export(cmd) => interop::export(*cmd),
+        Command::Import(cmd) => interop::import(*cmd),
         Command::Dataset(cmd) => run_async(|| dataset(*cmd)),
         #[cfg(feature = "torch")]
         Command::Train(args) => run_async(|| train::run(*args)),
@@ -348,62 +321,6 @@ fn derive_with_progress(
     })?;
     pb.finish_and_clear();
     Ok(report)
-}
-
-fn export_lerobot(args: &taco_interop::lerobot::ExportArgs) -> anyhow::Result<()> {
-    use anyhow::Context as _;
-    let pb = progress_bar("export", "{pos}/{len} episodes");
-    let report = taco_interop::lerobot::export(args, |done, total| {
-        pb.set_length(total as u64);
-        pb.set_position(done as u64);
-    })
-    .with_context(|| format!("exporting {} to {}", args.dataset, args.out.display()))?;
-    pb.finish_and_clear();
-    println!(
-        "{} episodes, {} frames at {} Hz, {} tasks, cameras [{}] in {} ({:.1} s)",
-        report.episodes.len(),
-        report.frames,
-        args.rate_hz,
-        report.tasks.len(),
-        report.cameras.join(", "),
-        report.out.display(),
-        report.wall_s
-    );
-    if !report.left_out.is_empty() {
-        println!(
-            "left out (no LeRobot feature): {}",
-            report.left_out.join(", ")
-        );
-    }
-    Ok(())
-}
-
-fn import_lerobot(args: &taco_interop::lerobot::import::ImportArgs) -> anyhow::Result<()> {
-    use anyhow::Context as _;
-    let pb = progress_bar("import", "{pos}/{len} episodes");
-    let report = taco_interop::lerobot::import::import(args, |done, total| {
-        pb.set_length(total as u64);
-        pb.set_position(done as u64);
-    })
-    .with_context(|| format!("importing {}", args.from.display()))?;
-    pb.finish_and_clear();
-    println!(
-        "{} episodes, {} frames at {} Hz, cameras [{}] into {}/{}/raw ({:.1} s); next: taco derive --root {} --dataset {} --rate {}",
-        report.episodes.len(),
-        report.frames,
-        report.fps,
-        report.cameras.join(", "),
-        args.root.display(),
-        args.dataset,
-        report.wall_s,
-        args.root.display(),
-        args.dataset,
-        report.fps,
-    );
-    for what in &report.left_out {
-        println!("left out: {what}");
-    }
-    Ok(())
 }
 
 fn derive(args: &taco_collector::derive::DeriveArgs) -> anyhow::Result<()> {
