@@ -82,13 +82,20 @@ impl<Req> Request<Req> {
     }
 }
 
+/// An `ErrorReply`'s bytes, the message cut to at most 8 KiB at a character boundary (it may
+/// quote the asker's own text: `String::truncate` inside a character would panic).
+fn error_bytes(code: ErrorCode, message: &str) -> Result<Vec<u8>> {
+    let mut end = message.len().min(8 * 1024);
+    while !message.is_char_boundary(end) {
+        end -= 1;
+    }
+    let message = message[..end].to_owned();
+    Ok(ErrorReply { code, message }.encode()?)
+}
+
 async fn reply_error(query: &zenoh::query::Query, code: ErrorCode, message: &str) -> Result<()> {
-    let mut message = message.to_owned();
-    message.truncate(8 * 1024);
-    let err = ErrorReply { code, message };
-    let bytes = err.encode()?;
     query
-        .reply_err(bytes)
+        .reply_err(error_bytes(code, message)?)
         .encoding(Encoding::from(ErrorReply::ENCODING))
         .await
         .map_err(|e| zenoh_err("reply_err", query.key_expr().as_str(), e))
@@ -247,5 +254,24 @@ impl Bus {
                 .encoding(Encoding::from(Req::ENCODING));
         }
         get.await.map_err(|e| zenoh_err("get", key, e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_long_error_message_is_cut_at_a_character_boundary() {
+        // 8191 ASCII bytes, then a 3-byte character across the 8 KiB mark.
+        let message = format!("{}€ and more", "a".repeat(8 * 1024 - 1));
+        let bytes = error_bytes(ErrorCode::BadRequest, &message).expect("encodes");
+        let reply = ErrorReply::decode(&bytes).expect("decodes");
+        assert_eq!(reply.message, "a".repeat(8 * 1024 - 1));
+        let short = error_bytes(ErrorCode::BadRequest, "short").expect("encodes");
+        assert_eq!(
+            ErrorReply::decode(&short).expect("decodes").message,
+            "short"
+        );
     }
 }
