@@ -16,7 +16,8 @@ use taco_policy_server::engine::{Engine, Pending};
 use taco_policy_server::model::{LoadedPolicy, fresh_checkpoint};
 use taco_policy_server::node::{ServeArgs, serve_policy};
 use taco_proto::{
-    ActReply, ActRequest, Blob, ImageFrame, Observation, PolicyInfo, WireMessage, now_ns,
+    ActReply, ActRequest, Blob, ImageFrame, Observation, PolicyInfo, ServerTiming, WireMessage,
+    now_ns,
 };
 use taco_trainer::config::{Algorithm, TrainConfig};
 
@@ -89,7 +90,8 @@ fn bare(policy: LoadedPolicy, info: &PolicyInfo, rows: usize, n: u64) -> anyhow:
 }
 
 /// `clients` concurrent clients, each timing `n` sequential calls of `call(client, step)`
-/// (the first three are warm-up); every client's latencies, ns.
+/// (the first three are warm-up), from the first poll of the future it returns; every
+/// client's latencies, ns.
 async fn concurrent<F, Fut>(clients: usize, n: u64, call: F) -> anyhow::Result<Vec<u64>>
 where
     F: Fn(usize, u64) -> Fut + Send + Sync + 'static,
@@ -102,8 +104,11 @@ where
         set.spawn(async move {
             let mut lat = Vec::new();
             for step in 0..n {
+                // The call's synchronous part builds the request (as the bare forward's
+                // requests are built before its timer); the future sends it.
+                let pending = call(c, step);
                 let t = Instant::now();
-                call(c, step).await?;
+                pending.await?;
                 if step > 2 {
                     lat.push(t.elapsed().as_nanos() as u64);
                 }
@@ -118,26 +123,56 @@ where
     Ok(all)
 }
 
-/// Act requests through the policy server, one session per client.
+/// Act requests through the policy server, one session per client: every latency, and the
+/// server's own timing of each reply (where the time went).
 async fn served_clients(
     bus: &Bus,
     info: &PolicyInfo,
     clients: usize,
     n: u64,
-) -> anyhow::Result<Vec<u64>> {
+) -> anyhow::Result<(Vec<u64>, Vec<ServerTiming>)> {
     let key = bus.keys().policy_act(&info.name)?;
     let (bus, info, run) = (bus.clone(), info.clone(), now_ns());
-    concurrent(clients, n, move |c, step| {
-        let (bus, key) = (bus.clone(), key.clone());
+    let timings = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let seen = timings.clone();
+    let latencies = concurrent(clients, n, move |c, step| {
+        let (bus, key, seen) = (bus.clone(), key.clone(), seen.clone());
         let req = request(&info, &format!("client-{c}-{run}"), step);
         async move {
-            bus.get_one::<ActRequest, ActReply>(&key, Some(&req), Duration::from_secs(10))
+            let reply = bus
+                .get_one::<ActRequest, ActReply>(&key, Some(&req), Duration::from_secs(10))
                 .await?
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
+            if step > 2 {
+                seen.lock()
+                    .map_err(|_| anyhow::anyhow!("timing lock"))?
+                    .push(reply.timing);
+            }
             Ok(())
         }
     })
-    .await
+    .await?;
+    let timings = std::mem::take(&mut *timings.lock().map_err(|_| anyhow::anyhow!("timing lock"))?);
+    Ok((latencies, timings))
+}
+
+/// p50s of the server's timing, ms: where an act's time went inside the server.
+fn breakdown(latencies: &[u64], timings: &[ServerTiming]) -> Value {
+    let p50 = |mut v: Vec<u64>| {
+        v.sort_unstable();
+        crate::demo::percentile(&v, 0.5) as f64 / 1e6
+    };
+    let server: Vec<u64> = timings
+        .iter()
+        .map(|t| t.queue_ns + t.preprocess_ns + t.inference_ns)
+        .collect();
+    json!({
+        "round_trip_p50_ms": p50(latencies.to_vec()),
+        "server_p50_ms": p50(server),
+        "queue_p50_ms": p50(timings.iter().map(|t| t.queue_ns).collect()),
+        "preprocess_p50_ms": p50(timings.iter().map(|t| t.preprocess_ns).collect()),
+        "inference_p50_ms": p50(timings.iter().map(|t| t.inference_ns).collect()),
+    })
 }
 
 /// Act requests through the openpi WebSocket endpoint at `addr`, one connection (and session)
@@ -167,8 +202,9 @@ async fn websocket_clients(
         let req = request(&info, &format!("ws-{c}-{run}"), step);
         let dict =
             mapping::observation_dict(&req.observation, req.goal.as_ref(), Some(&req.session_id));
-        let bytes = codec::encode(&dict);
         async move {
+            // Encoding is timed, as the Zenoh client's is.
+            let bytes = codec::encode(&dict);
             let mut ws = sockets[c].lock().await;
             ws.send(Message::Binary(bytes.into())).await?;
             match ws.next().await.context("the server closed")?? {
@@ -251,8 +287,12 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
     taco_eval::node::handshake(&client, "bench", Duration::from_secs(10))
         .await
         .context("the policy server did not answer its handshake")?;
-    let act1 = p50_p99_ms(served_clients(&client, &info, 1, n).await?);
-    let act8 = p50_p99_ms(served_clients(&client, &info, CLIENTS, n).await?);
+    let (lat1, timing1) = served_clients(&client, &info, 1, n).await?;
+    let (lat8, timing8) = served_clients(&client, &info, CLIENTS, n).await?;
+    let where1 = breakdown(&lat1, &timing1);
+    let where8 = breakdown(&lat8, &timing8);
+    let act1 = p50_p99_ms(lat1);
+    let act8 = p50_p99_ms(lat8);
     let ws1 = p50_p99_ms(websocket_clients(ws_addr, &info, 1, n).await?);
     let ws8 = p50_p99_ms(websocket_clients(ws_addr, &info, CLIENTS, n).await?);
     stop.send(()).ok();
@@ -297,6 +337,10 @@ pub async fn cases(scale: f64) -> anyhow::Result<(Value, Vec<Case>)> {
         "request_bytes": payload.len(),
         "reply_bytes": reply_len,
         "batch_window_ms": 2.0,
+        // The server's own timing of the served requests (queue: received to the start of
+        // its pass; preprocess; inference: the pass), p50 ms, beside the client's round trip.
+        "served_1_client": where1,
+        "served_8_clients": where8,
     });
     let case = |name, taco, baseline_name, baseline| Case {
         name,
