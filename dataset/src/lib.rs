@@ -20,6 +20,7 @@ pub mod episode;
 pub mod episode_id;
 pub mod frames;
 pub mod layout;
+pub mod mcap_guard;
 pub mod reader;
 pub mod recording;
 pub mod salvage;

@@ -70,9 +70,18 @@ pub fn metadata_records(
             .map_err(io("seeking in"))?;
         let mut buf = vec![0; usize::try_from(index.length).unwrap_or(0).min(64 << 20)];
         file.read_exact(&mut buf).map_err(io("reading"))?;
+        // Lengths the parser would allocate for are checked first; a damaged record is left out.
+        if crate::mcap_guard::check_records(&buf, 0).is_err() {
+            continue;
+        }
         for record in mcap::read::LinearReader::sans_magic(&buf) {
-            if let Ok(mcap::records::Record::Metadata(m)) = record {
-                out.insert(m.name, m.metadata);
+            match record {
+                Ok(mcap::records::Record::Metadata(m)) => {
+                    out.insert(m.name, m.metadata);
+                }
+                Ok(_) => {}
+                // The reader yields the same error again and again: stop at the first.
+                Err(_) => break,
             }
         }
     }

@@ -20,7 +20,7 @@ use crate::sidecar::{SalvageInfo, Sidecar};
 use crate::{DatasetLayout, EpisodeError, EpisodeId};
 
 /// The MCAP magic that starts (and ends) a file.
-const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+use crate::mcap_guard::MAGIC;
 
 /// Why a `.partial` could not be salvaged (the file is then left where it is).
 #[derive(Debug, thiserror::Error)]
@@ -72,21 +72,8 @@ pub fn partial_id(path: &Path) -> Result<EpisodeId, SalvageError> {
     Ok(name.parse()?)
 }
 
-/// Offset just past the last complete top-level record (opcode u8, length u64 LE, body).
-fn complete_prefix(buf: &[u8]) -> usize {
-    let mut at = MAGIC.len();
-    while let Some(head) = buf.get(at..at + 9) {
-        let len = u64::from_le_bytes(head[1..9].try_into().unwrap_or([0xff; 8]));
-        match usize::try_from(len)
-            .ok()
-            .and_then(|l| (at + 9).checked_add(l))
-        {
-            Some(end) if end <= buf.len() => at = end,
-            _ => break,
-        }
-    }
-    at.min(buf.len())
-}
+/// Why copying stopped when nothing stopped it before the last complete record.
+const END_OF_RECORDS: &str = "end of the complete records";
 
 /// What the complete records of a `.partial` held, as copied.
 struct Copied {
@@ -114,7 +101,7 @@ fn copy_records(
         last_log_ns: None,
         messages: 0,
         tracker: CadenceTracker::new(),
-        stopped_at: "end of the complete records".to_owned(),
+        stopped_at: END_OF_RECORDS.to_owned(),
     };
     let reader = mcap::read::ChunkFlattener::new_with_options(
         records,
@@ -208,7 +195,9 @@ pub fn salvage(
     if !buf.starts_with(MAGIC) {
         return Err(SalvageError::NotMcap(partial.to_owned()));
     }
-    let prefix = complete_prefix(&buf);
+    // The complete records, up to the first whose lengths do not fit (a damaged one the
+    // parser would take a length from and allocate for).
+    let (prefix, refused) = crate::mcap_guard::safe_prefix(&buf);
 
     let tmp = layout.raw_dir().join(format!("{id}.mcap.salvage"));
     let file = File::create(&tmp).map_err(io_err("creating", &tmp))?;
@@ -217,7 +206,12 @@ pub fn salvage(
     let mut out = write_options(Some(mcap::Compression::Zstd))
         .create(BufWriter::new(file))
         .map_err(mcap_err)?;
-    let copied = copy_records(&buf[..prefix], &mut out, mcap_err)?;
+    let mut copied = copy_records(&buf[..prefix], &mut out, mcap_err)?;
+    if let Some(refused) = refused
+        && copied.stopped_at == END_OF_RECORDS
+    {
+        copied.stopped_at = format!("a damaged record: {refused}");
+    }
 
     let start_ns = copied
         .start_metadata
