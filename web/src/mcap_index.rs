@@ -157,6 +157,32 @@ pub fn spread<T: Copy>(items: &[T], k: usize) -> Vec<T> {
     (0..k).map(|i| items[i * items.len() / k]).collect()
 }
 
+/// The footer (record and magic) at the end of a file, bytes.
+const FOOTER_BYTES: u64 = 1 + 8 + 20 + 8;
+
+/// Checks the lengths inside the summary section's records before the parser reads them (it
+/// allocates what a damaged string length claims). A file without a footer or summary is
+/// left to the parser to refuse.
+fn check_summary(file: &dyn ReadAt, bytes: u64) -> Result<(), IndexError> {
+    let Some(footer_at) = bytes.checked_sub(FOOTER_BYTES) else {
+        return Ok(());
+    };
+    let footer = file.read_at(footer_at, FOOTER_BYTES)?;
+    if footer.len() as u64 != FOOTER_BYTES || footer[0] != mcap::records::op::FOOTER {
+        return Ok(());
+    }
+    let mut start = [0u8; 8];
+    start.copy_from_slice(&footer[9..17]);
+    let start = u64::from_le_bytes(start);
+    if start == 0 || start >= footer_at {
+        return Ok(());
+    }
+    let summary = file.read_at(start, (footer_at - start).min(256 << 20))?;
+    taco_dataset::mcap_guard::check_records(&summary, 0)
+        .map(|_| ())
+        .map_err(|e| broken(format!("damaged summary: {e}")))
+}
+
 /// Message times read per chunk: (the chunk's position among its channel's chunks, times).
 pub type TimeRuns = Vec<(usize, Vec<u64>)>;
 
@@ -165,6 +191,7 @@ impl McapIndex {
     /// (a `.partial` being written, or cut short by a crash) is `Broken`.
     pub fn read(file: &dyn ReadAt) -> Result<Self, IndexError> {
         let bytes = file.byte_len()?;
+        check_summary(file, bytes)?;
         let mut reader =
             SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(bytes));
         let mut pos = 0u64;
@@ -223,9 +250,19 @@ impl McapIndex {
         let mut metadata = BTreeMap::new();
         for index in &summary.metadata_indexes {
             let buf = file.read_at(index.offset, index.length.min(64 << 20))?;
+            if let Err(e) = taco_dataset::mcap_guard::check_records(&buf, 0) {
+                tracing::debug!(error = %e, "a damaged metadata record left out");
+                continue;
+            }
             for record in mcap::read::LinearReader::sans_magic(&buf) {
-                if let Ok(Record::Metadata(m)) = record {
-                    metadata.insert(m.name, m.metadata);
+                match record {
+                    Ok(Record::Metadata(m)) => {
+                        metadata.insert(m.name, m.metadata);
+                    }
+                    Ok(_) => {}
+                    // The reader yields the same error again and again: a damaged record
+                    // once looped here for ever (found by the mcap_index fuzz target).
+                    Err(_) => break,
                 }
             }
         }
@@ -321,6 +358,9 @@ impl McapIndex {
             )));
         }
         let at = || IndexError::mcap(format!("chunk at {}", c.chunk_start_offset));
+        // Lengths the parser would allocate for are checked against the chunk first.
+        taco_dataset::mcap_guard::check_body(mcap::records::op::CHUNK, &body)
+            .map_err(|e| broken(format!("chunk at {}: {e}", c.chunk_start_offset)))?;
         let (header, data) = match mcap::read::parse_record(mcap::records::op::CHUNK, &body) {
             Ok(Record::Chunk { header, data }) => (header, data),
             Ok(_) => return Err(broken("the chunk index points at something else")),
