@@ -88,24 +88,9 @@ pub async fn serve(
             })
         });
         let files = files.clone();
-        let answer = tokio::task::spawn_blocking(move || -> Result<Answer, ServiceError> {
-            let item = item.ok_or_else(|| ServiceError::BadRequest("not a dataset key".into()))?;
-            Ok(match parse_item(&item)? {
-                Item::Catalog => Answer::Catalog(files.catalog()),
-                Item::Manifest => Answer::Manifest(files.manifest()),
-                Item::Sidecar(id) => Answer::Bytes("application/json", files.sidecar(&id)?),
-                Item::File(path) => {
-                    let range = range.ok_or_else(|| {
-                        ServiceError::BadRequest(
-                            "file/… needs a FileRange payload or ?offset=N;len=M".into(),
-                        )
-                    })?;
-                    Answer::Bytes("application/octet-stream", files.read_range(&path, range)?)
-                }
-            })
-        })
-        .await
-        .unwrap_or_else(|e| Err(ServiceError::Io(format!("the request's task failed: {e}"))));
+        let answer = tokio::task::spawn_blocking(move || answer(&files, item.as_deref(), range))
+            .await
+            .unwrap_or_else(|e| Err(ServiceError::Io(format!("the request's task failed: {e}"))));
         let sent = match answer {
             Ok(Answer::Catalog(c)) => request.reply(&c).await.map(|()| 0),
             Ok(Answer::Manifest(m)) => request.reply(&m).await.map(|()| 0),
@@ -164,10 +149,37 @@ async fn curate(
     }
 }
 
-enum Answer {
+/// The answer to a dataset query.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Answer {
     Catalog(DatasetCatalog),
     Manifest(DatasetManifest),
+    /// The reply's encoding and bytes.
     Bytes(&'static str, Vec<u8>),
+}
+
+/// Answers one query on `taco/datasets/<dataset>/**`: `item` is the key after that prefix
+/// (none when the key is not under it), `range` the query's `FileRange` (its payload or its
+/// parameters). Blocking file work; the node runs it off the async threads.
+pub fn answer(
+    files: &DatasetFiles,
+    item: Option<&str>,
+    range: Option<FileRange>,
+) -> Result<Answer, ServiceError> {
+    let item = item.ok_or_else(|| ServiceError::BadRequest("not a dataset key".into()))?;
+    Ok(match parse_item(item)? {
+        Item::Catalog => Answer::Catalog(files.catalog()),
+        Item::Manifest => Answer::Manifest(files.manifest()),
+        Item::Sidecar(id) => Answer::Bytes("application/json", files.sidecar(&id)?),
+        Item::File(path) => {
+            let range = range.ok_or_else(|| {
+                ServiceError::BadRequest(
+                    "file/… needs a FileRange payload or ?offset=N;len=M".into(),
+                )
+            })?;
+            Answer::Bytes("application/octet-stream", files.read_range(&path, range)?)
+        }
+    })
 }
 
 /// A dataset served over Zenoh, as a [`Remote`]: the shared [`DatasetClient`].
