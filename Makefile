@@ -2,7 +2,7 @@
 SHELL := /bin/bash
 CARGO ?= cargo
 
-.PHONY: setup bench-setup test lint fmt demo bench clean-venv
+.PHONY: setup bench-setup test lint fmt demo bench fuzz clean-venv
 
 setup:
 	@scripts/setup.sh
@@ -11,12 +11,22 @@ setup:
 bench-setup:
 	@scripts/bench-setup.sh
 
-# Everything CI runs: formatting, lints, docs without broken links, the whole test suite.
+# Everything CI runs: formatting, lints (the fuzz targets' libFuzzer entry points included),
+# docs without broken links, the whole test suite (which replays every committed fuzz input;
+# the coverage-guided runs are `make fuzz`, docs/fuzzing.md).
 test: setup
 	$(CARGO) fmt --all -- --check
-	$(CARGO) clippy --workspace --all-targets --quiet -- -D warnings
+	$(CARGO) clippy --workspace --all-targets --features taco-fuzz/libfuzzer --quiet -- -D warnings
 	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --workspace --no-deps --quiet
 	$(CARGO) test --workspace
+
+# Coverage-guided fuzzing (libFuzzer, nightly, cargo-fuzz installed on first use): each target
+# for FUZZ_SECONDS, an hour by default; `make fuzz FUZZ_SECONDS=60 FUZZ_TARGETS="wire xr"`.
+FUZZ_SECONDS ?= 3600
+FUZZ_TARGETS ?=
+fuzz: setup
+	scripts/setup-fuzz.sh
+	scripts/fuzz.sh $(FUZZ_SECONDS) $(FUZZ_TARGETS)
 
 lint: setup
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
