@@ -51,6 +51,25 @@ pub fn summary(path: &Path) -> Result<Option<mcap::Summary>, ReadError> {
     Ok(reader.finish())
 }
 
+/// The metadata records in `buf` (the bytes a metadata index points at) into `out`, name →
+/// key/values. Their lengths are checked before parsing (a damaged record is left out), and
+/// reading stops at the first error: the reader yields the same error again and again, and a
+/// loop that skipped errors once ran for ever (found by the mcap_index fuzz target).
+pub fn metadata_from(buf: &[u8], out: &mut BTreeMap<String, BTreeMap<String, String>>) {
+    if crate::mcap_guard::check_records(buf, 0).is_err() {
+        return;
+    }
+    for record in mcap::read::LinearReader::sans_magic(buf) {
+        match record {
+            Ok(mcap::records::Record::Metadata(m)) => {
+                out.insert(m.name, m.metadata);
+            }
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+}
+
 /// Every metadata record of a finished file (name → key/values), read through the summary's
 /// index: only the records themselves are read.
 pub fn metadata_records(
@@ -70,20 +89,7 @@ pub fn metadata_records(
             .map_err(io("seeking in"))?;
         let mut buf = vec![0; usize::try_from(index.length).unwrap_or(0).min(64 << 20)];
         file.read_exact(&mut buf).map_err(io("reading"))?;
-        // Lengths the parser would allocate for are checked first; a damaged record is left out.
-        if crate::mcap_guard::check_records(&buf, 0).is_err() {
-            continue;
-        }
-        for record in mcap::read::LinearReader::sans_magic(&buf) {
-            match record {
-                Ok(mcap::records::Record::Metadata(m)) => {
-                    out.insert(m.name, m.metadata);
-                }
-                Ok(_) => {}
-                // The reader yields the same error again and again: stop at the first.
-                Err(_) => break,
-            }
-        }
+        metadata_from(&buf, &mut out);
     }
     Ok(out)
 }

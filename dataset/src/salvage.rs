@@ -16,11 +16,9 @@ use mcap::records::Record;
 
 use crate::cadence::{CADENCE_RECORD, Cadence, CadenceTracker};
 use crate::episode::{close, io_err, move_to_trash, place, write_options};
+use crate::mcap_guard::MAGIC;
 use crate::sidecar::{SalvageInfo, Sidecar};
 use crate::{DatasetLayout, EpisodeError, EpisodeId};
-
-/// The MCAP magic that starts (and ends) a file.
-use crate::mcap_guard::MAGIC;
 
 /// Why a `.partial` could not be salvaged (the file is then left where it is).
 #[derive(Debug, thiserror::Error)]

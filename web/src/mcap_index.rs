@@ -250,21 +250,7 @@ impl McapIndex {
         let mut metadata = BTreeMap::new();
         for index in &summary.metadata_indexes {
             let buf = file.read_at(index.offset, index.length.min(64 << 20))?;
-            if let Err(e) = taco_dataset::mcap_guard::check_records(&buf, 0) {
-                tracing::debug!(error = %e, "a damaged metadata record left out");
-                continue;
-            }
-            for record in mcap::read::LinearReader::sans_magic(&buf) {
-                match record {
-                    Ok(Record::Metadata(m)) => {
-                        metadata.insert(m.name, m.metadata);
-                    }
-                    Ok(_) => {}
-                    // The reader yields the same error again and again: a damaged record
-                    // once looped here for ever (found by the mcap_index fuzz target).
-                    Err(_) => break,
-                }
-            }
+            taco_dataset::reader::metadata_from(&buf, &mut metadata);
         }
         Ok(Self {
             bytes,
