@@ -40,6 +40,9 @@ impl DatasetError {
     }
 }
 
+/// How many times a request that ended at once without a reply is asked again.
+pub const EMPTY_RETRIES: u32 = 4;
+
 /// The dataset service of one dataset.
 #[derive(Debug, Clone)]
 pub struct DatasetClient {
@@ -106,10 +109,13 @@ impl DatasetClient {
 
     async fn get_one<Rep: WireMessage>(&self, item: &str) -> Result<Rep, DatasetError> {
         let key = self.bus.keys().dataset(&self.dataset, item)?;
-        Ok(self
-            .bus
-            .get_one::<FileRange, Rep>(&key, None, self.timeout)
-            .await??)
+        self.asking(|| async {
+            Ok(self
+                .bus
+                .get_one::<FileRange, Rep>(&key, None, self.timeout)
+                .await??)
+        })
+        .await
     }
 
     async fn get_bytes<Req: WireMessage>(
@@ -117,6 +123,37 @@ impl DatasetClient {
         key: &str,
         req: Option<&Req>,
     ) -> Result<Vec<u8>, DatasetError> {
-        Ok(self.bus.get_bytes(key, req, self.timeout).await??)
+        self.asking(|| async { Ok(self.bus.get_bytes(key, req, self.timeout).await??) })
+            .await
+    }
+
+    /// Runs `ask` again (up to [`EMPTY_RETRIES`] times, waiting 25 ms, then twice as long each
+    /// time) while it ends with no reply long before its timeout. Zenoh 1.10 over a TLS link
+    /// sometimes delivers a query's final message without its reply while the queryable's
+    /// session receives a heavy stream, in bursts of some tens of milliseconds (measured:
+    /// `web/tests/secure_deployment.rs`, `tls_replies_lost_under_load`); every request here
+    /// reads or applies an idempotent edit, so asking again is safe. A service that is really
+    /// absent answers "no reply" at once too: that costs under a second more, not a timeout.
+    async fn asking<T, F, Fut>(&self, ask: F) -> Result<T, DatasetError>
+    where
+        F: Fn() -> Fut,
+        Fut: Future<Output = Result<T, DatasetError>>,
+    {
+        let mut pause = Duration::from_millis(25);
+        let mut tries = 0;
+        loop {
+            tries += 1;
+            let started = std::time::Instant::now();
+            match ask().await {
+                Err(DatasetError::Bus(BusError::NoReply { .. }))
+                    if tries <= EMPTY_RETRIES && started.elapsed() < self.timeout / 2 =>
+                {
+                    tracing::debug!(dataset = %self.dataset, tries, "a query ended without its reply: asking again");
+                    tokio::time::sleep(pause).await;
+                    pause *= 2;
+                }
+                other => return other,
+            }
+        }
     }
 }

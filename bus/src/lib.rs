@@ -18,7 +18,7 @@ mod query;
 use std::time::Duration;
 
 pub use config::{BusArgs, DEFAULT_ENDPOINT, Mode};
-pub use dataset::{DatasetClient, DatasetError};
+pub use dataset::{DatasetClient, DatasetError, EMPTY_RETRIES};
 pub use pubsub::{
     Delivery, Publisher, RawPublisher, RawSample, RawSubscriber, Received, Subscriber,
     SubscriberStats,

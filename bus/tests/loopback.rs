@@ -356,3 +356,71 @@ fn config_flags_reach_zenoh() {
         .is_err()
     );
 }
+
+/// A query that ends without its reply (what zenoh over TLS sometimes does under load) is asked
+/// again by the dataset client; one that never gets a reply still fails, after a bounded number
+/// of tries.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_dataset_client_asks_again_when_a_reply_is_lost() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicU32, Ordering};
+    use taco_bus::{BusError, DatasetClient, DatasetError, EMPTY_RETRIES};
+    use taco_proto::DatasetCatalog;
+    timeout(LIMIT, async {
+        let (a, b) = pair().await;
+        let asked = Arc::new(AtomicU32::new(0));
+        let queryable = a
+            .session()
+            .declare_queryable("taco/datasets/play/**")
+            .await
+            .unwrap();
+        let count = asked.clone();
+        tokio::spawn(async move {
+            while let Ok(query) = queryable.recv_async().await {
+                let key = query.key_expr().clone();
+                if key.as_str().ends_with("/manifest") {
+                    // Never answered: dropping a query sends only its final message.
+                    continue;
+                }
+                if key.as_str().ends_with("/sidecar/ready") {
+                    query.reply_err("not found").await.unwrap();
+                    continue;
+                }
+                // The catalog: the first two replies are "lost".
+                if count.fetch_add(1, Ordering::SeqCst) < 2 {
+                    continue;
+                }
+                let catalog = DatasetCatalog {
+                    dataset: "play".into(),
+                    episodes: vec![],
+                };
+                query
+                    .reply(key, catalog.encode().unwrap())
+                    .encoding(DatasetCatalog::ENCODING)
+                    .await
+                    .unwrap();
+            }
+        });
+        let client = DatasetClient::new(b.clone(), "play", Duration::from_secs(10)).unwrap();
+        // Until the queryable's declaration has reached the asker.
+        while matches!(client.sidecar("ready").await, Err(DatasetError::Bus(_))) {}
+        let catalog = client.catalog().await.unwrap();
+        assert_eq!(catalog.dataset, "play");
+        assert_eq!(asked.load(Ordering::SeqCst), 3);
+        let started = std::time::Instant::now();
+        let never = client.manifest().await;
+        assert!(
+            matches!(never, Err(DatasetError::Bus(BusError::NoReply { .. }))),
+            "{never:?}"
+        );
+        // 25 + 50 + 100 + 200 ms between the tries, far below the timeout.
+        assert!(
+            started.elapsed() < Duration::from_secs(5),
+            "{:?}",
+            started.elapsed()
+        );
+        assert_eq!(EMPTY_RETRIES, 4);
+    })
+    .await
+    .expect("test timed out");
+}
