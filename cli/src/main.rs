@@ -87,6 +87,9 @@ enum Command {
     Experiment(Pending),
     /// Browser dashboard.
     Web(Box<taco_web::WebArgs>),
+    /// A Zenoh router for several machines (what `zenohd` is), e.g. with
+    /// configs/zenoh/router-tls-acl.json5: TLS, user/password, access control.
+    Router(Box<taco_bus::BusArgs>),
     /// Live view in Foxglove: the robot's topics (cameras, transforms, states) bridged from
     /// Zenoh to a Foxglove WebSocket server.
     Foxglove(Box<FoxgloveCommand>),
@@ -232,6 +235,7 @@ fn main() -> ExitCode {
             return ExitCode::from(EXIT_NOT_BUILT);
         }
         Command::Web(args) => run_async(|| web(*args)),
+        Command::Router(bus) => run_async(|| router(*bus)),
         Command::Foxglove(cmd) => run_async(|| foxglove(*cmd)),
         Command::Demo(args) => run_async(|| demo::run(args)),
         Command::Bench(args) => run_async(|| bench::run(args)),
@@ -371,6 +375,15 @@ async fn open_bus(args: &taco_bus::BusArgs) -> anyhow::Result<taco_bus::Bus> {
     taco_bus::Bus::open(args)
         .await
         .context("opening the Zenoh session")
+}
+
+/// Routes for the others until Ctrl-C: the mode is router whatever the config file says.
+async fn router(mut bus: taco_bus::BusArgs) -> anyhow::Result<()> {
+    bus.mode = Some(taco_bus::Mode::Router);
+    let session = open_bus(&bus).await?;
+    tracing::info!(zid = %session.session().zid(), "router running (Ctrl-C stops it)");
+    ctrl_c().await;
+    Ok(session.close().await?)
 }
 
 /// Resolves on Ctrl-C (never, if the signal cannot be watched).

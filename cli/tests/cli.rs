@@ -24,6 +24,7 @@ fn help_lists_every_subcommand() {
         "eval",
         "experiment",
         "web",
+        "router",
         "foxglove",
         "demo",
         "bench",

@@ -1,6 +1,7 @@
 //! The dataset commands as a user runs them, in separate processes over Zenoh on loopback:
 //! `taco sim generate` makes a dataset, `taco derive` derives it, `taco dataset serve` serves
-//! it, `taco dataset catalog` lists it and `taco dataset pull` mirrors it byte for byte.
+//! it, `taco dataset catalog` lists it and `taco dataset pull` mirrors it byte for byte; then
+//! the same through `taco router`, every process a client of it.
 
 #![allow(clippy::unwrap_used)] // a test fails loudly by design
 
@@ -61,14 +62,7 @@ fn a_served_dataset_is_listed_and_pulled_by_other_processes() {
         .stdout(Stdio::null())
         .spawn()
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            Instant::now() < deadline,
-            "taco dataset serve never listened"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_listening(port, "taco dataset serve");
     let connect = format!("tcp/127.0.0.1:{port}");
     // The queryable is declared just after the listener opens: retry the first ask briefly.
     let mut catalog = None;
@@ -121,4 +115,60 @@ fn a_served_dataset_is_listed_and_pulled_by_other_processes() {
     assert!(again.contains(" 0 fetched"), "{again}");
     let _ = server.kill();
     let _ = server.wait();
+
+    // Through `taco router`, the server and the asker both clients of it (clients reach each
+    // other only through a router): the catalog and the files come the same way.
+    let port = free_port();
+    let mut router = taco()
+        .args(["router", "--zenoh-listen", &format!("tcp/127.0.0.1:{port}")])
+        .spawn()
+        .unwrap();
+    wait_listening(port, "taco router");
+    let via = format!("tcp/127.0.0.1:{port}");
+    let client = ["--zenoh-mode", "client", "--zenoh-connect", &via];
+    let mut server = taco()
+        .args(["dataset", "serve", "--duration-s", "60", "--root"])
+        .arg(src.path())
+        .args(client)
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut listed = None;
+    for _ in 0..50 {
+        let out = taco()
+            .args(["dataset", "catalog", "--timeout-s", "2"])
+            .args(client)
+            .output()
+            .unwrap();
+        if out.status.success() {
+            listed = Some(String::from_utf8(out.stdout).unwrap());
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let listed: serde_json::Value = serde_json::from_str(&listed.unwrap()).unwrap();
+    assert_eq!(listed, catalog);
+    let routed = tempfile::tempdir().unwrap();
+    ok(taco()
+        .args(["dataset", "pull", "--to"])
+        .arg(routed.path())
+        .args(client)
+        .output()
+        .unwrap());
+    assert!(
+        files(&routed.path().join("play")) == a,
+        "the routed mirror differs"
+    );
+    for p in [&mut server, &mut router] {
+        let _ = p.kill();
+        let _ = p.wait();
+    }
+}
+
+fn wait_listening(port: u16, what: &str) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "{what} never listened");
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
