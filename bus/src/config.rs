@@ -5,8 +5,11 @@
 //! each other (DESIGN.md §7).
 //!
 //! With no endpoint given anywhere, a node joins the one-host topology by itself: it tries to
-//! listen on [`DEFAULT_ENDPOINT`] (or `--zenoh-auto-endpoint`) as a peer, and if another taco node already holds that port it
-//! connects to it as a client instead (the listening peer routes for its clients).
+//! listen on [`DEFAULT_ENDPOINT`] (or `--zenoh-auto-endpoint`) as a peer, and if another taco
+//! node already holds that port it joins it as a peer with a listener of its own on a free
+//! port of the same host. Zenoh's gossip over the first link introduces the peers to each
+//! other, so every node ends up linked to every other: when the node holding the endpoint
+//! stops, the others keep talking, and they reconnect to the next node that takes it.
 
 use std::path::PathBuf;
 
@@ -154,6 +157,14 @@ fn set(config: &mut zenoh::Config, key: &str, value: &str) -> Result<()> {
         })
 }
 
+/// `endpoint` with its port replaced by 0 (any free port of the same address).
+fn any_port(endpoint: &str) -> String {
+    match endpoint.rsplit_once(':') {
+        Some((head, _port)) => format!("{head}:0"),
+        None => endpoint.to_owned(),
+    }
+}
+
 fn json_string(s: &str) -> String {
     format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
 }
@@ -180,14 +191,22 @@ pub(crate) async fn open_session(args: &BusArgs) -> Result<zenoh::Session> {
             Ok(session)
         }
         Err(listen_err) => {
-            let client = BusArgs {
-                mode: Some(Mode::Client),
+            // A peer with a listener of its own beside the link to the hub: gossip through the
+            // hub introduces the peers to each other, so they stay connected when the hub's
+            // holder stops, and reconnect to whichever node holds the endpoint next.
+            let joiner = BusArgs {
+                mode: args.mode.or(Some(Mode::Peer)),
+                listen: if args.mode == Some(Mode::Client) {
+                    Vec::new()
+                } else {
+                    vec![any_port(endpoint)]
+                },
                 connect: vec![endpoint.clone()],
                 ..args.clone()
             };
-            match zenoh::open(client.zenoh_config()?).await {
+            match zenoh::open(joiner.zenoh_config()?).await {
                 Ok(session) => {
-                    tracing::info!(%endpoint, "bus: connected as a client");
+                    tracing::info!(%endpoint, "bus: joined the node listening there");
                     Ok(session)
                 }
                 Err(connect) => Err(BusError::AutoOpen {

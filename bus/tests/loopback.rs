@@ -284,7 +284,7 @@ async fn auto_mode_makes_a_one_host_topology() {
             auto_endpoint: format!("tcp/127.0.0.1:{}", free_port()),
             ..BusArgs::default()
         };
-        // The first node listens; the next two find the port taken and connect as clients.
+        // The first node listens; the next two find the port taken and join it as peers.
         let first = Bus::open(&args).await.unwrap();
         let second = Bus::open(&args).await.unwrap();
         let third = Bus::open(&args).await.unwrap();
@@ -303,6 +303,77 @@ async fn auto_mode_makes_a_one_host_topology() {
     })
     .await
     .expect("test timed out");
+}
+
+/// The node holding the one-host endpoint stops: the others keep talking (gossip linked them
+/// to each other), and a node started later takes the endpoint and reaches them.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_one_host_topology_outlives_the_node_holding_the_endpoint() {
+    timeout(LIMIT, async {
+        let args = BusArgs {
+            auto_endpoint: format!("tcp/127.0.0.1:{}", free_port()),
+            ..BusArgs::default()
+        };
+        let hub = Bus::open(&args).await.unwrap();
+        let sender = Bus::open(&args).await.unwrap();
+        let receiver = Bus::open(&args).await.unwrap();
+        let key = hub.keys().robot_state();
+        let mut sub = receiver
+            .subscriber::<RobotState>(&key, Delivery::Queue(64))
+            .await
+            .unwrap();
+        let publ = sender.publisher::<RobotState>(&key).await.unwrap();
+        let mut state = examples::robot_state();
+        // Until the two peers are linked directly (the hub introduces them).
+        loop {
+            state.seq += 1;
+            publ.put(&state).await.unwrap();
+            if timeout(Duration::from_millis(200), sub.recv())
+                .await
+                .is_ok()
+                && direct_links(&sender) >= 2
+            {
+                break;
+            }
+        }
+        hub.close().await.unwrap();
+        state.seq = 1_000;
+        publ.put(&state).await.unwrap();
+        let got = timeout(Duration::from_secs(5), async {
+            loop {
+                let r = sub.recv().await.unwrap();
+                if r.msg.seq == 1_000 {
+                    break r;
+                }
+            }
+        })
+        .await
+        .expect("the peers lost each other with the hub");
+        assert_eq!(got.msg.seq, 1_000);
+
+        // A node started now takes the endpoint, and the others reconnect to it.
+        let late = Bus::open(&args).await.unwrap();
+        let late_pub = late.publisher::<RobotState>(&key).await.unwrap();
+        assert!(late_pub.wait_for_subscribers(LIMIT).await.unwrap());
+        state.seq = 2_000;
+        late_pub.put(&state).await.unwrap();
+        loop {
+            if sub.recv().await.unwrap().msg.seq == 2_000 {
+                break;
+            }
+        }
+        for bus in [late, receiver, sender] {
+            bus.close().await.unwrap();
+        }
+    })
+    .await
+    .expect("test timed out");
+}
+
+/// How many sessions `bus` has a transport to.
+fn direct_links(bus: &Bus) -> usize {
+    use zenoh::Wait as _;
+    bus.session().info().peers_zid().wait().count()
 }
 
 #[test]
