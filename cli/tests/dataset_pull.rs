@@ -64,27 +64,7 @@ fn a_served_dataset_is_listed_and_pulled_by_other_processes() {
         .unwrap();
     wait_listening(port, "taco dataset serve");
     let connect = format!("tcp/127.0.0.1:{port}");
-    // The queryable is declared just after the listener opens: retry the first ask briefly.
-    let mut catalog = None;
-    for _ in 0..50 {
-        let out = taco()
-            .args([
-                "dataset",
-                "catalog",
-                "--timeout-s",
-                "2",
-                "--zenoh-connect",
-                &connect,
-            ])
-            .output()
-            .unwrap();
-        if out.status.success() {
-            catalog = Some(String::from_utf8(out.stdout).unwrap());
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let catalog: serde_json::Value = serde_json::from_str(&catalog.unwrap()).unwrap();
+    let catalog = first_catalog(&["--zenoh-connect", &connect]);
     let episodes = catalog["episodes"].as_array().unwrap();
     assert!(!episodes.is_empty());
     assert_eq!(episodes[0]["derived_rates_hz"], serde_json::json!([15]));
@@ -133,20 +113,7 @@ fn a_served_dataset_is_listed_and_pulled_by_other_processes() {
         .stdout(Stdio::null())
         .spawn()
         .unwrap();
-    let mut listed = None;
-    for _ in 0..50 {
-        let out = taco()
-            .args(["dataset", "catalog", "--timeout-s", "2"])
-            .args(client)
-            .output()
-            .unwrap();
-        if out.status.success() {
-            listed = Some(String::from_utf8(out.stdout).unwrap());
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let listed: serde_json::Value = serde_json::from_str(&listed.unwrap()).unwrap();
+    let listed = first_catalog(&client);
     assert_eq!(listed, catalog);
     let routed = tempfile::tempdir().unwrap();
     ok(taco()
@@ -163,6 +130,23 @@ fn a_served_dataset_is_listed_and_pulled_by_other_processes() {
         let _ = p.kill();
         let _ = p.wait();
     }
+}
+
+/// `taco dataset catalog` with `bus` flags, asked again briefly: the queryable is declared just
+/// after its process starts.
+fn first_catalog(bus: &[&str]) -> serde_json::Value {
+    for _ in 0..50 {
+        let out = taco()
+            .args(["dataset", "catalog", "--timeout-s", "2"])
+            .args(bus)
+            .output()
+            .unwrap();
+        if out.status.success() {
+            return serde_json::from_slice(&out.stdout).unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    panic!("no catalog through {bus:?}");
 }
 
 fn wait_listening(port: u16, what: &str) {

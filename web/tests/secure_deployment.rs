@@ -109,29 +109,27 @@ enum Client<'a> {
 }
 
 fn client_file(dir: &Path, client: &Client<'_>) -> PathBuf {
+    const CREDENTIALS: &str = "user: \"teleop\", password: \"change-me\"";
     let text = config_file("client-tls.json5");
-    let ca = "root_ca_certificate: \"ca.pem\"";
-    let auth = "auth: { usrpwd: { user: \"teleop\", password: \"change-me\" } },";
-    let with_ca = edit(&text, "\"ca.pem\"", &quoted(&dir.join("ca.pem")));
-    let credentials = |user: &str, pw: &str| {
+    let trusted = edit(&text, "\"ca.pem\"", &quoted(&dir.join("ca.pem")));
+    let as_user = |base: &str, user: &str, pw: &str| {
         edit(
-            &with_ca,
-            "user: \"teleop\", password: \"change-me\"",
+            base,
+            CREDENTIALS,
             &format!("user: \"{user}\", password: \"{pw}\""),
         )
     };
     let (name, text) = match client {
-        Client::User(u) => (*u, credentials(u, &password(u))),
-        Client::WrongPassword => ("wrong", credentials("teleop", "guessed")),
-        Client::NoPassword => ("anonymous", edit(&with_ca, auth, "")),
-        Client::UntrustedCa => (
-            "no-ca",
-            edit(
-                &edit(&text, ca, ""),
-                "user: \"teleop\", password: \"change-me\"",
-                &format!("user: \"teleop\", password: \"{}\"", password("teleop")),
-            ),
-        ),
+        Client::User(u) => (*u, as_user(&trusted, u, &password(u))),
+        Client::WrongPassword => ("wrong", as_user(&trusted, "teleop", "guessed")),
+        Client::NoPassword => {
+            let auth = format!("auth: {{ usrpwd: {{ {CREDENTIALS} }} }},");
+            ("anonymous", edit(&trusted, &auth, ""))
+        }
+        Client::UntrustedCa => {
+            let untrusted = edit(&text, "root_ca_certificate: \"ca.pem\"", "");
+            ("no-ca", as_user(&untrusted, "teleop", &password("teleop")))
+        }
     };
     let path = dir.join(format!("client-{name}.json5"));
     std::fs::write(&path, text).unwrap();
