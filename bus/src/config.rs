@@ -184,37 +184,84 @@ pub(crate) async fn open_session(args: &BusArgs) -> Result<zenoh::Session> {
     let listener = BusArgs {
         listen: vec![endpoint.clone()],
         ..args.clone()
+    }
+    .zenoh_config()?;
+    // A node that finds the port held joins at once: trying to listen first would only make
+    // zenoh log a warning in every later node on the host.
+    let mut listen_err = None;
+    if !tcp_endpoint_taken(endpoint) {
+        match zenoh::open(listener.clone()).await {
+            Ok(session) => {
+                tracing::info!(%endpoint, "bus: listening (first node on this host)");
+                return Ok(session);
+            }
+            Err(e) => listen_err = Some(e),
+        }
+    }
+    // A peer with a listener of its own beside the link to the hub: gossip through the hub
+    // introduces the peers to each other, so they stay connected when the hub's holder stops,
+    // and reconnect to whichever node holds the endpoint next.
+    let joiner = BusArgs {
+        mode: args.mode.or(Some(Mode::Peer)),
+        listen: if args.mode == Some(Mode::Client) {
+            Vec::new()
+        } else {
+            vec![any_port(endpoint)]
+        },
+        connect: vec![endpoint.clone()],
+        ..args.clone()
     };
-    match zenoh::open(listener.zenoh_config()?).await {
+    match zenoh::open(joiner.zenoh_config()?).await {
         Ok(session) => {
-            tracing::info!(%endpoint, "bus: listening (first node on this host)");
+            tracing::info!(%endpoint, "bus: joined the node listening there");
             Ok(session)
         }
-        Err(listen_err) => {
-            // A peer with a listener of its own beside the link to the hub: gossip through the
-            // hub introduces the peers to each other, so they stay connected when the hub's
-            // holder stops, and reconnect to whichever node holds the endpoint next.
-            let joiner = BusArgs {
-                mode: args.mode.or(Some(Mode::Peer)),
-                listen: if args.mode == Some(Mode::Client) {
-                    Vec::new()
-                } else {
-                    vec![any_port(endpoint)]
+        Err(connect) => {
+            // The holder may have stopped since the probe: then the endpoint is ours.
+            let listen = match listen_err {
+                Some(e) => e,
+                None => match zenoh::open(listener).await {
+                    Ok(session) => {
+                        tracing::info!(%endpoint, "bus: listening (the node holding it had stopped)");
+                        return Ok(session);
+                    }
+                    Err(e) => e,
                 },
-                connect: vec![endpoint.clone()],
-                ..args.clone()
             };
-            match zenoh::open(joiner.zenoh_config()?).await {
-                Ok(session) => {
-                    tracing::info!(%endpoint, "bus: joined the node listening there");
-                    Ok(session)
-                }
-                Err(connect) => Err(BusError::AutoOpen {
-                    endpoint: endpoint.clone(),
-                    listen: listen_err,
-                    connect,
-                }),
-            }
+            Err(BusError::AutoOpen {
+                endpoint: endpoint.clone(),
+                listen,
+                connect,
+            })
         }
+    }
+}
+
+/// True when a `tcp/HOST:PORT` endpoint's port is held by a listener on this host already.
+fn tcp_endpoint_taken(endpoint: &str) -> bool {
+    let Some(addr) = endpoint.strip_prefix("tcp/") else {
+        return false;
+    };
+    // Zenoh endpoints may carry metadata or configuration after `?` or `#`.
+    let addr = addr.split(['?', '#']).next().unwrap_or(addr);
+    match std::net::TcpListener::bind(addr) {
+        Ok(_) => false,
+        Err(e) => e.kind() == std::io::ErrorKind::AddrInUse,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_held_tcp_port_is_seen_as_taken_and_a_free_one_is_not() {
+        let held = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = held.local_addr().unwrap().port();
+        assert!(tcp_endpoint_taken(&format!("tcp/127.0.0.1:{port}")));
+        drop(held);
+        assert!(!tcp_endpoint_taken(&format!("tcp/127.0.0.1:{port}")));
+        // Other transports are always tried.
+        assert!(!tcp_endpoint_taken("unixsock-stream//tmp/x.sock"));
     }
 }

@@ -17,6 +17,8 @@ mod interop;
 mod machine;
 mod robot;
 #[cfg(feature = "torch")]
+mod soak;
+#[cfg(feature = "torch")]
 mod train;
 
 use std::path::PathBuf;
@@ -95,6 +97,10 @@ enum Command {
     Foxglove(Box<FoxgloveCommand>),
     /// Run the whole pipeline on this machine, with progress, and report what it measured.
     Demo(demo::DemoArgs),
+    /// The whole pipeline left running for `--minutes`, measured per service (RSS, open
+    /// files, CPU, drops, flags, errors) with every episode read back independently.
+    #[cfg(feature = "torch")]
+    Soak(Box<soak::SoakArgs>),
     /// Run a benchmark against its baseline in the same run.
     Bench(bench::BenchArgs),
     /// Write the schema of every wire message (JSON Schema or protobuf descriptor) to a folder.
@@ -238,6 +244,8 @@ fn main() -> ExitCode {
         Command::Router(bus) => run_async(|| router(*bus)),
         Command::Foxglove(cmd) => run_async(|| foxglove(*cmd)),
         Command::Demo(args) => run_async(|| demo::run(args)),
+        #[cfg(feature = "torch")]
+        Command::Soak(args) => run_async(|| soak::run(*args)),
         Command::Bench(args) => run_async(|| bench::run(args)),
         Command::Schemas { out } => write_schemas(&out),
     };
