@@ -10,6 +10,8 @@
 //! `report.md` with the goals checked (RSS growth < 5 % after warm-up, nothing dropped, no
 //! cadence flag, every episode readable).
 
+mod dashboard;
+mod episodes;
 mod procs;
 mod report;
 mod watch;
@@ -22,18 +24,17 @@ use anyhow::{Context as _, ensure};
 use serde_json::{Value, json};
 use taco_bus::{Bus, BusArgs};
 
+use dashboard::{WebTimes, poll_dashboard};
+use episodes::{read_independently, scan_episodes};
 use procs::Service;
-use report::{
-    DeriveRun, Ending, Episodes, IndependentRead, SoakReport, WebFigures, describe_exit,
-    service_figures,
-};
+use report::{DeriveRun, Ending, SoakReport, WebFigures, describe_exit, service_figures};
 use watch::{Heard, Watch};
 
 /// The name the policy server serves under.
 const POLICY: &str = "soak";
 const DATASET: &str = "play";
-/// The reader of every episode, run with the Python of `make setup`.
-const READ_ALL_PY: &str = include_str!("read_all.py");
+/// The order services are stopped in at the end.
+const STOP_ORDER: [&str; 6] = ["collector", "web", "policy", "sim-r2", "teleop", "sim-r1"];
 /// How long a service gets after SIGINT before it is killed.
 const STOP_GRACE: Duration = Duration::from_secs(30);
 
@@ -136,6 +137,7 @@ pub async fn run(args: SoakArgs) -> anyhow::Result<()> {
     let (mut next_sample, mut next_web, mut next_derive) = (0.0, 5.0, args.derive_every_s);
     let bar = crate::progress_bar("soak", "{pos}/{len} s {msg}");
     bar.set_length(duration_s as u64);
+    let mut stop_asked = std::pin::pin!(stop_signal());
     loop {
         let t = t0.elapsed().as_secs_f64();
         if t >= duration_s {
@@ -177,7 +179,13 @@ pub async fn run(args: SoakArgs) -> anyhow::Result<()> {
             h.episode_events.get("finalized").copied().unwrap_or(0),
             h.closed_loops_started
         ));
-        tokio::time::sleep(Duration::from_millis(250)).await;
+        tokio::select! {
+            () = tokio::time::sleep(Duration::from_millis(250)) => {}
+            () = &mut stop_asked => {
+                tracing::warn!(after_s = t, "soak: stopped early; reporting what was measured");
+                break;
+            }
+        }
     }
     bar.finish_and_clear();
     loops.abort();
@@ -186,7 +194,19 @@ pub async fn run(args: SoakArgs) -> anyhow::Result<()> {
         s.sample(wall_s);
     }
     let endings = tokio::task::spawn_blocking(move || {
-        let endings: Vec<Ending> = services.iter_mut().map(stop).collect();
+        // The collector first, so that it finalizes the episode it records while every
+        // stream still flows (stopping the robot first would end the episode on a gap).
+        let mut endings: Vec<Option<Ending>> = services.iter().map(|_| None).collect();
+        for name in STOP_ORDER {
+            if let Some(i) = services.iter().position(|s| s.name == name) {
+                endings[i] = Some(stop(&mut services[i]));
+            }
+        }
+        let endings: Vec<Ending> = endings
+            .into_iter()
+            .zip(&mut services)
+            .map(|(e, s)| e.unwrap_or_else(|| stop(s)))
+            .collect();
         (services, endings)
     });
     let (services, endings) = endings.await?;
@@ -231,7 +251,7 @@ pub async fn run(args: SoakArgs) -> anyhow::Result<()> {
         .sum();
     let goals = report::goals(&figures, &episodes, lost_on_bus);
     let report = SoakReport {
-        minutes: args.minutes,
+        minutes: wall_s / 60.0,
         warmup_s,
         sample_s: args.sample_s,
         started_unix_s,
@@ -335,6 +355,23 @@ fn start_services(
     Ok(services)
 }
 
+/// Ctrl-C or SIGTERM: the soak ends early, stops its services in order and reports. (They
+/// run in a process group of their own, so a terminal's Ctrl-C reaches only the soak.)
+async fn stop_signal() {
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        () = term => {}
+    }
+}
+
 fn stop(s: &mut Service) -> Ending {
     let early = s.exit.is_some();
     let (status, killed) = s.stop(STOP_GRACE);
@@ -395,223 +432,6 @@ async fn derive(exe: PathBuf, data: PathBuf, logs: PathBuf, at_s: f64) -> Derive
         ok,
         outcome,
     }
-}
-
-/// Request times and failures of the dashboard polls.
-#[derive(Debug, Default)]
-struct WebTimes {
-    ms: Vec<f64>,
-    failures: Vec<String>,
-    polls: u64,
-}
-
-impl WebTimes {
-    fn figures(&self) -> WebFigures {
-        let mut ms = self.ms.clone();
-        ms.sort_by(f64::total_cmp);
-        let at = |p: f64| {
-            ms.get(((ms.len().saturating_sub(1)) as f64 * p).round() as usize)
-                .copied()
-                .unwrap_or(0.0)
-        };
-        WebFigures {
-            requests: (ms.len() + self.failures.len()) as u64,
-            failures: self.failures.len() as u64,
-            first_failures: self.failures.iter().take(5).cloned().collect(),
-            p50_ms: at(0.5),
-            p99_ms: at(0.99),
-            max_ms: ms.last().copied().unwrap_or(0.0),
-        }
-    }
-}
-
-/// What a browser on the episode page asks: the list, one episode (a different one each
-/// time), a camera frame of it, and the live view.
-fn poll_dashboard(addr: std::net::SocketAddr, times: &Mutex<WebTimes>) {
-    let poll = times.lock().map(|mut t| {
-        t.polls += 1;
-        t.polls
-    });
-    let poll = poll.unwrap_or(0);
-    let get = |c: &mut crate::http::Client, path: &str| -> Option<Value> {
-        let t = Instant::now();
-        let r = c.get(path);
-        let ms = t.elapsed().as_secs_f64() * 1e3;
-        let Ok(mut times) = times.lock() else {
-            return None;
-        };
-        match r {
-            Ok(r) if r.status == 200 => {
-                times.ms.push(ms);
-                Some(r.json().unwrap_or(Value::Null))
-            }
-            Ok(r) => {
-                let body = String::from_utf8_lossy(&r.body)
-                    .chars()
-                    .take(200)
-                    .collect::<String>();
-                times
-                    .failures
-                    .push(format!("GET {path}: HTTP {} {body}", r.status));
-                None
-            }
-            Err(e) => {
-                times.failures.push(format!("GET {path}: {e:#}"));
-                None
-            }
-        }
-    };
-    let mut c = match crate::http::Client::connect(addr) {
-        Ok(c) => c,
-        Err(e) => {
-            if let Ok(mut t) = times.lock() {
-                t.failures.push(format!("connecting: {e:#}"));
-            }
-            return;
-        }
-    };
-    let Some(list) = get(&mut c, "/api/episodes") else {
-        return;
-    };
-    // The one being recorded is listed as incomplete, with no file to open yet.
-    let episodes: Vec<Value> = list["episodes"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .filter(|e| e["incomplete"] == false && e["error"].is_null())
-        .cloned()
-        .collect();
-    if !episodes.is_empty() {
-        let e = &episodes[(poll as usize) % episodes.len()];
-        let (dataset, id) = (
-            e["dataset"].as_str().unwrap_or(""),
-            e["id"].as_str().unwrap_or(""),
-        );
-        get(&mut c, &format!("/api/episodes/{dataset}/{id}"));
-        get(
-            &mut c,
-            &format!("/api/episodes/{dataset}/{id}/frame?stream=static/rgb&t_s=1.0"),
-        );
-    }
-    get(&mut c, "/api/live");
-}
-
-/// Every episode's sidecar.
-fn scan_episodes(data: &Path) -> anyhow::Result<Episodes> {
-    let layout = taco_dataset::DatasetLayout::new(data, DATASET)?;
-    let mut e = Episodes::default();
-    let mut sidecars: Vec<PathBuf> = match std::fs::read_dir(layout.meta_dir()) {
-        Ok(d) => d
-            .filter_map(|f| f.ok().map(|f| f.path()))
-            .filter(|p| p.extension().is_some_and(|x| x == "json"))
-            .collect(),
-        Err(_) => Vec::new(),
-    };
-    sidecars.sort();
-    for path in sidecars {
-        let Some(sc) = taco_dataset::Sidecar::read(&path)? else {
-            continue;
-        };
-        e.recorded += 1;
-        e.incomplete += usize::from(sc.incomplete);
-        e.salvaged += usize::from(sc.salvage.is_some());
-        e.total_s += sc.duration_s;
-        e.messages += sc.messages;
-        e.dropped += sc.dropped.values().sum::<u64>();
-        e.flags
-            .extend(sc.flags.iter().map(|f| format!("{}: {f}", sc.episode_id)));
-        if let Ok(id) = sc.episode_id.parse() {
-            e.derived += usize::from(layout.derived(15, &id).exists());
-        }
-    }
-    Ok(e)
-}
-
-/// Every episode through the Python `mcap` package; its counts against the sidecars'.
-fn read_independently(
-    args: &SoakArgs,
-    out: &Path,
-    data: &Path,
-    episodes: &Episodes,
-) -> IndependentRead {
-    let python = args
-        .python
-        .clone()
-        .or_else(|| std::env::var_os("TACO_PYTHON").map(PathBuf::from))
-        .unwrap_or_else(|| PathBuf::from(".venv/bin/python"));
-    let mut read = IndependentRead {
-        reader: format!("Python mcap ({})", python.display()),
-        ..IndependentRead::default()
-    };
-    let script = out.join("read_all.py");
-    let run = std::fs::write(&script, READ_ALL_PY)
-        .context("writing the reader")
-        .and_then(|()| {
-            std::process::Command::new(&python)
-                .arg(&script)
-                .arg(data.join(DATASET))
-                .arg("15")
-                .output()
-                .with_context(|| format!("running {}", python.display()))
-        });
-    let output = match run {
-        Ok(o) if o.status.success() => o.stdout,
-        Ok(o) => {
-            read.not_run = Some(
-                String::from_utf8_lossy(&o.stderr)
-                    .chars()
-                    .take(500)
-                    .collect(),
-            );
-            return read;
-        }
-        Err(e) => {
-            read.not_run = Some(format!("{e:#} (run `make setup`, or give --python)"));
-            return read;
-        }
-    };
-    let v: Value = serde_json::from_slice(&output).unwrap_or(Value::Null);
-    let layout = taco_dataset::DatasetLayout::new(data, DATASET).ok();
-    let Some(eps) = v["episodes"].as_object() else {
-        read.not_run = Some("the reader printed no episodes".into());
-        return read;
-    };
-    read.episodes = eps.len();
-    for (id, ep) in eps {
-        let n = ep["raw_messages"].as_u64().unwrap_or(0);
-        read.messages += n;
-        read.derived_steps += ep["derived_steps"].as_u64().unwrap_or(0);
-        let sidecar = layout
-            .as_ref()
-            .and_then(|l| Some(l.sidecar(&id.parse().ok()?)))
-            .and_then(|p| taco_dataset::Sidecar::read(&p).ok().flatten());
-        let problem = if let Some(err) = ep["error"].as_str() {
-            Some(err.to_owned())
-        } else if ep["summary_messages"].as_u64() != Some(n) {
-            Some(format!(
-                "{n} messages read, the summary counts {}",
-                ep["summary_messages"]
-            ))
-        } else if let Some(sc) = sidecar.filter(|sc| sc.messages != n) {
-            Some(format!(
-                "{n} messages read, the sidecar counts {}",
-                sc.messages
-            ))
-        } else {
-            None
-        };
-        match problem {
-            Some(p) => read.problems.push(format!("{id}: {p}")),
-            None => read.read += 1,
-        }
-    }
-    if read.episodes != episodes.recorded {
-        read.problems.push(format!(
-            "{} raw files, {} sidecars",
-            read.episodes, episodes.recorded
-        ));
-    }
-    read
 }
 
 /// What the bus said of one service.

@@ -46,6 +46,9 @@ impl Service {
         let out = File::create(&log).with_context(|| format!("creating {}", log.display()))?;
         let err = out.try_clone()?;
         let mut cmd = Command::new(exe);
+        // A group of its own: a Ctrl-C in the soak's terminal reaches the soak, which stops
+        // the services in its own order.
+        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
         cmd.args(&args).stdin(Stdio::null()).stdout(out).stderr(err);
         for (k, v) in env {
             cmd.env(k, v);
