@@ -144,9 +144,25 @@ impl BusArgs {
         if !self.connect.is_empty() {
             set(&mut config, "connect/endpoints", &json_list(&self.connect))?;
         }
+        if self.config_file.is_none() {
+            // Camera frames go at DataHigh with CongestionControl::Drop. Zenoh's default
+            // queue there is 2 batches (128 KiB) and a frame that finds no batch free within
+            // 1 ms is dropped: one simulator tick of four camera frames is ~350 KB, so a send
+            // thread held up a few ms by a loaded CPU dropped frames (`taco soak`: a missing
+            // frame in most episodes on 2 cores). 16 batches (1 MiB per link, Zenoh's most)
+            // hold three ticks. A config file of one's own says what it wants.
+            set(
+                &mut config,
+                "transport/link/tx/queue/size/data_high",
+                &TX_QUEUE_DATA_HIGH_BATCHES.to_string(),
+            )?;
+        }
         Ok(config)
     }
 }
+
+/// Batches of the DataHigh send queue of every link (see [`BusArgs::zenoh_config`]).
+pub const TX_QUEUE_DATA_HIGH_BATCHES: usize = 16;
 
 fn set(config: &mut zenoh::Config, key: &str, value: &str) -> Result<()> {
     config

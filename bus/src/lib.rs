@@ -17,7 +17,7 @@ mod query;
 
 use std::time::Duration;
 
-pub use config::{BusArgs, DEFAULT_ENDPOINT, Mode};
+pub use config::{BusArgs, DEFAULT_ENDPOINT, Mode, TX_QUEUE_DATA_HIGH_BATCHES};
 pub use dataset::{DatasetClient, DatasetError, EMPTY_RETRIES};
 pub use pubsub::{
     Delivery, Publisher, RawPublisher, RawSample, RawSubscriber, Received, Subscriber,
@@ -69,8 +69,14 @@ pub enum BusError {
     Encode(#[from] EncodeError),
     #[error(transparent)]
     Decode(#[from] DecodeError),
-    #[error("no reply from `{key}` within {timeout:?}")]
-    NoReply { key: String, timeout: Duration },
+    /// No reply came: the query ended `after` (at `timeout` when nobody answered in time;
+    /// sooner when every queryable it reached finished without one).
+    #[error("no reply from `{key}`: the query ended after {after:.1?} (timeout {timeout:?})")]
+    NoReply {
+        key: String,
+        timeout: Duration,
+        after: Duration,
+    },
     #[error("the subscription to `{0}` is closed")]
     Closed(String),
 }

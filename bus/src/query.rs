@@ -206,6 +206,7 @@ impl Bus {
         req: Option<&Req>,
         timeout: Duration,
     ) -> Result<Result<Rep, QueryError>> {
+        let started = std::time::Instant::now();
         self.get::<Req, Rep>(key, req, timeout)
             .await?
             .into_iter()
@@ -213,6 +214,7 @@ impl Bus {
             .ok_or_else(|| BusError::NoReply {
                 key: key.to_owned(),
                 timeout,
+                after: started.elapsed(),
             })
     }
 
@@ -224,10 +226,12 @@ impl Bus {
         req: Option<&Req>,
         timeout: Duration,
     ) -> Result<std::result::Result<Vec<u8>, QueryError>> {
+        let started = std::time::Instant::now();
         let replies = self.send_get(key, req, timeout).await?;
         let reply = replies.recv_async().await.map_err(|_| BusError::NoReply {
             key: key.to_owned(),
             timeout,
+            after: started.elapsed(),
         })?;
         Ok(match reply.result() {
             Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),

@@ -44,5 +44,22 @@ fn example_configs_parse() {
             file.display()
         );
         assert!(!args.multicast);
+        // The send queue for camera frames as taco sizes it without a file.
+        let queue = config
+            .get_json("transport/link/tx/queue/size/data_high")
+            .unwrap();
+        assert_eq!(
+            queue,
+            taco_bus::TX_QUEUE_DATA_HIGH_BATCHES.to_string(),
+            "{}",
+            file.display()
+        );
     }
+    let flagless = BusArgs::default().zenoh_config().unwrap();
+    assert_eq!(
+        flagless
+            .get_json("transport/link/tx/queue/size/data_high")
+            .unwrap(),
+        "16"
+    );
 }

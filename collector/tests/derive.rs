@@ -123,14 +123,26 @@ fn stamp(ns: u64) -> Option<Timestamp> {
 /// A 30 Hz raw episode of `ticks` ticks: states, commands moving +1 mm in x per tick after
 /// tick 10, a 20×10 rgb and depth camera; frame 7 dropped, frame 12 late by 5 ms.
 fn write_raw(layout: &DatasetLayout, counter: u32, ticks: u64) -> EpisodeId {
+    write_raw_with(layout, counter, ticks, 0)
+}
+
+/// [`write_raw`] with the commands' producer on a clock `cmd_behind_ns` behind the robot's
+/// and the recorder's (received when sent, stamped that much earlier).
+fn write_raw_with(
+    layout: &DatasetLayout,
+    counter: u32,
+    ticks: u64,
+    cmd_behind_ns: u64,
+) -> EpisodeId {
     let id = EpisodeId::new(T0 + u64::from(counter) * 1_000_000_000_000, "r1", counter).unwrap();
     let mut w = EpisodeWriter::create(layout, &id).unwrap();
     let base = T0 + u64::from(counter) * 1_000_000_000_000;
     for i in 0..ticks {
         let t = base + i * PERIOD_NS;
         if i >= 10 {
+            let sent = t - PERIOD_NS / 3;
             let c = EeCommand {
-                stamp_ns: t - PERIOD_NS / 3,
+                stamp_ns: sent - cmd_behind_ns,
                 seq: i,
                 base_from_tcp: Pose {
                     pos_m: [0.4 + 0.001 * (i - 10) as f64, 0.0, 0.3],
@@ -143,7 +155,7 @@ fn write_raw(layout: &DatasetLayout, counter: u32, ticks: u64) -> EpisodeId {
             w.write(
                 "taco/r1/robot/cmd",
                 EeCommand::ENCODING,
-                c.stamp_ns,
+                sent,
                 c.stamp_ns,
                 i,
                 &bytes,
@@ -303,6 +315,51 @@ fn episodes_are_resampled_with_actions_frames_stats_and_incremental_reruns() {
         fourth.outcomes[&second.to_string()],
         Outcome::Derived(_)
     ));
+}
+
+#[test]
+fn commands_stamped_on_a_clock_an_hour_behind_are_found_in_one_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let layout = DatasetLayout::new(dir.path(), "play").unwrap();
+    let hour = 3_600_000_000_000;
+    let ids = [
+        write_raw(&layout, 1, 40),
+        write_raw_with(&layout, 2, 40, hour),
+    ];
+    let report = derive::derive_dataset(&layout, &DeriveConfig::default(), |_, _, _| {}).unwrap();
+    let steps: Vec<Vec<taco_proto::DerivedStep>> = ids
+        .iter()
+        .map(|id| {
+            let Outcome::Derived(d) = &report.outcomes[&id.to_string()] else {
+                panic!("{:?}", report.outcomes);
+            };
+            derived::read_steps(&d.path).unwrap()
+        })
+        .collect();
+    // The same targets and relative actions as when the clocks agree (taken an hour apart,
+    // every step's command in effect was the episode's last: x = 0.429).
+    assert_eq!(steps[0].len(), steps[1].len());
+    for (a, b) in steps[0].iter().zip(&steps[1]) {
+        assert_eq!(a.actions, b.actions, "step {}", a.seq);
+        assert_eq!(a.rel_actions_world, b.rel_actions_world, "step {}", a.seq);
+        // The commands keep their producer's stamps.
+        assert_eq!(
+            b.command_stamp_ns.map(|c| c + hour - 1_000_000_000_000),
+            a.command_stamp_ns,
+            "step {}",
+            a.seq
+        );
+    }
+    // The file says which offsets it mapped; agreeing clocks are not mapped.
+    let meta = |id: &EpisodeId| {
+        let path = layout.derived(15, id);
+        taco_dataset::reader::metadata_records(&path).unwrap()[derived::DERIVED_RECORD].clone()
+    };
+    assert!(!meta(&ids[0]).contains_key("clock_offsets_ms"));
+    let offsets: serde_json::Value =
+        serde_json::from_str(&meta(&ids[1])["clock_offsets_ms"]).unwrap();
+    assert_eq!(offsets["robot/cmd"], serde_json::json!([3_600_000.0]));
+    assert_eq!(offsets["robot/state"], serde_json::json!([0.0]));
 }
 
 #[test]

@@ -12,6 +12,8 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+use crate::clock;
+
 /// Below this fraction of its target rate a channel is flagged.
 pub const MIN_RATE_FRACTION: f64 = 0.95;
 /// A gap longer than this many periods flags the channel.
@@ -37,6 +39,13 @@ pub struct ChannelCadence {
     pub first_stamp_ns: Option<u64>,
     pub last_stamp_ns: Option<u64>,
     pub flags: Vec<String>,
+    /// Set when the producer's clock disagreed with the recorder's beyond
+    /// [`crate::clock::CLOCK_TOLERANCE_NS`] (a wall-clock step between the two processes'
+    /// starts, or another machine's clock): the offsets of each stretch of the stream, ms, by
+    /// which its stamps were mapped onto the recorder's clock before the gaps and the window
+    /// were measured (the stamps above are then on the recorder's clock).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub clock_offsets_ms: Vec<f64>,
 }
 
 /// Skew between two cameras: for each frame of the first, the distance to the nearest frame
@@ -84,6 +93,8 @@ struct Track {
     missing_by_seq: u64,
     non_increasing: u64,
     stamps: Vec<u64>,
+    /// The recorder's receive time of each message, beside `stamps`.
+    received: Vec<u64>,
 }
 
 /// Collects stamps while an episode is written; [`CadenceTracker::finish`] reports.
@@ -118,8 +129,21 @@ impl CadenceTracker {
         Self::default()
     }
 
-    /// One message of `topic` with its producer stamp and, when it has one, its sequence number.
+    /// One message of `topic` with its producer stamp and, when it has one, its sequence
+    /// number, stamped and received on one clock (generated play, a replay).
     pub fn observe(&mut self, topic: &str, stamp_ns: u64, seq: Option<u64>) {
+        self.observe_received(topic, stamp_ns, stamp_ns, seq);
+    }
+
+    /// One message of `topic` with its producer's stamp, the recorder's receive time and,
+    /// when it has one, its sequence number.
+    pub fn observe_received(
+        &mut self,
+        topic: &str,
+        stamp_ns: u64,
+        received_ns: u64,
+        seq: Option<u64>,
+    ) {
         let track = self
             .tracks
             .entry(topic.to_owned())
@@ -140,6 +164,7 @@ impl CadenceTracker {
             track.non_increasing += 1;
         }
         track.stamps.push(stamp_ns);
+        track.received.push(received_ns);
     }
 
     /// The report for an episode recorded from `start_ns` to `end_ns`.
@@ -174,7 +199,24 @@ impl CadenceTracker {
 }
 
 fn channel_cadence(t: &Track, start_ns: u64, end_ns: u64, window_s: f64) -> ChannelCadence {
-    let mut sorted = t.stamps.clone();
+    let pairs: Vec<(u64, u64)> = t
+        .stamps
+        .iter()
+        .copied()
+        .zip(t.received.iter().copied())
+        .collect();
+    let offsets = clock::stream_offsets(&pairs);
+    // The window is on the recorder's clock; a producer on another clock is measured on it.
+    let mapped = offsets.iter().any(|o| o.abs() > clock::CLOCK_TOLERANCE_NS);
+    let mut sorted: Vec<u64> = if mapped {
+        pairs
+            .iter()
+            .zip(&offsets)
+            .map(|(&(stamp, _), &o)| clock::on_receiver_clock(stamp, o))
+            .collect()
+    } else {
+        t.stamps.clone()
+    };
     sorted.sort_unstable();
     let achieved_hz = if window_s > 0.0 {
         t.messages as f64 / window_s
@@ -228,6 +270,11 @@ fn channel_cadence(t: &Track, start_ns: u64, end_ns: u64, window_s: f64) -> Chan
         first_stamp_ns: sorted.first().copied(),
         last_stamp_ns: sorted.last().copied(),
         flags,
+        clock_offsets_ms: if mapped {
+            clock::offsets_ms(&offsets)
+        } else {
+            Vec::new()
+        },
     }
 }
 
@@ -279,6 +326,54 @@ mod tests {
         assert_eq!((s.missing_by_seq, s.missing_by_stamp), (0, 0));
         assert!((s.worst_gap_ms - 33.333).abs() < 0.01);
         assert!(!c.flagged(), "{:?}", c.flags);
+    }
+
+    #[test]
+    fn a_producer_on_another_clock_is_measured_on_the_recorders() {
+        let period = 1_000_000_000 / 30;
+        let hour = 3_600_000_000_000u64;
+        let start = 2 * hour;
+        // The producer started after the wall clock was stepped an hour back; the recorder
+        // before. Received 1 ms after each stamp, on the recorder's clock.
+        let mut t = CadenceTracker::new();
+        for i in 0..300u64 {
+            let stamp = start - hour + i * period;
+            t.observe_received(STATE, stamp, stamp + hour + MS, Some(i));
+        }
+        let c = t.finish(start, start + 300 * period);
+        assert!(!c.flagged(), "{:?}", c.flags);
+        let s = &c.channels[STATE];
+        assert_eq!(s.clock_offsets_ms, vec![3_600_001.0]);
+        assert!((s.worst_gap_ms - 33.333).abs() < 1.01, "{}", s.worst_gap_ms);
+        // Started again half-way, 0.2 s later, after a step of an hour forward: one stretch
+        // each, no hour-long gap, and the 0.2 s restart is the one gap there was.
+        let mut t = CadenceTracker::new();
+        for i in 0..300u64 {
+            let received = start + i * period + MS;
+            let stamp = if i < 150 {
+                received - MS
+            } else {
+                received - MS + 200 * MS + hour
+            };
+            let received = if i < 150 {
+                received
+            } else {
+                received + 200 * MS
+            };
+            t.observe_received(STATE, stamp, received, Some(i % 150));
+        }
+        let c = t.finish(start, start + 300 * period + 200 * MS);
+        let s = &c.channels[STATE];
+        assert_eq!(s.clock_offsets_ms.len(), 2, "{s:?}");
+        assert!((s.worst_gap_ms - 233.3).abs() < 1.01, "{}", s.worst_gap_ms);
+        // Clocks that agree are read exactly as stamped.
+        let mut t = CadenceTracker::new();
+        for i in 0..300u64 {
+            t.observe_received(STATE, i * period, i * period + 3 * MS, Some(i));
+        }
+        let c = t.finish(0, 300 * period);
+        assert!(c.channels[STATE].clock_offsets_ms.is_empty());
+        assert_eq!(c.channels[STATE].last_stamp_ns, Some(299 * period));
     }
 
     #[test]

@@ -7,13 +7,15 @@
 //! - [`recording::EpisodeRecording`]: one episode from its start record to its sidecar, shared
 //!   by the collector and the simulator's generator.
 //! - [`salvage`]: a `.partial` left by a crash → a valid, `incomplete` episode.
-//! - [`cadence`]: achieved rates, drops, gaps and camera skew from message stamps.
+//! - [`cadence`]: achieved rates, drops, gaps and camera skew from message stamps; [`clock`]:
+//!   producer clocks that disagree with the recorder's, found and mapped.
 //! - [`compression`]: chunk compression per file, chosen from per-channel measurements.
 //! - [`derived`]: what a derived episode file holds, and `stats.json`.
 //! - [`reader`]: summaries and metadata records of files of any size, by seeking.
 //! - [`sidecar`]: `meta/<id>.json`, written atomically.
 
 pub mod cadence;
+pub mod clock;
 pub mod compression;
 pub mod derived;
 pub mod episode;

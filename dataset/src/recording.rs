@@ -136,7 +136,8 @@ impl EpisodeRecording {
         payload: &[u8],
     ) -> Result<(), EpisodeError> {
         self.write_latched(topic, encoding, log_time_ns, publish_time_ns, seq, payload)?;
-        self.tracker.observe(topic, publish_time_ns, seq);
+        self.tracker
+            .observe_received(topic, publish_time_ns, log_time_ns, seq);
         Ok(())
     }
 

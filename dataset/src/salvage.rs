@@ -138,9 +138,10 @@ fn copy_records(
                     ..header
                 };
                 out.write_to_known_channel(&h, &data).map_err(&mcap_err)?;
-                c.tracker.observe(
+                c.tracker.observe_received(
                     topic,
                     header.publish_time,
+                    header.log_time,
                     has_seq.then_some(u64::from(header.sequence)),
                 );
                 c.first_log_ns = Some(

@@ -61,11 +61,31 @@ pub use wire::{Format, Qos, Schema, WireMessage, decode};
 /// rates) survives a stepped wall clock (an NTP jump, a manual `date`); NTP's rate corrections
 /// still apply, since Linux slews the monotonic clock with them. A step is followed only at
 /// the next process start. A clock before 1970 reads as 0 rather than failing.
+///
+/// [`CLOCK_STEP_ENV`] moves the anchor, as a wall-clock step just before the process started
+/// would: CI cannot `date -s`, so tests and drills start a process on a stepped clock this way.
 pub fn now_ns() -> u64 {
     static ANCHOR: std::sync::OnceLock<(std::time::Instant, u64)> = std::sync::OnceLock::new();
-    let (instant, wall_ns) = ANCHOR.get_or_init(|| (std::time::Instant::now(), wall_clock_ns()));
+    let (instant, wall_ns) = ANCHOR.get_or_init(|| {
+        let step_ns = clock_step_ns(std::env::var(CLOCK_STEP_ENV).ok().as_deref());
+        (
+            std::time::Instant::now(),
+            wall_clock_ns().saturating_add_signed(step_ns),
+        )
+    });
     let elapsed_ns = u64::try_from(instant.elapsed().as_nanos()).unwrap_or(u64::MAX);
     wall_ns.saturating_add(elapsed_ns)
+}
+
+/// Seconds (signed, fractional) added to this process's clock at its start; see [`now_ns`].
+pub const CLOCK_STEP_ENV: &str = "TACO_CLOCK_STEP_S";
+
+/// The step of [`CLOCK_STEP_ENV`] in ns: none when unset or not a number within ±100 years.
+fn clock_step_ns(value: Option<&str>) -> i64 {
+    value
+        .and_then(|v| v.trim().parse::<f64>().ok())
+        .filter(|s| s.is_finite() && s.abs() < 100.0 * 365.25 * 86_400.0)
+        .map_or(0, |s| (s * 1e9) as i64)
 }
 
 /// The system wall clock as ns since the Unix epoch (steps with it); [`now_ns`] is what stamps.
@@ -79,6 +99,16 @@ pub fn wall_clock_ns() -> u64 {
 #[cfg(test)]
 mod clock_tests {
     use super::*;
+
+    #[test]
+    fn a_clock_step_is_read_from_its_variable_or_ignored() {
+        assert_eq!(clock_step_ns(None), 0);
+        assert_eq!(clock_step_ns(Some("-3600")), -3_600_000_000_000);
+        assert_eq!(clock_step_ns(Some(" 0.25 ")), 250_000_000);
+        for bad in ["", "soon", "NaN", "inf", "1e12"] {
+            assert_eq!(clock_step_ns(Some(bad)), 0, "{bad}");
+        }
+    }
 
     #[test]
     fn the_process_clock_never_goes_back_and_tracks_the_wall_clock() {

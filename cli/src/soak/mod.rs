@@ -47,7 +47,8 @@ pub struct SoakArgs {
     #[arg(long, default_value = "soak-out")]
     out: PathBuf,
     /// Seconds from the start whose memory growth does not count (allocators, caches and
-    /// Zenoh's buffers filling) [default: a quarter of the run, at most 300].
+    /// Zenoh's buffers filling: the dashboard's 256 MiB chunk cache took 10–15 min of polls
+    /// to fill) [default: a quarter of the run, at most 900].
     #[arg(long)]
     warmup_s: Option<f64>,
     /// Seconds between samples of each process.
@@ -88,7 +89,7 @@ pub async fn run(args: SoakArgs) -> anyhow::Result<()> {
         "--episode-s MIN MAX with 0 < MIN <= MAX"
     );
     let duration_s = args.minutes * 60.0;
-    let warmup_s = args.warmup_s.unwrap_or((duration_s / 4.0).min(300.0));
+    let warmup_s = args.warmup_s.unwrap_or((duration_s / 4.0).min(900.0));
     let out = &args.out;
     let data = out.join("data");
     let logs = out.join("logs");

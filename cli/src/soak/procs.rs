@@ -16,6 +16,9 @@ pub struct ProcSample {
     /// Seconds since the soak's services started.
     pub t_s: f64,
     pub rss_kib: u64,
+    /// The private (anonymous) part of the resident set: heap, stacks, caches. The rest of
+    /// RSS is file-backed pages shared with other processes (the binary, libtorch).
+    pub anon_kib: u64,
     pub open_files: u64,
     /// User + system CPU time so far.
     pub cpu_s: f64,
@@ -134,18 +137,19 @@ pub fn read_proc(pid: u32, t_s: f64) -> std::io::Result<ProcSample> {
     let open_files = std::fs::read_dir(dir.join("fd"))?.count() as u64;
     Ok(ProcSample {
         t_s,
-        rss_kib: rss_kib(&status).unwrap_or(0),
+        rss_kib: status_kib(&status, "VmRSS:").unwrap_or(0),
+        anon_kib: status_kib(&status, "RssAnon:").unwrap_or(0),
         open_files,
         cpu_s: cpu_ticks(&stat).unwrap_or(0) as f64
             / rustix::param::clock_ticks_per_second().max(1) as f64,
     })
 }
 
-/// `VmRSS:  1234 kB` of `/proc/<pid>/status`.
-fn rss_kib(status: &str) -> Option<u64> {
+/// A `Name:  1234 kB` line of `/proc/<pid>/status`.
+fn status_kib(status: &str, name: &str) -> Option<u64> {
     status
         .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .find_map(|l| l.strip_prefix(name))
         .and_then(|v| v.split_whitespace().next())
         .and_then(|v| v.parse().ok())
 }
@@ -201,15 +205,19 @@ mod tests {
 
     #[test]
     fn resident_memory_comes_from_vm_rss() {
-        let status = "Name:\ttaco\nVmPeak:\t  99 kB\nVmRSS:\t   51200 kB\nThreads:\t9\n";
-        assert_eq!(rss_kib(status), Some(51200));
-        assert_eq!(rss_kib("Name:\tx\n"), None);
+        let status = "Name:\ttaco\nVmPeak:\t  99 kB\nVmRSS:\t   51200 kB\nRssAnon:\t 2048 kB\n";
+        assert_eq!(status_kib(status, "VmRSS:"), Some(51200));
+        assert_eq!(status_kib(status, "RssAnon:"), Some(2048));
+        assert_eq!(status_kib("Name:\tx\n", "VmRSS:"), None);
     }
 
     #[test]
     fn this_process_can_be_sampled() {
         let s = read_proc(std::process::id(), 0.0).unwrap();
-        assert!(s.rss_kib > 0 && s.open_files > 0, "{s:?}");
+        assert!(
+            s.rss_kib >= s.anon_kib && s.anon_kib > 0 && s.open_files > 0,
+            "{s:?}"
+        );
     }
 
     #[test]

@@ -53,6 +53,11 @@ pub struct ServiceFigures {
     pub rss_max_mib: f64,
     /// End against after-warm-up, percent.
     pub rss_growth_pct: Option<f64>,
+    /// The private part of RSS (see [`ProcSample::anon_kib`]): after the warm-up, at the end,
+    /// and its growth, percent (the shared pages of RSS do not grow, so they dilute RSS's).
+    pub anon_after_warmup_mib: Option<f64>,
+    pub anon_end_mib: f64,
+    pub anon_growth_pct: Option<f64>,
     pub open_files_start: u64,
     pub open_files_after_warmup: Option<u64>,
     pub open_files_end: u64,
@@ -102,6 +107,14 @@ pub fn service_figures(
         rss_growth_pct: match (warm, last) {
             (Some(w), Some(l)) if w.rss_kib > 0 && l.t_s > w.t_s => {
                 Some((l.rss_kib as f64 - w.rss_kib as f64) / w.rss_kib as f64 * 100.0)
+            }
+            _ => None,
+        },
+        anon_after_warmup_mib: warm.map(|s| s.anon_kib as f64 / 1024.0),
+        anon_end_mib: last.map_or(0.0, |s| s.anon_kib as f64 / 1024.0),
+        anon_growth_pct: match (warm, last) {
+            (Some(w), Some(l)) if w.anon_kib > 0 && l.t_s > w.t_s => {
+                Some((l.anon_kib as f64 - w.anon_kib as f64) / w.anon_kib as f64 * 100.0)
             }
             _ => None,
         },
@@ -276,9 +289,9 @@ pub fn markdown(r: &SoakReport) -> String {
     );
     let _ = writeln!(
         s,
-        "| service | RSS MiB start → warm → end (max) | growth | open files start → end (max) | CPU % of a core | log errors / warnings | ended |"
+        "| service | RSS MiB start → warm → end (max) | growth | private MiB warm → end (growth) | open files start → end (max) | CPU % of a core | log errors / warnings | ended |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     for f in &r.services {
         let warm = f
             .rss_after_warmup_mib
@@ -286,9 +299,13 @@ pub fn markdown(r: &SoakReport) -> String {
         let growth = f
             .rss_growth_pct
             .map_or("n/a".into(), |g| format!("{g:+.1} %"));
+        let anon = match (f.anon_after_warmup_mib, f.anon_growth_pct) {
+            (Some(w), Some(g)) => format!("{w:.1} → {:.1} ({g:+.1} %)", f.anon_end_mib),
+            _ => format!("→ {:.1}", f.anon_end_mib),
+        };
         let _ = writeln!(
             s,
-            "| {} | {:.1} → {warm} → {:.1} ({:.1}) | {growth} | {} → {} ({}) | {:.1} | {} / {} | {}{} |",
+            "| {} | {:.1} → {warm} → {:.1} ({:.1}) | {growth} | {anon} | {} → {} ({}) | {:.1} | {} / {} | {}{} |",
             f.name,
             f.rss_start_mib,
             f.rss_end_mib,
@@ -353,4 +370,90 @@ pub fn markdown(r: &SoakReport) -> String {
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn service(name: &str, rss_kib: [u64; 3]) -> ServiceFigures {
+        let samples: Vec<ProcSample> = rss_kib
+            .iter()
+            .enumerate()
+            .map(|(i, &rss_kib)| ProcSample {
+                t_s: i as f64 * 100.0,
+                rss_kib,
+                anon_kib: rss_kib / 2,
+                open_files: 40,
+                cpu_s: i as f64,
+            })
+            .collect();
+        let ending = Ending {
+            how: "clean".into(),
+            early: false,
+            killed: false,
+        };
+        service_figures(
+            name,
+            String::new(),
+            &samples,
+            50.0,
+            ending,
+            LogCounts::default(),
+            Value::Null,
+        )
+    }
+
+    fn read(n: usize) -> Option<IndependentRead> {
+        Some(IndependentRead {
+            episodes: n,
+            read: n,
+            ..IndependentRead::default()
+        })
+    }
+
+    #[test]
+    fn growth_is_measured_after_the_warm_up() {
+        let s = service("web", [100_000, 200_000, 204_000]);
+        assert_eq!(s.rss_after_warmup_mib, Some(200_000.0 / 1024.0));
+        assert!((s.rss_growth_pct.unwrap() - 2.0).abs() < 1e-9);
+        assert!(
+            (s.cpu_pct_of_core - 1.0).abs() < 1e-9,
+            "{}",
+            s.cpu_pct_of_core
+        );
+    }
+
+    #[test]
+    fn each_goal_fails_on_its_own_defect() {
+        let episodes = Episodes {
+            recorded: 3,
+            independent_read: read(3),
+            ..Episodes::default()
+        };
+        let fine = [service("a", [1, 100, 104])];
+        assert!(goals(&fine, &episodes, 0).iter().all(|g| g.met));
+        let grown = [service("a", [1, 100, 106])];
+        assert!(!goals(&grown, &episodes, 0)[0].met);
+        assert!(!goals(&fine, &episodes, 1)[1].met);
+        let flagged = Episodes {
+            flags: vec!["x: gap".into()],
+            ..episodes.clone()
+        };
+        assert!(!goals(&fine, &flagged, 0)[2].met);
+        let unread = Episodes {
+            independent_read: read(2),
+            ..episodes.clone()
+        };
+        assert!(!goals(&fine, &unread, 0)[3].met);
+        let mut killed = service("a", [1, 100, 104]);
+        killed.ending.killed = true;
+        assert!(!goals(&[killed], &episodes, 0)[4].met);
+        // Nothing recorded meets nothing.
+        let none = Episodes {
+            independent_read: read(0),
+            ..Episodes::default()
+        };
+        assert!(!goals(&fine, &none, 0)[2].met && !goals(&fine, &none, 0)[3].met);
+    }
 }

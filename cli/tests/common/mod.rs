@@ -27,3 +27,24 @@ pub fn ok(out: Output) -> String {
 pub fn free_port() -> u16 {
     taco_bus::free_loopback_port().unwrap()
 }
+
+/// SIGINT, the Ctrl-C every taco service stops cleanly on.
+pub fn interrupt(child: &std::process::Child) {
+    if let Some(pid) = rustix::process::Pid::from_raw(child.id() as i32) {
+        let _ = rustix::process::kill_process(pid, rustix::process::Signal::INT);
+    }
+}
+
+/// Waits for `child` to exit successfully within `within` (killed and failing otherwise).
+pub fn wait_ok(child: &mut std::process::Child, within: std::time::Duration, what: &str) {
+    let deadline = std::time::Instant::now() + within;
+    while std::time::Instant::now() < deadline {
+        if let Some(status) = child.try_wait().unwrap() {
+            assert!(status.success(), "{what}: {status}");
+            return;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let _ = child.kill();
+    panic!("{what} did not end within {within:?}");
+}

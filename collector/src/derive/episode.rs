@@ -156,7 +156,7 @@ pub fn derive_episode(
     emit(&mut writer, &mut pending, &mut next_step, true)?;
     let (pos, rot) = config.scale();
     let json = |v: serde_json::Value| v.to_string();
-    let metadata = BTreeMap::from([
+    let mut metadata = BTreeMap::from([
         ("episode_id".to_owned(), id.to_string()),
         ("source_sha256".to_owned(), scan.sha256.clone()),
         ("source_bytes".to_owned(), scan.bytes.to_string()),
@@ -181,6 +181,12 @@ pub fn derive_episode(
             concat!("taco ", env!("CARGO_PKG_VERSION")).to_owned(),
         ),
     ]);
+    if !scan.clock_offsets_ms.is_empty() {
+        metadata.insert(
+            "clock_offsets_ms".to_owned(),
+            json(serde_json::json!(scan.clock_offsets_ms)),
+        );
+    }
     let finished = writer.finish_with_record(DERIVED_RECORD, metadata)?;
     Ok(EpisodeDerived {
         entry: DerivedEntry {

@@ -85,12 +85,64 @@ pub(super) struct Scan {
     pub(super) unreadable: u64,
     pub(super) sha256: String,
     pub(super) bytes: u64,
+    /// When the producers' clocks disagreed (see [`taco_dataset::clock`]): each stream's
+    /// offsets to the recorder's clock, ms, by which its stamps were mapped onto that clock.
+    pub(super) clock_offsets_ms: BTreeMap<String, Vec<f64>>,
+}
+
+/// Per stream (`robot/state`, `robot/cmd`, `sim/scene`, `camera/<stream>`): (stamp, receive
+/// time) of each message kept, in the order kept.
+type Clocks = BTreeMap<String, Vec<(u64, u64)>>;
+
+fn clocked(clocks: &mut Clocks, stream: &str, stamp_ns: u64, log_ns: u64) {
+    clocks
+        .entry(stream.to_owned())
+        .or_default()
+        .push((stamp_ns, log_ns));
+}
+
+/// Where the producers' clocks disagree beyond the tolerance (a teleop started after a
+/// wall-clock step, a camera on another machine), every stream's stamps go onto the
+/// recorder's clock, so that the command in effect, the nearest frame and the nearest scene
+/// are found in one time; else every stamp stays as its producer wrote it.
+fn map_clocks(out: &mut Scan, clocks: &Clocks) {
+    use taco_dataset::clock::{CLOCK_TOLERANCE_NS, offsets_ms, on_receiver_clock, stream_offsets};
+    let offsets: BTreeMap<&str, Vec<i64>> = clocks
+        .iter()
+        .map(|(k, v)| (k.as_str(), stream_offsets(v)))
+        .collect();
+    let all = offsets.values().flatten();
+    let (lo, hi) = all.fold((i64::MAX, i64::MIN), |(lo, hi), &o| (lo.min(o), hi.max(o)));
+    if lo > hi || hi - lo <= CLOCK_TOLERANCE_NS {
+        return;
+    }
+    let remap = |stamps: &mut dyn Iterator<Item = &mut u64>, stream: &str| {
+        if let Some(o) = offsets.get(stream) {
+            for (t, off) in stamps.zip(o) {
+                *t = on_receiver_clock(*t, *off);
+            }
+        }
+    };
+    remap(&mut out.states.iter_mut().map(|(t, _)| t), "robot/state");
+    remap(&mut out.commands.iter_mut().map(|(t, _)| t), "robot/cmd");
+    remap(&mut out.scenes.iter_mut().map(|(t, _)| t), "sim/scene");
+    for (stream, frames) in &mut out.frames {
+        remap(
+            &mut frames.iter_mut().map(|(t, _)| t),
+            &format!("camera/{stream}"),
+        );
+    }
+    out.clock_offsets_ms = offsets
+        .iter()
+        .map(|(k, o)| ((*k).to_owned(), offsets_ms(o)))
+        .collect();
 }
 
 pub(super) fn scan(path: &Path) -> Result<Scan, DeriveError> {
     let file = File::open(path).map_err(io_err("opening", path))?;
     let mut hashing = Hashing::new(BufReader::with_capacity(1 << 20, file));
     let mut out = Scan::default();
+    let mut clocks = Clocks::new();
     let reader = mcap::io::MessageReader::new(&mut hashing);
     for m in reader {
         let m = m.map_err(|source| DeriveError::Read {
@@ -103,14 +155,26 @@ pub(super) fn scan(path: &Path) -> Result<Scan, DeriveError> {
             let v = out.frames.entry(stream.to_owned()).or_default();
             let ordinal = v.len() as u64;
             v.push((m.publish_time, ordinal));
+            clocked(
+                &mut clocks,
+                &format!("camera/{stream}"),
+                m.publish_time,
+                m.log_time,
+            );
         } else if topic.ends_with("/robot/state") {
             match taco_proto::decode::<RobotState>(encoding, &m.data) {
-                Ok(s) => out.states.push((s.stamp_ns, s)),
+                Ok(s) => {
+                    clocked(&mut clocks, "robot/state", s.stamp_ns, m.log_time);
+                    out.states.push((s.stamp_ns, s));
+                }
                 Err(_) => out.unreadable += 1,
             }
         } else if topic.ends_with("/robot/cmd") {
             match taco_proto::decode::<EeCommand>(encoding, &m.data) {
-                Ok(c) => out.commands.push((c.stamp_ns, c)),
+                Ok(c) => {
+                    clocked(&mut clocks, "robot/cmd", c.stamp_ns, m.log_time);
+                    out.commands.push((c.stamp_ns, c));
+                }
                 Err(_) => out.unreadable += 1,
             }
         } else if topic.ends_with("/sim/scene") {
@@ -122,6 +186,7 @@ pub(super) fn scan(path: &Path) -> Result<Scan, DeriveError> {
                     }
                     // A state with another layout cannot share a column layout: skipped.
                     if values.len() == out.scene_fields.len() {
+                        clocked(&mut clocks, "sim/scene", s.stamp_ns, m.log_time);
                         out.scenes.push((s.stamp_ns, values));
                     } else {
                         out.unreadable += 1;
@@ -133,6 +198,7 @@ pub(super) fn scan(path: &Path) -> Result<Scan, DeriveError> {
     }
     // The reader stops at the end of the data section; hash the summary too.
     std::io::copy(&mut hashing, &mut std::io::sink()).map_err(io_err("reading", path))?;
+    map_clocks(&mut out, &clocks);
     out.states.sort_by_key(|(t, _)| *t);
     out.commands.sort_by_key(|(t, _)| *t);
     out.scenes.sort_by_key(|(t, _)| *t);
@@ -183,11 +249,11 @@ pub(super) fn plan(
         }
         let t_next = grid_ns(t0, rate_hz, k + 1);
         let si = nearest(&state_stamps, t).unwrap_or(0);
-        let (state_ns, state) = &scan.states[si];
+        let state = &scan.states[si].1;
         let (target, command_ns) = match last_before(&cmd_stamps, t_next) {
             Some(ci) => (
                 target_of_command(&scan.commands[ci].1),
-                Some(cmd_stamps[ci]),
+                Some(scan.commands[ci].1.stamp_ns),
             ),
             None => (target_of_state(state), None),
         };
@@ -224,7 +290,8 @@ pub(super) fn plan(
             actions: target.to_action().to_vec(),
             rel_actions_world: rel.world.to_vec(),
             rel_actions_gripper: rel.gripper_frame.to_vec(),
-            robot_state_stamp_ns: *state_ns,
+            // The producers' own stamps, which name the messages used.
+            robot_state_stamp_ns: state.stamp_ns,
             command_stamp_ns: command_ns,
             scene_stamp_ns: scene_ns,
             camera_alignment_ms: alignment,
