@@ -5,7 +5,7 @@
 
 #![allow(clippy::unwrap_used)] // a test fails loudly by design
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -137,15 +137,6 @@ async fn stream(bus: &Bus, seconds: f64, seq0: u64) {
     }
 }
 
-fn python() -> PathBuf {
-    std::env::var_os("TACO_PYTHON")
-        .map(PathBuf::from)
-        .or_else(|| option_env!("TACO_PYTHON").map(PathBuf::from))
-        .unwrap_or_else(|| {
-            PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python"))
-        })
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_collector_loses_only_its_last_second_and_nothing_else() {
     let dir = tempfile::tempdir().unwrap();
@@ -220,7 +211,7 @@ async fn a_killed_collector_loses_only_its_last_second_and_nothing_else() {
         env!("CARGO_MANIFEST_DIR"),
         "/../tests/python/read_episode.py"
     );
-    let py = Command::new(python())
+    let py = Command::new(common::python())
         .arg(script)
         .arg(&salvaged)
         .output()

@@ -9,15 +9,6 @@
 
 mod common;
 
-use std::path::PathBuf;
-
-fn python() -> PathBuf {
-    std::env::var_os("TACO_PYTHON").map_or_else(
-        || PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python")),
-        PathBuf::from,
-    )
-}
-
 #[test]
 fn a_short_soak_measures_every_service_and_reads_every_episode() {
     let dir = tempfile::tempdir().unwrap();
@@ -44,7 +35,7 @@ fn a_short_soak_measures_every_service_and_reads_every_episode() {
             .arg("--out")
             .arg(&out)
             .arg("--python")
-            .arg(python())
+            .arg(common::python())
             .output()
             .unwrap(),
     );

@@ -13,6 +13,10 @@
 #![allow(clippy::unwrap_used)] // a test fails loudly by design
 
 mod common;
+// The command's own dashboard client (a browser's GET, no other dependency).
+#[allow(dead_code)]
+#[path = "../src/http.rs"]
+mod http;
 
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
@@ -132,7 +136,7 @@ fn dashboard_shows_the_robot(addr: std::net::SocketAddr, order: &[Service]) {
     let deadline = Instant::now() + Duration::from_secs(15);
     let mut last = String::new();
     while Instant::now() < deadline {
-        if let Ok(mut c) = taco_http_client(addr) {
+        if let Ok(mut c) = http::Client::connect(addr) {
             let live = c.get("/api/live").map(|r| r.body).unwrap_or_default();
             let v: serde_json::Value = serde_json::from_slice(&live).unwrap_or_default();
             let r1 = v["robots"]
@@ -157,71 +161,6 @@ fn dashboard_shows_the_robot(addr: std::net::SocketAddr, order: &[Service]) {
         std::thread::sleep(Duration::from_millis(250));
     }
     panic!("{order:?}: the dashboard does not show r1 live: {last}");
-}
-
-/// A tiny HTTP/1.1 GET client (the dashboard always sends Content-Length).
-fn taco_http_client(addr: std::net::SocketAddr) -> std::io::Result<Http> {
-    let s = std::net::TcpStream::connect(addr)?;
-    s.set_read_timeout(Some(Duration::from_secs(5)))?;
-    Ok(Http(std::io::BufReader::new(s)))
-}
-
-struct Http(std::io::BufReader<std::net::TcpStream>);
-
-struct Reply {
-    status: u16,
-    headers: Vec<(String, String)>,
-    body: Vec<u8>,
-}
-
-impl Reply {
-    fn header(&self, name: &str) -> Option<&str> {
-        self.headers
-            .iter()
-            .find(|(k, _)| k.eq_ignore_ascii_case(name))
-            .map(|(_, v)| v.as_str())
-    }
-}
-
-impl Http {
-    fn get(&mut self, path: &str) -> std::io::Result<Reply> {
-        use std::io::{BufRead as _, Read as _, Write as _};
-        // The dashboard answers only requests for its loopback name (DNS rebinding).
-        let host = self.0.get_ref().peer_addr()?;
-        write!(
-            self.0.get_mut(),
-            "GET {path} HTTP/1.1\r\nHost: {host}\r\n\r\n"
-        )?;
-        let mut line = String::new();
-        self.0.read_line(&mut line)?;
-        let status = line
-            .split_whitespace()
-            .nth(1)
-            .and_then(|s| s.parse().ok())
-            .unwrap_or(0);
-        let mut headers = Vec::new();
-        loop {
-            line.clear();
-            if self.0.read_line(&mut line)? == 0 || line.trim_end().is_empty() {
-                break;
-            }
-            if let Some((k, v)) = line.trim_end().split_once(':') {
-                headers.push((k.trim().to_owned(), v.trim().to_owned()));
-            }
-        }
-        let len = headers
-            .iter()
-            .find(|(k, _)| k.eq_ignore_ascii_case("content-length"))
-            .and_then(|(_, v)| v.parse().ok())
-            .unwrap_or(0);
-        let mut body = vec![0; len];
-        self.0.read_exact(&mut body)?;
-        Ok(Reply {
-            status,
-            headers,
-            body,
-        })
-    }
 }
 
 /// The policy server answers its handshake and an act request from the robot's own state.

@@ -33,6 +33,7 @@ pub fn scan_episodes(data: &Path) -> anyhow::Result<Episodes> {
         e.salvaged += usize::from(sc.salvage.is_some());
         e.total_s += sc.duration_s;
         e.messages += sc.messages;
+        e.messages_by_id.insert(sc.episode_id.clone(), sc.messages);
         e.dropped += sc.dropped.values().sum::<u64>();
         e.flags
             .extend(sc.flags.iter().map(|f| format!("{}: {f}", sc.episode_id)));
@@ -87,7 +88,6 @@ pub fn read_independently(
         }
     };
     let v: Value = serde_json::from_slice(&output).unwrap_or(Value::Null);
-    let layout = taco_dataset::DatasetLayout::new(data, DATASET).ok();
     let Some(eps) = v["episodes"].as_object() else {
         read.not_run = Some("the reader printed no episodes".into());
         return read;
@@ -97,10 +97,7 @@ pub fn read_independently(
         let n = ep["raw_messages"].as_u64().unwrap_or(0);
         read.messages += n;
         read.derived_steps += ep["derived_steps"].as_u64().unwrap_or(0);
-        let sidecar = layout
-            .as_ref()
-            .and_then(|l| Some(l.sidecar(&id.parse().ok()?)))
-            .and_then(|p| taco_dataset::Sidecar::read(&p).ok().flatten());
+        let in_sidecar = episodes.messages_by_id.get(id).copied();
         let problem = if let Some(err) = ep["error"].as_str() {
             Some(err.to_owned())
         } else if ep["summary_messages"].as_u64() != Some(n) {
@@ -108,13 +105,10 @@ pub fn read_independently(
                 "{n} messages read, the summary counts {}",
                 ep["summary_messages"]
             ))
-        } else if let Some(sc) = sidecar.filter(|sc| sc.messages != n) {
-            Some(format!(
-                "{n} messages read, the sidecar counts {}",
-                sc.messages
-            ))
         } else {
-            None
+            in_sidecar
+                .filter(|m| *m != n)
+                .map(|m| format!("{n} messages read, the sidecar counts {m}"))
         };
         match problem {
             Some(p) => read.problems.push(format!("{id}: {p}")),

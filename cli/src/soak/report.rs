@@ -149,6 +149,9 @@ pub struct Episodes {
     pub flags: Vec<String>,
     pub derived: usize,
     pub independent_read: Option<IndependentRead>,
+    /// Each episode's message count, from its sidecar (held against the independent read).
+    #[serde(skip)]
+    pub messages_by_id: std::collections::BTreeMap<String, u64>,
 }
 
 /// Every episode read by the Python `mcap` package.

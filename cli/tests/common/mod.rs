@@ -48,3 +48,15 @@ pub fn wait_ok(child: &mut std::process::Child, within: std::time::Duration, wha
     let _ = child.kill();
     panic!("{what} did not end within {within:?}");
 }
+
+/// The Python of `.venv` (made by `make setup`, with mcap and eclipse-zenoh), or
+/// `$TACO_PYTHON`.
+pub fn python() -> std::path::PathBuf {
+    use std::path::PathBuf;
+    std::env::var_os("TACO_PYTHON")
+        .map(PathBuf::from)
+        .or_else(|| option_env!("TACO_PYTHON").map(PathBuf::from))
+        .unwrap_or_else(|| {
+            PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python"))
+        })
+}
